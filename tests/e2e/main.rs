@@ -1,0 +1,1 @@
+//! End-to-end tests: start the real `coalition` binary and talk to it as a client would.
