@@ -1,6 +1,17 @@
 //! Coalition's server: gRPC API, REST dashboard, SQLite queue, worker supervision and the CLI.
 //!
 //! Main design choice: one binary, `coalition`, for everything a user runs; the simulator and
-//! trainer live in the `coalition-worker` library and are reached only through it.
+//! trainer live in the `coalition-worker` library and are reached only through it. Inside the
+//! server, the store and the queue have their own types; protobuf stops in [`grpc`], HTTP in
+//! [`rest`].
 
+pub mod app;
 pub mod cli;
+pub mod datasets;
+pub mod error;
+pub mod grpc;
+pub mod queue;
+pub mod rest;
+pub mod state;
+pub mod store;
+pub mod telemetry;

@@ -1,0 +1,96 @@
+//! Store types → protobuf messages (the other direction of the spec is in [`super::spec`]).
+
+use coalition_proto::v1 as pb;
+use coalition_worker::rl::ExperimentConfig;
+
+use super::spec::spec_from_config;
+use crate::error::Result;
+use crate::store::{self, ArtifactKind, ExperimentState, Store};
+
+/// Protobuf state of a store state.
+pub fn state_to_pb(s: ExperimentState) -> pb::ExperimentState {
+    match s {
+        ExperimentState::Queued => pb::ExperimentState::Queued,
+        ExperimentState::Running => pb::ExperimentState::Running,
+        ExperimentState::Succeeded => pb::ExperimentState::Succeeded,
+        ExperimentState::Failed => pb::ExperimentState::Failed,
+        ExperimentState::Cancelled => pb::ExperimentState::Cancelled,
+    }
+}
+
+/// Store state of a protobuf filter (`None` for UNSPECIFIED).
+pub fn state_from_pb(v: i32) -> Result<Option<ExperimentState>> {
+    let s = pb::ExperimentState::try_from(v).map_err(|_| {
+        crate::error::Error::invalid("state", format!("is not a known state (got {v})"))
+    })?;
+    Ok(match s {
+        pb::ExperimentState::Unspecified => None,
+        pb::ExperimentState::Queued => Some(ExperimentState::Queued),
+        pb::ExperimentState::Running => Some(ExperimentState::Running),
+        pb::ExperimentState::Succeeded => Some(ExperimentState::Succeeded),
+        pb::ExperimentState::Failed => Some(ExperimentState::Failed),
+        pb::ExperimentState::Cancelled => Some(ExperimentState::Cancelled),
+    })
+}
+
+/// The protobuf form of an experiment, with its artifact summary.
+pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Experiment> {
+    let (ckpt, policy): (Option<i64>, i64) = sqlx::query_as(
+        "SELECT MAX(CASE WHEN kind = 'checkpoint' THEN step END),
+                COALESCE(MAX(kind = 'policy'), 0)
+         FROM checkpoints WHERE experiment_id = ?",
+    )
+    .bind(&e.id)
+    .fetch_one(store.pool())
+    .await?;
+    let spec = toml::from_str::<ExperimentConfig>(&e.spec_toml)
+        .ok()
+        .map(|c| spec_from_config(&c, e.dataset_id.as_deref()));
+    Ok(pb::Experiment {
+        id: e.id.clone(),
+        name: e.name.clone(),
+        state: state_to_pb(e.state()) as i32,
+        spec,
+        spec_toml: e.spec_toml.clone(),
+        priority: e.priority as i32,
+        tags: e.tags(),
+        attempt: e.attempt as u32,
+        max_attempts: e.max_attempts as u32,
+        env_steps: e.env_steps as u64,
+        budget_env_steps: e.budget_env_steps as u64,
+        error: e.error.clone().unwrap_or_default(),
+        cancel_requested: e.cancel_requested,
+        created_unix_ms: e.created_at,
+        started_unix_ms: e.started_at.unwrap_or(0),
+        finished_unix_ms: e.finished_at.unwrap_or(0),
+        checkpoint_step: ckpt.unwrap_or(0) as u64,
+        has_policy: policy != 0,
+    })
+}
+
+/// The protobuf form of a checkpoint.
+pub fn checkpoint(c: &store::Checkpoint) -> pb::Checkpoint {
+    pb::Checkpoint {
+        id: c.id.clone(),
+        kind: if c.kind == ArtifactKind::Policy.as_str() {
+            pb::ArtifactKind::Policy
+        } else {
+            pb::ArtifactKind::Checkpoint
+        } as i32,
+        step: c.step as u64,
+        size_bytes: c.size_bytes as u64,
+        sha256: c.sha256.clone(),
+        created_unix_ms: c.created_at,
+    }
+}
+
+/// The protobuf form of a dataset.
+pub fn dataset(d: &store::Dataset) -> pb::Dataset {
+    pb::Dataset {
+        id: d.id.clone(),
+        name: d.name.clone(),
+        size_bytes: d.size_bytes as u64,
+        sha256: d.sha256.clone(),
+        created_unix_ms: d.created_at,
+    }
+}

@@ -1,0 +1,353 @@
+//! The public `Experiments` service: every call authenticates a tenant and sees only that
+//! tenant's experiments and datasets.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use coalition_proto::v1 as pb;
+use coalition_proto::v1::experiments_server::Experiments;
+use tokio_stream::StreamExt;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use super::transfer::{self, DownloadStream};
+use super::{auth, convert, spec};
+use crate::error::{Error, Result};
+use crate::state::AppState;
+use crate::store::artifacts::Upload;
+use crate::store::{ArtifactKind, NewExperiment};
+
+/// The `Experiments` implementation.
+#[derive(Debug, Clone)]
+pub struct ExperimentsService {
+    state: Arc<AppState>,
+}
+
+impl ExperimentsService {
+    /// A service over `state`.
+    pub fn new(state: Arc<AppState>) -> Self {
+        Self { state }
+    }
+
+    fn timed<T>(&self, route: &str, started: Instant, r: Result<T>) -> std::result::Result<T, Status> {
+        let r = r.map_err(Status::from);
+        let code = match &r {
+            Ok(_) => "OK".to_string(),
+            Err(s) => format!("{:?}", s.code()),
+        };
+        self.state
+            .telemetry
+            .observe("grpc", &format!("Experiments/{route}"), &code, started.elapsed());
+        r
+    }
+
+    async fn create(&self, md: &tonic::metadata::MetadataMap, r: pb::CreateExperimentRequest) -> Result<pb::Experiment> {
+        let tenant = auth::tenant(&self.state, md).await?;
+        if r.request_id.is_empty() || r.request_id.len() > 128 {
+            return Err(Error::invalid("request_id", "must be 1 to 128 characters"));
+        }
+        if !(-100..=100).contains(&r.priority) {
+            return Err(Error::invalid("priority", format!("must be in [-100, 100] (got {})", r.priority)));
+        }
+        if r.tags.len() > 16 {
+            return Err(Error::invalid("tags", format!("at most 16 tags (got {})", r.tags.len())));
+        }
+        for (i, t) in r.tags.iter().enumerate() {
+            if t.is_empty() || t.len() > 64 {
+                return Err(Error::invalid(format!("tags[{i}]"), "must be 1 to 64 characters"));
+            }
+        }
+        let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
+        if let Some(ds) = &parsed.dataset_id
+            && self.state.store.dataset(&tenant.id, ds).await.is_err()
+        {
+            return Err(Error::invalid(
+                "dataset.dataset_id",
+                format!("must name one of your datasets (no dataset `{ds}`)"),
+            ));
+        }
+        let cfg = &parsed.config;
+        let new = NewExperiment {
+            request_id: r.request_id,
+            name: cfg.name.clone(),
+            spec_toml: cfg.to_toml_string(),
+            dataset_id: parsed.dataset_id.clone(),
+            priority: r.priority as i64,
+            tags: r.tags,
+            budget_env_steps: cfg.budget_env_steps,
+            max_attempts: self.state.queue.config().max_attempts as i64,
+        };
+        let e = self.state.store.create_experiment(&tenant.id, new).await?;
+        tracing::info!(experiment_id = %e.id, tenant = %tenant.name, "experiment created");
+        self.state.changed();
+        convert::experiment(&self.state.store, &e).await
+    }
+
+    async fn watch(&self, md: &tonic::metadata::MetadataMap, r: pb::WatchExperimentRequest) -> Result<WatchStream> {
+        let tenant = auth::tenant(&self.state, md).await?;
+        self.state.store.experiment(&tenant.id, &r.id).await?;
+        let (tx, rx) = tokio::sync::mpsc::channel(16);
+        let state = self.state.clone();
+        tokio::spawn(async move {
+            if let Err(e) = watch_loop(&state, &tenant.id, r, &tx).await {
+                let _ = tx.send(Err(Status::from(e))).await;
+            }
+        });
+        Ok(ReceiverStream::new(rx))
+    }
+
+    async fn upload(&self, md: &tonic::metadata::MetadataMap, mut s: Streaming<pb::UploadDatasetRequest>) -> Result<pb::Dataset> {
+        use pb::upload_dataset_request::Part;
+        let tenant = auth::tenant(&self.state, md).await?;
+        let header = match s.message().await.map_err(transfer::interrupted)? {
+            Some(pb::UploadDatasetRequest {
+                part: Some(Part::Header(h)),
+            }) => h,
+            _ => return Err(Error::invalid("header", "the first message must be the header")),
+        };
+        if header.name.is_empty() || header.name.len() > 128 {
+            return Err(Error::invalid("header.name", "must be 1 to 128 characters"));
+        }
+        let mut up = Upload::begin(
+            &self.state.store,
+            header.size_bytes,
+            &header.sha256,
+            self.state.limits.max_dataset_bytes,
+        )?;
+        while let Some(m) = s.next().await {
+            match m.map_err(transfer::interrupted)?.part {
+                Some(Part::Data(d)) => up.write(&d)?,
+                _ => return Err(Error::invalid("data", "only data may follow the header")),
+            }
+        }
+        let file = up.finish()?;
+        crate::datasets::validate(file.path())?;
+        let d = self.state.store.store_dataset(&tenant.id, &header.name, file).await?;
+        tracing::info!(dataset_id = %d.id, tenant = %tenant.name, "dataset stored");
+        Ok(convert::dataset(&d))
+    }
+}
+
+type WatchStream = ReceiverStream<std::result::Result<pb::WatchEvent, Status>>;
+
+async fn watch_loop(
+    state: &AppState,
+    tenant_id: &str,
+    r: pb::WatchExperimentRequest,
+    tx: &tokio::sync::mpsc::Sender<std::result::Result<pb::WatchEvent, Status>>,
+) -> Result<()> {
+    use pb::watch_event::Event;
+    let mut changes = state.changes.subscribe();
+    let mut cursor = r.from_step;
+    let mut last: Option<(String, i64, i64, bool)> = None;
+    let mut seen = std::collections::HashSet::new();
+    loop {
+        changes.borrow_and_update();
+        let e = state.store.experiment(tenant_id, &r.id).await?;
+        let series = state.store.series(&e.id, &r.keys, cursor, None).await?;
+        let mut points: Vec<pb::MetricPoint> = series
+            .iter()
+            .flat_map(|s| {
+                s.points.iter().map(|(step, value)| pb::MetricPoint {
+                    key: s.key.clone(),
+                    step: *step,
+                    value: *value,
+                })
+            })
+            .collect();
+        points.sort_by(|a, b| a.step.cmp(&b.step).then_with(|| a.key.cmp(&b.key)));
+        if let Some(p) = points.last() {
+            cursor = p.step + 1;
+        }
+        for chunk in points.chunks(5000) {
+            let ev = Event::Metrics(pb::MetricBatch { points: chunk.to_vec() });
+            if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+                return Ok(());
+            }
+        }
+        for c in state.store.checkpoints(&e.id).await? {
+            if seen.insert((c.id.clone(), c.sha256.clone())) {
+                let ev = Event::Checkpoint(convert::checkpoint(&c));
+                if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+                    return Ok(());
+                }
+            }
+        }
+        let now = (e.state.clone(), e.env_steps, e.attempt, e.cancel_requested);
+        if last.as_ref() != Some(&now) {
+            last = Some(now);
+            let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
+            if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+                return Ok(());
+            }
+        }
+        if e.state().is_terminal() {
+            return Ok(());
+        }
+        tokio::select! {
+            _ = changes.changed() => {}
+            _ = tokio::time::sleep(Duration::from_millis(1000)) => {}
+            _ = tx.closed() => return Ok(()),
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl Experiments for ExperimentsService {
+    #[tracing::instrument(skip_all)]
+    async fn create_experiment(&self, req: Request<pb::CreateExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+        let t = Instant::now();
+        let (md, _, r) = req.into_parts();
+        let out = self.create(&md, r).await;
+        self.timed("CreateExperiment", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn get_experiment(&self, req: Request<pb::GetExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let e = self.state.store.experiment(&tenant.id, &req.get_ref().id).await?;
+            convert::experiment(&self.state.store, &e).await
+        }
+        .await;
+        self.timed("GetExperiment", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_experiments(&self, req: Request<pb::ListExperimentsRequest>) -> std::result::Result<Response<pb::ListExperimentsResponse>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let r = req.get_ref();
+            let state = convert::state_from_pb(r.state)?;
+            let page = self
+                .state
+                .store
+                .list_experiments(&tenant.id, state, r.page_size, Some(&r.page_token))
+                .await?;
+            let mut experiments = Vec::with_capacity(page.experiments.len());
+            for e in &page.experiments {
+                experiments.push(convert::experiment(&self.state.store, e).await?);
+            }
+            Ok(pb::ListExperimentsResponse {
+                experiments,
+                next_page_token: page.next_page_token.unwrap_or_default(),
+            })
+        }
+        .await;
+        self.timed("ListExperiments", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn cancel_experiment(&self, req: Request<pb::CancelExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let e = self.state.queue.cancel(&tenant.id, &req.get_ref().id).await?;
+            tracing::info!(state = %e.state(), "cancel");
+            self.state.changed();
+            convert::experiment(&self.state.store, &e).await
+        }
+        .await;
+        self.timed("CancelExperiment", t, out).map(Response::new)
+    }
+
+    type WatchExperimentStream = WatchStream;
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn watch_experiment(&self, req: Request<pb::WatchExperimentRequest>) -> std::result::Result<Response<Self::WatchExperimentStream>, Status> {
+        let t = Instant::now();
+        let (md, _, r) = req.into_parts();
+        let out = self.watch(&md, r).await;
+        self.timed("WatchExperiment", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn get_metrics(&self, req: Request<pb::GetMetricsRequest>) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let r = req.get_ref();
+            let e = self.state.store.experiment(&tenant.id, &r.id).await?;
+            let to = (r.to_step > 0).then_some(r.to_step);
+            let series = self.state.store.series(&e.id, &r.keys, r.from_step, to).await?;
+            Ok(pb::GetMetricsResponse {
+                series: series
+                    .into_iter()
+                    .map(|s| pb::MetricSeries {
+                        key: s.key,
+                        steps: s.points.iter().map(|p| p.0).collect(),
+                        values: s.points.iter().map(|p| p.1).collect(),
+                    })
+                    .collect(),
+            })
+        }
+        .await;
+        self.timed("GetMetrics", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn list_checkpoints(&self, req: Request<pb::ListCheckpointsRequest>) -> std::result::Result<Response<pb::ListCheckpointsResponse>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let e = self.state.store.experiment(&tenant.id, &req.get_ref().id).await?;
+            let cs = self.state.store.checkpoints(&e.id).await?;
+            Ok(pb::ListCheckpointsResponse {
+                checkpoints: cs.iter().map(convert::checkpoint).collect(),
+            })
+        }
+        .await;
+        self.timed("ListCheckpoints", t, out).map(Response::new)
+    }
+
+    type DownloadPolicyStream = DownloadStream;
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn download_policy(&self, req: Request<pb::DownloadPolicyRequest>) -> std::result::Result<Response<Self::DownloadPolicyStream>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let r = req.get_ref();
+            let e = self.state.store.experiment(&tenant.id, &r.id).await?;
+            let p = self
+                .state
+                .store
+                .latest_checkpoint(&e.id, ArtifactKind::Policy)
+                .await?
+                .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
+            transfer::download(
+                self.state.store.artifact_path(&p.path),
+                p.size_bytes as u64,
+                p.sha256,
+                p.step as u64,
+                r.offset,
+            )
+        }
+        .await;
+        self.timed("DownloadPolicy", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn upload_dataset(&self, req: Request<Streaming<pb::UploadDatasetRequest>>) -> std::result::Result<Response<pb::Dataset>, Status> {
+        let t = Instant::now();
+        let (md, _, s) = req.into_parts();
+        let out = self.upload(&md, s).await;
+        self.timed("UploadDataset", t, out).map(Response::new)
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_datasets(&self, req: Request<pb::ListDatasetsRequest>) -> std::result::Result<Response<pb::ListDatasetsResponse>, Status> {
+        let t = Instant::now();
+        let out = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let ds = self.state.store.datasets(&tenant.id).await?;
+            Ok(pb::ListDatasetsResponse {
+                datasets: ds.iter().map(convert::dataset).collect(),
+            })
+        }
+        .await;
+        self.timed("ListDatasets", t, out).map(Response::new)
+    }
+}

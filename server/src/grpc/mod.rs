@@ -1,0 +1,62 @@
+//! The gRPC boundary (tonic): the public `Experiments` service, the internal `Workers`
+//! service, `grpc.health.v1` and server reflection. **API boundary**: protobuf types stop
+//! here; handlers convert to and from the store's own types.
+
+pub mod auth;
+pub mod convert;
+pub mod error;
+pub mod experiments;
+pub mod spec;
+pub mod transfer;
+pub mod workers;
+
+use std::sync::Arc;
+
+use coalition_proto::v1::experiments_server::ExperimentsServer;
+use coalition_proto::v1::workers_server::WorkersServer;
+use tokio::net::TcpListener;
+use tonic::transport::Server;
+use tonic::transport::server::TcpIncoming;
+
+use crate::state::AppState;
+
+/// Largest gRPC message accepted (metric batches; file chunks are 1 MiB).
+const MAX_MESSAGE: usize = 16 << 20;
+
+/// Serves every gRPC service on `listener` until `shutdown` resolves.
+pub async fn serve(
+    state: Arc<AppState>,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health
+        .set_serving::<ExperimentsServer<experiments::ExperimentsService>>()
+        .await;
+    health
+        .set_serving::<WorkersServer<workers::WorkersService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(coalition_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| {
+            tracing::error!(error = %e, "reflection descriptors failed to load");
+        })
+        .ok();
+    let experiments = ExperimentsServer::new(experiments::ExperimentsService::new(state.clone()))
+        .max_decoding_message_size(MAX_MESSAGE);
+    let workers = WorkersServer::new(workers::WorkersService::new(state))
+        .max_decoding_message_size(MAX_MESSAGE);
+    let mut router = Server::builder()
+        .tcp_nodelay(true)
+        .add_service(health_service)
+        .add_service(experiments)
+        .add_service(workers);
+    if let Some(r) = reflection {
+        router = router.add_service(r);
+    }
+    router
+        .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), shutdown)
+        .await
+}

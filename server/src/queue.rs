@@ -1,0 +1,308 @@
+//! The job queue, modelled on River: experiments *are* the jobs; every state change is one SQL
+//! statement fenced by the state and, for a worker, by its lease token
+//! (`... WHERE id = ? AND lease_token = ? AND state = 'running'`), and times come from the
+//! store's injectable clock.
+//!
+//! # States and transitions
+//!
+//! | from      | event                                        | to        | notes |
+//! |-----------|----------------------------------------------|-----------|-------|
+//! | —         | `CreateExperiment`                           | queued    | refused (RESOURCE_EXHAUSTED) when the tenant has `max_queued` queued |
+//! | queued    | `Lease` (claim)                              | running   | `scheduled_at ≤ now`, tenant below `max_running`; `attempt + 1`, new lease token, expiry `now + ttl` |
+//! | queued    | `CancelExperiment`                           | cancelled | at once |
+//! | running   | `Heartbeat`                                  | running   | lease extended to `now + ttl`; answers `cancel_requested` |
+//! | running   | `CancelExperiment`                           | running   | sets `cancel_requested`; the worker stops at its next heartbeat |
+//! | running   | `Finish`, no cancel asked                    | succeeded | the policy must be stored |
+//! | running   | `Finish`, cancel asked                       | cancelled | the last checkpoint is kept |
+//! | running   | `Fail` retryable, `attempt < max_attempts`    | queued    | `scheduled_at = now + backoff(attempt)` |
+//! | running   | `Fail` not retryable, or attempts used up     | failed    | `error` keeps the reason |
+//! | running   | lease expired (rescuer), cancel asked        | cancelled | |
+//! | running   | lease expired, `attempt < max_attempts`       | queued    | with backoff; the next lease resumes from the latest checkpoint |
+//! | running   | lease expired, attempts used up              | failed    | `error` says the lease expired on the last attempt |
+//! | succeeded, failed, cancelled | anything              | —         | FAILED_PRECONDITION (no transition leaves a terminal state) |
+//!
+//! **Fair share**: the claim picks, among tenants below their running quota that have a ready
+//! job, the tenant with the fewest running jobs, then the job with the highest priority, then
+//! the oldest. **Backoff**: `min(backoff_base · 2^(attempt−1), backoff_max)`.
+
+use std::time::Duration;
+
+use crate::error::{Error, Result};
+use crate::store::experiments::COLUMNS;
+use crate::store::{Experiment, ExperimentState, Store, random_hex};
+
+/// Queue timing.
+#[derive(Debug, Clone, Copy)]
+pub struct QueueConfig {
+    /// A lease lasts this long after the claim and after each heartbeat. Default 30 s.
+    pub lease_ttl: Duration,
+    /// First retry delay. Default 2 s.
+    pub backoff_base: Duration,
+    /// Longest retry delay. Default 5 min.
+    pub backoff_max: Duration,
+    /// Attempts per experiment. Default 3.
+    pub max_attempts: u32,
+}
+
+impl Default for QueueConfig {
+    fn default() -> Self {
+        Self {
+            lease_ttl: Duration::from_secs(30),
+            backoff_base: Duration::from_secs(2),
+            backoff_max: Duration::from_secs(300),
+            max_attempts: 3,
+        }
+    }
+}
+
+/// A claimed job.
+#[derive(Debug, Clone)]
+pub struct Lease {
+    /// The experiment, now running.
+    pub experiment: Experiment,
+    /// The token every later call must carry.
+    pub token: String,
+}
+
+/// What the rescuer did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rescued {
+    /// Re-queued for another attempt.
+    pub requeued: u64,
+    /// Failed: attempts used up.
+    pub failed: u64,
+    /// Cancelled: a cancel was pending.
+    pub cancelled: u64,
+}
+
+/// The queue operations over a [`Store`].
+#[derive(Debug, Clone)]
+pub struct Queue {
+    store: Store,
+    cfg: QueueConfig,
+}
+
+impl Queue {
+    /// A queue on `store`.
+    pub fn new(store: Store, cfg: QueueConfig) -> Self {
+        Self { store, cfg }
+    }
+
+    /// The store.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// The timing.
+    pub fn config(&self) -> &QueueConfig {
+        &self.cfg
+    }
+
+    fn ttl_ms(&self) -> i64 {
+        self.cfg.lease_ttl.as_millis() as i64
+    }
+
+    /// Claims the next job for `worker_id` in one atomic statement, or `None`.
+    pub async fn claim(&self, worker_id: &str) -> Result<Option<Lease>> {
+        let now = self.store.now_ms();
+        let token = format!("lease_{}", random_hex(16));
+        let sql = format!(
+            "UPDATE experiments
+             SET state = 'running', attempt = attempt + 1, lease_token = ?1,
+                 lease_expires_at = ?2 + ?3, worker_id = ?4, started_at = COALESCE(started_at, ?2),
+                 updated_at = ?2
+             WHERE state = 'queued' AND id = (
+                 SELECT c.jid FROM (
+                     SELECT t.max_running AS maxrun,
+                         (SELECT COUNT(*) FROM experiments r
+                            WHERE r.tenant_id = t.id AND r.state = 'running') AS nrun,
+                         (SELECT e.id FROM experiments e
+                            WHERE e.tenant_id = t.id AND e.state = 'queued' AND e.scheduled_at <= ?2
+                            ORDER BY e.priority DESC, e.created_at, e.id LIMIT 1) AS jid
+                     FROM tenants t) c
+                 JOIN experiments j ON j.id = c.jid
+                 WHERE c.nrun < c.maxrun
+                 ORDER BY c.nrun, j.priority DESC, j.created_at, j.id
+                 LIMIT 1)
+             RETURNING {COLUMNS}"
+        );
+        let row = sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(sql))
+            .bind(&token)
+            .bind(now)
+            .bind(self.ttl_ms())
+            .bind(worker_id)
+            .fetch_optional(self.store.pool())
+            .await?;
+        Ok(row.map(|experiment| Lease { experiment, token }))
+    }
+
+    /// Extends a lease and records progress; returns whether a cancel was asked.
+    pub async fn heartbeat(&self, id: &str, token: &str, env_steps: u64) -> Result<bool> {
+        let now = self.store.now_ms();
+        let cancel: Option<bool> = sqlx::query_scalar(
+            "UPDATE experiments SET lease_expires_at = ?1 + ?2, env_steps = ?3, updated_at = ?1
+             WHERE id = ?4 AND lease_token = ?5 AND state = 'running'
+             RETURNING cancel_requested",
+        )
+        .bind(now)
+        .bind(self.ttl_ms())
+        .bind(env_steps.min(i64::MAX as u64) as i64)
+        .bind(id)
+        .bind(token)
+        .fetch_optional(self.store.pool())
+        .await?;
+        cancel.ok_or(Error::LeaseLost)
+    }
+
+    /// Checks that `token` is the current lease of running experiment `id`.
+    pub async fn check_lease(&self, id: &str, token: &str) -> Result<Experiment> {
+        let e = self.store.experiment_any(id).await.map_err(|_| Error::LeaseLost)?;
+        if e.state() == ExperimentState::Running && e.lease_token.as_deref() == Some(token) {
+            Ok(e)
+        } else {
+            Err(Error::LeaseLost)
+        }
+    }
+
+    /// Ends a job: succeeded (the policy must be stored), or cancelled if a cancel was asked.
+    pub async fn finish(&self, id: &str, token: &str, env_steps: u64) -> Result<ExperimentState> {
+        let now = self.store.now_ms();
+        let state: Option<String> = sqlx::query_scalar(
+            "UPDATE experiments
+             SET state = CASE WHEN cancel_requested THEN 'cancelled' ELSE 'succeeded' END,
+                 lease_token = NULL, lease_expires_at = NULL, env_steps = ?1,
+                 finished_at = ?2, updated_at = ?2, error = NULL
+             WHERE id = ?3 AND lease_token = ?4 AND state = 'running'
+               AND (cancel_requested OR EXISTS
+                    (SELECT 1 FROM checkpoints WHERE experiment_id = ?3 AND kind = 'policy'))
+             RETURNING state",
+        )
+        .bind(env_steps.min(i64::MAX as u64) as i64)
+        .bind(now)
+        .bind(id)
+        .bind(token)
+        .fetch_optional(self.store.pool())
+        .await?;
+        match state {
+            Some(s) => s.parse(),
+            None => {
+                self.check_lease(id, token).await?;
+                Err(Error::FailedPrecondition(
+                    "cannot finish: no policy has been uploaded".into(),
+                ))
+            }
+        }
+    }
+
+    /// Ends an attempt with `error`: re-queued with backoff if `retryable` and attempts
+    /// remain, else failed.
+    pub async fn fail(&self, id: &str, token: &str, error: &str, retryable: bool) -> Result<ExperimentState> {
+        let now = self.store.now_ms();
+        let error: String = error.chars().take(2000).collect();
+        let state: Option<String> = sqlx::query_scalar(
+            "UPDATE experiments
+             SET state = CASE
+                   WHEN cancel_requested THEN 'cancelled'
+                   WHEN ?1 AND attempt < max_attempts THEN 'queued'
+                   ELSE 'failed' END,
+                 scheduled_at = ?2 + MIN(?3 << MIN(attempt - 1, 20), ?4),
+                 finished_at = CASE WHEN ?1 AND attempt < max_attempts AND NOT cancel_requested
+                                    THEN NULL ELSE ?2 END,
+                 lease_token = NULL, lease_expires_at = NULL, error = ?5, updated_at = ?2
+             WHERE id = ?6 AND lease_token = ?7 AND state = 'running'
+             RETURNING state",
+        )
+        .bind(retryable)
+        .bind(now)
+        .bind(self.cfg.backoff_base.as_millis() as i64)
+        .bind(self.cfg.backoff_max.as_millis() as i64)
+        .bind(&error)
+        .bind(id)
+        .bind(token)
+        .fetch_optional(self.store.pool())
+        .await?;
+        state.ok_or(Error::LeaseLost)?.parse()
+    }
+
+    /// Cancels one of the tenant's experiments: queued ⇒ cancelled now; running ⇒ cancel
+    /// requested (the worker learns it at its next heartbeat); ended ⇒ FAILED_PRECONDITION.
+    pub async fn cancel(&self, tenant_id: &str, id: &str) -> Result<Experiment> {
+        let now = self.store.now_ms();
+        let done = sqlx::query(
+            "UPDATE experiments SET state = 'cancelled', finished_at = ?1, updated_at = ?1
+             WHERE id = ?2 AND tenant_id = ?3 AND state = 'queued'",
+        )
+        .bind(now)
+        .bind(id)
+        .bind(tenant_id)
+        .execute(self.store.pool())
+        .await?
+        .rows_affected();
+        if done == 0 {
+            let asked = sqlx::query(
+                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1
+                 WHERE id = ?2 AND tenant_id = ?3 AND state = 'running'",
+            )
+            .bind(now)
+            .bind(id)
+            .bind(tenant_id)
+            .execute(self.store.pool())
+            .await?
+            .rows_affected();
+            if asked == 0 {
+                let e = self.store.experiment(tenant_id, id).await?;
+                return Err(Error::FailedPrecondition(format!(
+                    "experiment `{id}` has already ended ({})",
+                    e.state()
+                )));
+            }
+        }
+        self.store.experiment(tenant_id, id).await
+    }
+
+    /// The rescuer: running jobs whose lease expired are cancelled (cancel pending), failed
+    /// (attempts used up) or re-queued with backoff, in one transaction.
+    pub async fn rescue(&self) -> Result<Rescued> {
+        let now = self.store.now_ms();
+        let mut tx = self.store.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let cancelled = sqlx::query(
+            "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
+                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
+             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested",
+        )
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        let failed = sqlx::query(
+            "UPDATE experiments SET state = 'failed', lease_token = NULL, lease_expires_at = NULL,
+                 finished_at = ?1, updated_at = ?1,
+                 error = 'lease expired on attempt ' || attempt || ' of ' || max_attempts
+                         || ' (worker ' || COALESCE(worker_id, '?') || ' stopped heartbeating); no attempts left'
+             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts",
+        )
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        let requeued = sqlx::query(
+            "UPDATE experiments SET state = 'queued', lease_token = NULL, lease_expires_at = NULL,
+                 scheduled_at = ?1 + MIN(?2 << MIN(attempt - 1, 20), ?3), updated_at = ?1,
+                 error = 'lease expired on attempt ' || attempt || ' (worker '
+                         || COALESCE(worker_id, '?') || ' stopped heartbeating); re-queued'
+             WHERE state = 'running' AND lease_expires_at < ?1",
+        )
+        .bind(now)
+        .bind(self.cfg.backoff_base.as_millis() as i64)
+        .bind(self.cfg.backoff_max.as_millis() as i64)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(Rescued {
+            requeued,
+            failed,
+            cancelled,
+        })
+    }
+}

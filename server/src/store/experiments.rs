@@ -1,0 +1,325 @@
+//! Experiments as stored: creation (idempotent per tenant `request_id`, queue quota), lookup
+//! scoped to a tenant, and keyset-paged listing. State changes live in [`crate::queue`].
+
+use std::fmt;
+use std::str::FromStr;
+
+use sqlx::FromRow;
+
+use super::{Store, new_id};
+use crate::error::{Error, Result};
+
+/// An experiment's lifecycle state (the transition table is in [`crate::queue`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ExperimentState {
+    /// Waiting for a worker.
+    Queued,
+    /// Leased by a worker.
+    Running,
+    /// Finished its budget; the policy is stored.
+    Succeeded,
+    /// Failed, or out of attempts.
+    Failed,
+    /// Cancelled by its tenant.
+    Cancelled,
+}
+
+impl ExperimentState {
+    /// Every state.
+    pub const ALL: [ExperimentState; 5] = [
+        ExperimentState::Queued,
+        ExperimentState::Running,
+        ExperimentState::Succeeded,
+        ExperimentState::Failed,
+        ExperimentState::Cancelled,
+    ];
+
+    /// The name stored in the database.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExperimentState::Queued => "queued",
+            ExperimentState::Running => "running",
+            ExperimentState::Succeeded => "succeeded",
+            ExperimentState::Failed => "failed",
+            ExperimentState::Cancelled => "cancelled",
+        }
+    }
+
+    /// True for succeeded, failed and cancelled: no transition leaves them.
+    pub fn is_terminal(self) -> bool {
+        matches!(
+            self,
+            ExperimentState::Succeeded | ExperimentState::Failed | ExperimentState::Cancelled
+        )
+    }
+}
+
+impl fmt::Display for ExperimentState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for ExperimentState {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        ExperimentState::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "state",
+                    format!("must be one of queued, running, succeeded, failed, cancelled (got `{s}`)"),
+                )
+            })
+    }
+}
+
+/// What `create_experiment` needs: an already validated spec in its TOML form.
+#[derive(Debug, Clone)]
+pub struct NewExperiment {
+    /// Idempotency key.
+    pub request_id: String,
+    /// Display name (the spec's).
+    pub name: String,
+    /// The effective spec, TOML.
+    pub spec_toml: String,
+    /// Uploaded dataset the spec names.
+    pub dataset_id: Option<String>,
+    /// Priority within the tenant.
+    pub priority: i64,
+    /// Labels.
+    pub tags: Vec<String>,
+    /// The spec's budget, env steps.
+    pub budget_env_steps: u64,
+    /// Attempts before failing.
+    pub max_attempts: i64,
+}
+
+/// An experiment row.
+#[derive(Debug, Clone, FromRow)]
+pub struct Experiment {
+    /// Id.
+    pub id: String,
+    /// Owning tenant.
+    pub tenant_id: String,
+    /// Idempotency key.
+    pub request_id: String,
+    /// Display name.
+    pub name: String,
+    /// Effective spec, TOML.
+    pub spec_toml: String,
+    /// Uploaded dataset, if any.
+    pub dataset_id: Option<String>,
+    /// Priority.
+    pub priority: i64,
+    /// Labels as a JSON array.
+    pub tags_json: String,
+    /// State name.
+    pub state: String,
+    /// Attempts started.
+    pub attempt: i64,
+    /// Attempts allowed.
+    pub max_attempts: i64,
+    /// Current lease token (running only).
+    pub lease_token: Option<String>,
+    /// Lease expiry, ms.
+    pub lease_expires_at: Option<i64>,
+    /// The worker holding the lease.
+    pub worker_id: Option<String>,
+    /// A cancel was asked while running.
+    pub cancel_requested: bool,
+    /// Progress, env steps.
+    pub env_steps: i64,
+    /// Budget, env steps.
+    pub budget_env_steps: i64,
+    /// Why it failed, or why the last attempt ended.
+    pub error: Option<String>,
+    /// Not claimed before this time, ms.
+    pub scheduled_at: i64,
+    /// Created, ms.
+    pub created_at: i64,
+    /// First leased, ms.
+    pub started_at: Option<i64>,
+    /// Ended, ms.
+    pub finished_at: Option<i64>,
+    /// Last change, ms.
+    pub updated_at: i64,
+}
+
+/// Every column, in [`Experiment`]'s order.
+pub(crate) const COLUMNS: &str = "id, tenant_id, request_id, name, spec_toml, dataset_id, priority, tags_json, state, attempt, max_attempts, lease_token, lease_expires_at, worker_id, cancel_requested, env_steps, budget_env_steps, error, scheduled_at, created_at, started_at, finished_at, updated_at";
+
+impl Experiment {
+    /// The parsed state.
+    pub fn state(&self) -> ExperimentState {
+        self.state.parse().unwrap_or(ExperimentState::Failed)
+    }
+
+    /// The labels.
+    pub fn tags(&self) -> Vec<String> {
+        serde_json::from_str(&self.tags_json).unwrap_or_default()
+    }
+}
+
+/// A page of experiments.
+#[derive(Debug, Clone)]
+pub struct Page {
+    /// The experiments, newest first.
+    pub experiments: Vec<Experiment>,
+    /// Token of the next page, if there is one.
+    pub next_page_token: Option<String>,
+}
+
+fn encode_token(created_at: i64, id: &str) -> String {
+    hex::encode(format!("{created_at}:{id}"))
+}
+
+fn decode_token(t: &str) -> Result<(i64, String)> {
+    let bad = || Error::invalid("page_token", "is not a token this server issued");
+    let raw = String::from_utf8(hex::decode(t).map_err(|_| bad())?).map_err(|_| bad())?;
+    let (a, b) = raw.split_once(':').ok_or_else(bad)?;
+    Ok((a.parse().map_err(|_| bad())?, b.to_string()))
+}
+
+impl Store {
+    /// Queues a new experiment, or returns the one created earlier with the same
+    /// `request_id` (idempotency: a repeat returns the first result, whatever its spec).
+    /// `ResourceExhausted` when the tenant already has `max_queued` experiments waiting.
+    pub async fn create_experiment(&self, tenant_id: &str, new: NewExperiment) -> Result<Experiment> {
+        if let Some(e) = self.experiment_by_request(tenant_id, &new.request_id).await? {
+            return Ok(e);
+        }
+        let now = self.now_ms();
+        // IMMEDIATE: the quota count and the insert see the same queue.
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let (queued, max_queued): (i64, i64) = sqlx::query_as(
+            "SELECT (SELECT COUNT(*) FROM experiments WHERE tenant_id = ?1 AND state = 'queued'),
+                    (SELECT max_queued FROM tenants WHERE id = ?1)",
+        )
+        .bind(tenant_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        if queued >= max_queued {
+            return Err(Error::ResourceExhausted(format!(
+                "quota: at most {max_queued} queued experiments per tenant ({queued} queued)"
+            )));
+        }
+        let id = new_id("exp");
+        let res = sqlx::query(
+            "INSERT INTO experiments (id, tenant_id, request_id, name, spec_toml, dataset_id, priority,
+                 tags_json, state, max_attempts, budget_env_steps, scheduled_at, created_at, updated_at)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?, ?, ?)",
+        )
+        .bind(&id)
+        .bind(tenant_id)
+        .bind(&new.request_id)
+        .bind(&new.name)
+        .bind(&new.spec_toml)
+        .bind(&new.dataset_id)
+        .bind(new.priority)
+        .bind(serde_json::to_string(&new.tags).unwrap_or_else(|_| "[]".into()))
+        .bind(new.max_attempts)
+        .bind(new.budget_env_steps as i64)
+        .bind(now)
+        .bind(now)
+        .bind(now)
+        .execute(&mut *tx)
+        .await;
+        match res {
+            Ok(_) => {}
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                drop(tx);
+                return self
+                    .experiment_by_request(tenant_id, &new.request_id)
+                    .await?
+                    .ok_or_else(|| Error::Internal("idempotent create lost its row".into()));
+            }
+            Err(e) => return Err(e.into()),
+        }
+        tx.commit().await?;
+        self.experiment(tenant_id, &id).await
+    }
+
+    async fn experiment_by_request(&self, tenant_id: &str, request_id: &str) -> Result<Option<Experiment>> {
+        Ok(sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS} FROM experiments WHERE tenant_id = ? AND request_id = ?"
+        )))
+        .bind(tenant_id)
+        .bind(request_id)
+        .fetch_optional(&self.pool)
+        .await?)
+    }
+
+    /// One of the tenant's experiments; `NotFound` also for another tenant's.
+    pub async fn experiment(&self, tenant_id: &str, id: &str) -> Result<Experiment> {
+        sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS} FROM experiments WHERE id = ? AND tenant_id = ?"
+        )))
+        .bind(id)
+        .bind(tenant_id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))
+    }
+
+    /// An experiment by id alone (the worker side, which is fenced by the lease instead).
+    pub async fn experiment_any(&self, id: &str) -> Result<Experiment> {
+        sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS} FROM experiments WHERE id = ?"
+        )))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))
+    }
+
+    /// A page of the tenant's experiments, newest first, optionally of one state.
+    pub async fn list_experiments(
+        &self,
+        tenant_id: &str,
+        state: Option<ExperimentState>,
+        page_size: u32,
+        page_token: Option<&str>,
+    ) -> Result<Page> {
+        let size = match page_size {
+            0 => 20,
+            1..=100 => page_size,
+            _ => return Err(Error::invalid("page_size", format!("must be in [0, 100] (got {page_size})"))),
+        };
+        let (after_ts, after_id) = match page_token.filter(|t| !t.is_empty()) {
+            Some(t) => decode_token(t)?,
+            None => (i64::MAX, String::new()),
+        };
+        let mut rows = sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS} FROM experiments
+             WHERE tenant_id = ?1 AND (?2 IS NULL OR state = ?2)
+               AND (created_at < ?3 OR (created_at = ?3 AND (?4 = '' OR id < ?4)))
+             ORDER BY created_at DESC, id DESC LIMIT ?5"
+        )))
+        .bind(tenant_id)
+        .bind(state.map(|s| s.as_str()))
+        .bind(after_ts)
+        .bind(&after_id)
+        .bind(size as i64 + 1)
+        .fetch_all(&self.pool)
+        .await?;
+        let next_page_token = if rows.len() > size as usize {
+            rows.truncate(size as usize);
+            rows.last().map(|e| encode_token(e.created_at, &e.id))
+        } else {
+            None
+        };
+        Ok(Page {
+            experiments: rows,
+            next_page_token,
+        })
+    }
+
+    /// Experiments per state, over all tenants (the Prometheus gauges).
+    pub async fn count_by_state(&self) -> Result<Vec<(String, i64)>> {
+        Ok(sqlx::query_as("SELECT state, COUNT(*) FROM experiments GROUP BY state")
+            .fetch_all(&self.pool)
+            .await?)
+    }
+}

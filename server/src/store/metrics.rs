@@ -1,0 +1,225 @@
+//! Metric points: batched, lease-fenced ingest (one transaction, multi-row upserts, so a
+//! resumed run overwrites a (key, step) instead of duplicating it) and series queries, raw or
+//! down-sampled in SQL keeping each bucket's extremes.
+
+use std::sync::LazyLock;
+
+use super::Store;
+use crate::error::{Error, Result};
+
+/// One `(key, step, value)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MetricPoint {
+    /// Metric key, e.g. `charts/episodic_return`.
+    pub key: String,
+    /// Env step.
+    pub step: u64,
+    /// Value.
+    pub value: f64,
+}
+
+/// One key's history, ascending step.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Series {
+    /// Metric key.
+    pub key: String,
+    /// `(step, value)`, ascending step.
+    pub points: Vec<(u64, f64)>,
+}
+
+/// Most points one `ReportMetrics` call may carry.
+pub const MAX_POINTS_PER_BATCH: usize = 10_000;
+/// Longest metric key.
+pub const MAX_KEY_LEN: usize = 128;
+/// Rows per multi-row INSERT statement (4 parameters each, well under SQLite's limit).
+const ROWS_PER_STATEMENT: usize = 250;
+
+fn upsert_sql(rows: usize) -> String {
+    let mut s = String::from("INSERT INTO metric_points (experiment_id, key, step, value) VALUES ");
+    for i in 0..rows {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push_str("(?,?,?,?)");
+    }
+    s.push_str(" ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
+    s
+}
+
+static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
+
+impl Store {
+    /// Stores a batch for a running experiment whose lease is `lease_token`, in one
+    /// transaction; `LeaseLost` if the lease is not current. Returns the points stored.
+    pub async fn report_metrics(
+        &self,
+        experiment_id: &str,
+        lease_token: &str,
+        points: &[MetricPoint],
+    ) -> Result<usize> {
+        if points.len() > MAX_POINTS_PER_BATCH {
+            return Err(Error::invalid(
+                "points",
+                format!("at most {MAX_POINTS_PER_BATCH} points per call (got {})", points.len()),
+            ));
+        }
+        for (i, p) in points.iter().enumerate() {
+            if p.key.is_empty() || p.key.len() > MAX_KEY_LEN {
+                return Err(Error::invalid(format!("points[{i}].key"), format!("must be 1 to {MAX_KEY_LEN} bytes")));
+            }
+            // SQLite stores NaN as NULL; the trainer stops on divergence, so NaN is a bug.
+            if p.value.is_nan() {
+                return Err(Error::invalid(format!("points[{i}].value"), "must not be NaN"));
+            }
+            if p.step > i64::MAX as u64 {
+                return Err(Error::invalid(format!("points[{i}].step"), "must fit in 63 bits"));
+            }
+        }
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let held: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
+        )
+        .bind(experiment_id)
+        .bind(lease_token)
+        .fetch_optional(&mut *tx)
+        .await?;
+        if held.is_none() {
+            return Err(Error::LeaseLost);
+        }
+        for chunk in points.chunks(ROWS_PER_STATEMENT) {
+            let sql = if chunk.len() == ROWS_PER_STATEMENT {
+                FULL_UPSERT.clone()
+            } else {
+                upsert_sql(chunk.len())
+            };
+            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for p in chunk {
+                q = q.bind(experiment_id).bind(&p.key).bind(p.step as i64).bind(p.value);
+            }
+            q.execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(points.len())
+    }
+
+    /// The metric keys an experiment has, sorted.
+    pub async fn metric_keys(&self, experiment_id: &str) -> Result<Vec<String>> {
+        // Skip-scan over the primary key: one index seek per distinct key.
+        Ok(sqlx::query_scalar(
+            "WITH RECURSIVE k(key) AS (
+                 SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1
+                 UNION ALL
+                 SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1 AND key > k.key)
+                 FROM k WHERE k.key IS NOT NULL)
+             SELECT key FROM k WHERE key IS NOT NULL",
+        )
+        .bind(experiment_id)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Full history of `keys` (all keys when empty) over `[from_step, to_step]`.
+    pub async fn series(
+        &self,
+        experiment_id: &str,
+        keys: &[String],
+        from_step: u64,
+        to_step: Option<u64>,
+    ) -> Result<Vec<Series>> {
+        let keys = self.resolve_keys(experiment_id, keys).await?;
+        let mut out = Vec::with_capacity(keys.len());
+        for key in keys {
+            let points: Vec<(i64, f64)> = sqlx::query_as(
+                "SELECT step, value FROM metric_points
+                 WHERE experiment_id = ? AND key = ? AND step >= ? AND step <= ? ORDER BY step",
+            )
+            .bind(experiment_id)
+            .bind(&key)
+            .bind(clamp(from_step))
+            .bind(to_step.map(clamp).unwrap_or(i64::MAX))
+            .fetch_all(&self.pool)
+            .await?;
+            out.push(Series {
+                key,
+                points: points.into_iter().map(|(s, v)| (s as u64, v)).collect(),
+            });
+        }
+        Ok(out)
+    }
+
+    /// History of `keys` from `since_step`, at most `max_points` points per key: longer series
+    /// are cut into `max_points / 2` equal step buckets and each bucket keeps its minimum and
+    /// its maximum (at their own steps), so spikes survive the down-sampling.
+    pub async fn series_downsampled(
+        &self,
+        experiment_id: &str,
+        keys: &[String],
+        since_step: u64,
+        max_points: usize,
+    ) -> Result<Vec<Series>> {
+        if max_points < 2 {
+            return Err(Error::invalid("max_points", format!("must be at least 2 (got {max_points})")));
+        }
+        let keys = self.resolve_keys(experiment_id, keys).await?;
+        let mut out = Vec::with_capacity(keys.len());
+        for key in keys {
+            let (n, lo, hi): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
+                "SELECT COUNT(*), MIN(step), MAX(step) FROM metric_points
+                 WHERE experiment_id = ? AND key = ? AND step >= ?",
+            )
+            .bind(experiment_id)
+            .bind(&key)
+            .bind(clamp(since_step))
+            .fetch_one(&self.pool)
+            .await?;
+            let points: Vec<(i64, f64)> = match (lo, hi) {
+                (Some(lo), Some(hi)) if n as usize > max_points => {
+                    let buckets = (max_points / 2).max(1) as i64;
+                    let width = ((hi - lo) / buckets + 1).max(1);
+                    sqlx::query_as(
+                        "SELECT step, MIN(value) FROM metric_points
+                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 GROUP BY (step - ?3) / ?4
+                         UNION
+                         SELECT step, MAX(value) FROM metric_points
+                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 GROUP BY (step - ?3) / ?4
+                         ORDER BY 1",
+                    )
+                    .bind(experiment_id)
+                    .bind(&key)
+                    .bind(lo)
+                    .bind(width)
+                    .fetch_all(&self.pool)
+                    .await?
+                }
+                _ => {
+                    sqlx::query_as(
+                        "SELECT step, value FROM metric_points
+                         WHERE experiment_id = ? AND key = ? AND step >= ? ORDER BY step",
+                    )
+                    .bind(experiment_id)
+                    .bind(&key)
+                    .bind(clamp(since_step))
+                    .fetch_all(&self.pool)
+                    .await?
+                }
+            };
+            out.push(Series {
+                key,
+                points: points.into_iter().map(|(s, v)| (s as u64, v)).collect(),
+            });
+        }
+        Ok(out)
+    }
+
+    async fn resolve_keys(&self, experiment_id: &str, keys: &[String]) -> Result<Vec<String>> {
+        if keys.is_empty() {
+            self.metric_keys(experiment_id).await
+        } else {
+            Ok(keys.to_vec())
+        }
+    }
+}
+
+fn clamp(step: u64) -> i64 {
+    step.min(i64::MAX as u64) as i64
+}

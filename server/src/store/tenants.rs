@@ -1,0 +1,120 @@
+//! Tenants and their API keys. A key is 32 random bytes shown once; only its SHA-256 is stored.
+
+use sqlx::FromRow;
+
+use super::{Store, new_id, random_hex, sha256_hex};
+use crate::error::{Error, Result};
+
+/// A tenant: the unit of isolation and of quotas.
+#[derive(Debug, Clone, PartialEq, Eq, FromRow)]
+pub struct Tenant {
+    /// Tenant id.
+    pub id: String,
+    /// Unique name.
+    pub name: String,
+    /// Quota: experiments running at once.
+    pub max_running: i64,
+    /// Quota: experiments waiting in the queue.
+    pub max_queued: i64,
+    /// Creation time, ms.
+    pub created_at: i64,
+}
+
+/// A freshly created API key; `key` exists only in this value.
+#[derive(Debug, Clone)]
+pub struct ApiKey {
+    /// The tenant it authenticates.
+    pub tenant: Tenant,
+    /// The key itself, `coal_…`; not stored anywhere.
+    pub key: String,
+}
+
+/// Quotas of a new tenant.
+#[derive(Debug, Clone, Copy)]
+pub struct Quotas {
+    /// Experiments running at once.
+    pub max_running: i64,
+    /// Experiments waiting in the queue.
+    pub max_queued: i64,
+}
+
+impl Default for Quotas {
+    fn default() -> Self {
+        Self {
+            max_running: 2,
+            max_queued: 20,
+        }
+    }
+}
+
+impl Store {
+    /// Creates a tenant and its first API key.
+    pub async fn create_tenant(&self, name: &str, quotas: Quotas) -> Result<ApiKey> {
+        if name.is_empty() || name.len() > 64 {
+            return Err(Error::invalid("name", "must be 1 to 64 characters"));
+        }
+        let now = self.now_ms();
+        let id = new_id("ten");
+        let mut tx = self.pool.begin().await?;
+        let res = sqlx::query(
+            "INSERT INTO tenants (id, name, max_running, max_queued, created_at) VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(&id)
+        .bind(name)
+        .bind(quotas.max_running)
+        .bind(quotas.max_queued)
+        .bind(now)
+        .execute(&mut *tx)
+        .await;
+        if let Err(sqlx::Error::Database(e)) = &res
+            && e.is_unique_violation()
+        {
+            return Err(Error::FailedPrecondition(format!(
+                "a tenant named `{name}` already exists"
+            )));
+        }
+        res?;
+        let key = format!("coal_{}", random_hex(32));
+        sqlx::query("INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)")
+            .bind(sha256_hex(key.as_bytes()))
+            .bind(&id)
+            .bind(&key[..13])
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        let tenant = Tenant {
+            id,
+            name: name.to_string(),
+            max_running: quotas.max_running,
+            max_queued: quotas.max_queued,
+            created_at: now,
+        };
+        Ok(ApiKey { tenant, key })
+    }
+
+    /// The tenant a key belongs to; `Unauthenticated` for an unknown or revoked key.
+    pub async fn authenticate(&self, key: &str) -> Result<Tenant> {
+        let hash = sha256_hex(key.as_bytes());
+        sqlx::query_as::<_, Tenant>(
+            "SELECT t.id, t.name, t.max_running, t.max_queued, t.created_at
+             FROM api_keys k JOIN tenants t ON t.id = k.tenant_id
+             WHERE k.key_hash = ? AND k.revoked_at IS NULL",
+        )
+        .bind(hash)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::Unauthenticated("unknown or revoked API key".into()))
+    }
+
+    /// A tenant by name.
+    pub async fn tenant_by_name(&self, name: &str) -> Result<Tenant> {
+        sqlx::query_as::<_, Tenant>(
+            "SELECT id, name, max_running, max_queued, created_at FROM tenants WHERE name = ?",
+        )
+        .bind(name)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("tenant `{name}`")))
+    }
+}
