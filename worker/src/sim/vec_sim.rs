@@ -1,0 +1,173 @@
+//! The batched interface the trainer uses: many independent worlds stepped together over
+//! flat `f32` buffers, with auto-reset and per-episode infos.
+//!
+//! Agent `i` (one coalition) is world `i / coalitions`, coalition `i % coalitions`. Buffers:
+//! `obs` and `final_obs` are `num_agents · obs_dim`, `actions` is `num_agents · 5`, rewards
+//! and flags are `num_agents`.
+
+use super::config::{ConfigError, SimConfig};
+use super::episode::EpisodeInfo;
+use super::obs::{ACT_DIM, ObsLayout};
+use super::rng::Rng;
+use super::warehouse::Warehouse;
+use super::world::{StepOut, World};
+use std::sync::Arc;
+
+/// Errors building a [`VecSim`].
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The config is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// `num_worlds` is 0.
+    #[error("num_worlds must be at least 1 (got 0)")]
+    NoWorlds,
+}
+
+/// `num_worlds` warehouses × `coalitions` coalitions, stepped in lock-step.
+pub struct VecSim {
+    cfg: Arc<SimConfig>,
+    worlds: Vec<World>,
+    layout: ObsLayout,
+    final_obs: Vec<f32>,
+    finished: Vec<EpisodeInfo>,
+}
+
+impl VecSim {
+    /// Validates `cfg` and builds `num_worlds` worlds (reset with seed 0 until [`reset`]).
+    ///
+    /// [`reset`]: VecSim::reset
+    pub fn new(cfg: SimConfig, num_worlds: usize) -> Result<Self, SimError> {
+        cfg.validate()?;
+        if num_worlds == 0 {
+            return Err(SimError::NoWorlds);
+        }
+        let cfg = Arc::new(cfg);
+        let wh = Arc::new(Warehouse::new(cfg.layout));
+        let layout = ObsLayout::from_config(&cfg);
+        let worlds = (0..num_worlds)
+            .map(|w| World::new(cfg.clone(), wh.clone(), world_seed(0, w)))
+            .collect();
+        let n = num_worlds * cfg.coalitions;
+        Ok(Self {
+            final_obs: vec![0.0; n * layout.dim()],
+            cfg,
+            worlds,
+            layout,
+            finished: Vec::new(),
+        })
+    }
+
+    /// Floats per agent observation (see `obs.rs` for the formula).
+    pub fn obs_dim(&self) -> usize {
+        self.layout.dim()
+    }
+
+    /// Floats per agent action: 5 (UGV a_x, a_y; UAV a_x, a_y, a_z; each in [−1, 1]).
+    pub fn act_dim(&self) -> usize {
+        ACT_DIM
+    }
+
+    /// Worlds × coalitions.
+    pub fn num_agents(&self) -> usize {
+        self.worlds.len() * self.cfg.coalitions
+    }
+
+    /// Number of worlds.
+    pub fn num_worlds(&self) -> usize {
+        self.worlds.len()
+    }
+
+    /// The (validated) config.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// The observation layout.
+    pub fn obs_layout(&self) -> ObsLayout {
+        self.layout
+    }
+
+    /// World `w` (privileged state for the demonstrator, tests and rendering).
+    pub fn world(&self, w: usize) -> &World {
+        &self.worlds[w]
+    }
+
+    /// World `w`, mutable (scripted set-ups in tests: teleports).
+    pub fn world_mut(&mut self, w: usize) -> &mut World {
+        &mut self.worlds[w]
+    }
+
+    /// Rebuilds every world (world `w` from a sub-seed of `seed`) and writes the first
+    /// observations. Panics if `obs` is not `num_agents · obs_dim` long.
+    pub fn reset(&mut self, seed: u64, obs: &mut [f32]) {
+        let d = self.obs_dim();
+        assert_eq!(obs.len(), self.num_agents() * d, "obs buffer size");
+        let per = self.cfg.coalitions * d;
+        for (w, (world, o)) in self
+            .worlds
+            .iter_mut()
+            .zip(obs.chunks_exact_mut(per))
+            .enumerate()
+        {
+            world.reset(world_seed(seed, w));
+            world.observe(o);
+        }
+        self.finished.clear();
+    }
+
+    /// Steps every world once. Finished episodes are auto-reset: their `obs` rows hold the
+    /// new episode's first observation, [`final_obs`](VecSim::final_obs) holds their last one,
+    /// and [`finished`](VecSim::finished) lists their infos until the next step.
+    /// Panics if a buffer has the wrong size.
+    pub fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) {
+        let n = self.num_agents();
+        let d = self.obs_dim();
+        let k = self.cfg.coalitions;
+        assert_eq!(actions.len(), n * ACT_DIM, "actions buffer size");
+        assert_eq!(obs.len(), n * d, "obs buffer size");
+        assert_eq!(rewards.len(), n, "rewards buffer size");
+        assert_eq!(terminated.len(), n, "terminated buffer size");
+        assert_eq!(truncated.len(), n, "truncated buffer size");
+        self.finished.clear();
+        for (w, world) in self.worlds.iter_mut().enumerate() {
+            let a = w * k..(w + 1) * k;
+            let o = w * k * d..(w + 1) * k * d;
+            world.step(
+                &actions[a.start * ACT_DIM..a.end * ACT_DIM],
+                StepOut {
+                    obs: &mut obs[o.clone()],
+                    final_obs: &mut self.final_obs[o],
+                    rewards: &mut rewards[a.clone()],
+                    terminated: &mut terminated[a.clone()],
+                    truncated: &mut truncated[a],
+                    finished: &mut self.finished,
+                },
+                w,
+            );
+        }
+    }
+
+    /// Episodes that ended in the last step.
+    pub fn finished(&self) -> &[EpisodeInfo] {
+        &self.finished
+    }
+
+    /// Last observations of the episodes that ended in the last step (`num_agents · obs_dim`;
+    /// only rows with `terminated || truncated` are meaningful).
+    pub fn final_obs(&self) -> &[f32] {
+        &self.final_obs
+    }
+}
+
+/// The seed of world `w` under batch seed `seed`.
+fn world_seed(seed: u64, w: usize) -> u64 {
+    Rng::derive(seed, w as u64).next_u64()
+}
