@@ -1,0 +1,234 @@
+//! The queue: claim order, quotas, leases, the rescuer, cancel, fencing.
+
+use std::collections::HashSet;
+
+use coalition_server::error::Error;
+use coalition_server::store::{Clock, ExperimentState, new_id, sha256_hex};
+
+use super::*;
+
+#[tokio::test]
+async fn claim_prefers_the_tenant_with_fewest_running_then_priority_then_age() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 5, 20).await;
+    let b = tenant(&t, "b", 5, 20).await;
+    let a1 = submit(&t, &a, "a1", 0).await;
+    let a2 = submit(&t, &a, "a2", 0).await;
+    let a3 = submit(&t, &a, "a3", 5).await;
+    let b1 = submit(&t, &b, "b1", 0).await;
+    let b2 = submit(&t, &b, "b2", 0).await;
+    let mut order = vec![];
+    while let Some(l) = t.queue.claim("w").await.unwrap() {
+        order.push(l.experiment.id);
+    }
+    // Both tenants at 0 running: a's best is a3 (priority 5) which beats b1 (priority 0).
+    // Then a has 1 running, b 0 → b1; then 1–1 → a1 (older than b2); 2–1 → b2; then a2.
+    assert_eq!(order, vec![a3, b1, a1, b2, a2]);
+}
+
+#[tokio::test]
+async fn claim_respects_the_running_quota_and_create_the_queued_quota() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 2).await;
+    submit(&t, &a, "1", 0).await;
+    submit(&t, &a, "2", 0).await;
+    match t.store().create_experiment(&a, new_exp("3", 0)).await {
+        Err(Error::ResourceExhausted(m)) => assert!(m.contains("at most 2 queued"), "{m}"),
+        other => panic!("expected ResourceExhausted, got {other:?}"),
+    }
+    assert!(t.queue.claim("w").await.unwrap().is_some());
+    assert!(t.queue.claim("w").await.unwrap().is_none(), "running quota of 1 is full");
+    // One slot in the queue freed by the claim.
+    t.store().create_experiment(&a, new_exp("3", 0)).await.unwrap();
+}
+
+#[tokio::test]
+async fn create_is_idempotent_per_request_id_even_when_the_queue_is_full() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 1).await;
+    let b = tenant(&t, "b", 1, 1).await;
+    let first = t.store().create_experiment(&a, new_exp("same", 0)).await.unwrap();
+    let mut again = new_exp("same", 9);
+    again.name = "different".into();
+    let second = t.store().create_experiment(&a, again).await.unwrap();
+    assert_eq!(first.id, second.id);
+    assert_eq!(second.name, first.name);
+    // Another tenant's identical request id is its own experiment.
+    let other = t.store().create_experiment(&b, new_exp("same", 0)).await.unwrap();
+    assert_ne!(other.id, first.id);
+}
+
+#[tokio::test]
+async fn listing_pages_through_every_experiment_once_newest_first() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 100).await;
+    let b = tenant(&t, "b", 1, 100).await;
+    let mut ids = vec![];
+    for i in 0..45 {
+        ids.push(submit(&t, &a, &format!("r{i}"), 0).await);
+    }
+    submit(&t, &b, "theirs", 0).await;
+    let mut seen = vec![];
+    let mut token: Option<String> = None;
+    let mut pages = 0;
+    loop {
+        let p = t.store().list_experiments(&a, None, 20, token.as_deref()).await.unwrap();
+        pages += 1;
+        seen.extend(p.experiments.into_iter().map(|e| e.id));
+        match p.next_page_token {
+            Some(n) => token = Some(n),
+            None => break,
+        }
+    }
+    assert_eq!(pages, 3);
+    ids.reverse();
+    assert_eq!(seen, ids);
+    let bad = t.store().list_experiments(&a, None, 20, Some("zz")).await;
+    assert!(matches!(bad, Err(Error::InvalidArgument { ref field, .. }) if field == "page_token"));
+    let queued = t.store().list_experiments(&a, Some(ExperimentState::Running), 20, None).await.unwrap();
+    assert!(queued.experiments.is_empty());
+}
+
+#[tokio::test]
+async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempts() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    for attempt in 1..=3 {
+        let l = t.queue.claim("w").await.unwrap().expect("claimable");
+        assert_eq!(l.experiment.id, id);
+        assert_eq!(l.experiment.attempt, attempt);
+        // Heartbeats keep it alive past the first ttl.
+        t.clock.advance(8_000);
+        assert!(!t.queue.heartbeat(&id, &l.token, 10).await.unwrap());
+        t.clock.advance(8_000);
+        assert_eq!(t.queue.rescue().await.unwrap().requeued, 0);
+        // Then the worker goes silent.
+        t.clock.advance(3_000);
+        let r = t.queue.rescue().await.unwrap();
+        let e = t.store().experiment(&a, &id).await.unwrap();
+        if attempt < 3 {
+            assert_eq!(r.requeued, 1);
+            assert_eq!(e.state(), ExperimentState::Queued);
+            assert!(e.error.as_deref().unwrap().contains("lease expired"));
+            // Backoff 2 s, 4 s: not claimable before it passes.
+            let backoff = 2_000 << (attempt - 1);
+            assert_eq!(e.scheduled_at, t.clock.now_ms() + backoff);
+            assert!(t.queue.claim("w").await.unwrap().is_none());
+            t.clock.advance(backoff);
+        } else {
+            assert_eq!(r.failed, 1);
+            assert_eq!(e.state(), ExperimentState::Failed);
+            assert!(e.error.as_deref().unwrap().contains("no attempts left"), "{:?}", e.error);
+        }
+        assert_lease_lost(t.queue.heartbeat(&id, &l.token, 10).await);
+    }
+}
+
+#[tokio::test]
+async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let old = t.queue.claim("w1").await.unwrap().unwrap();
+    t.clock.advance(11_000);
+    t.queue.rescue().await.unwrap();
+    t.clock.advance(2_000);
+    let new = t.queue.claim("w2").await.unwrap().unwrap();
+    assert_ne!(old.token, new.token);
+    assert_lease_lost(t.queue.heartbeat(&id, &old.token, 1).await);
+    assert_lease_lost(t.store().report_metrics(&id, &old.token, &[]).await);
+    assert_lease_lost(t.queue.fail(&id, &old.token, "x", true).await);
+    assert_lease_lost(t.queue.finish(&id, &old.token, 1).await);
+    assert_lease_lost(t.queue.check_lease(&id, "lease_forged").await);
+    // The current holder is unaffected.
+    assert!(!t.queue.heartbeat(&id, &new.token, 1).await.unwrap());
+}
+
+#[tokio::test]
+async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 2, 10).await;
+    let b = tenant(&t, "b", 2, 10).await;
+    let q = submit(&t, &a, "q", 0).await;
+    let r = submit(&t, &a, "r", 0).await;
+    // Claims the oldest: q... so cancel q first while queued.
+    let e = t.queue.cancel(&a, &q).await.unwrap();
+    assert_eq!(e.state(), ExperimentState::Cancelled);
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    assert_eq!(l.experiment.id, r);
+    // Another tenant cannot cancel it: NOT_FOUND.
+    assert!(matches!(t.queue.cancel(&b, &r).await, Err(Error::NotFound(_))));
+    let e = t.queue.cancel(&a, &r).await.unwrap();
+    assert_eq!(e.state(), ExperimentState::Running);
+    assert!(e.cancel_requested);
+    assert!(t.queue.heartbeat(&r, &l.token, 5).await.unwrap(), "heartbeat answers the cancel");
+    assert_eq!(t.queue.finish(&r, &l.token, 5).await.unwrap(), ExperimentState::Cancelled);
+    match t.queue.cancel(&a, &r).await {
+        Err(Error::FailedPrecondition(m)) => assert!(m.contains("already ended"), "{m}"),
+        other => panic!("expected FailedPrecondition, got {other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn finish_needs_the_policy_and_fail_retries_only_when_retryable() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 2, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    assert!(matches!(t.queue.finish(&id, &l.token, 1).await, Err(Error::FailedPrecondition(_))));
+    assert_eq!(t.queue.fail(&id, &l.token, "flaky", true).await.unwrap(), ExperimentState::Queued);
+    t.clock.advance(2_000);
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    assert_eq!(t.queue.fail(&id, &l.token, "diverged", false).await.unwrap(), ExperimentState::Failed);
+    let e = t.store().experiment(&a, &id).await.unwrap();
+    assert_eq!(e.error.as_deref(), Some("diverged"));
+    assert!(e.finished_at.is_some());
+}
+
+#[tokio::test]
+async fn concurrent_claimers_never_get_the_same_job() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1000, 1000).await;
+    for i in 0..200 {
+        submit(&t, &a, &format!("{i}"), 0).await;
+    }
+    let mut handles = vec![];
+    for w in 0..4 {
+        let q = t.queue.clone();
+        handles.push(tokio::spawn(async move {
+            let mut got = vec![];
+            while let Some(l) = q.claim(&format!("w{w}")).await.unwrap() {
+                got.push(l.experiment.id);
+            }
+            got
+        }));
+    }
+    let mut all = vec![];
+    for h in handles {
+        all.extend(h.await.unwrap());
+    }
+    let unique: HashSet<_> = all.iter().collect();
+    assert_eq!(all.len(), 200);
+    assert_eq!(unique.len(), 200);
+}
+
+#[tokio::test]
+async fn api_keys_are_stored_only_as_hashes() {
+    let t = spawn_store().await;
+    let k = t.store().create_tenant("acme", Default::default()).await.unwrap();
+    assert_eq!(t.store().authenticate(&k.key).await.unwrap().id, k.tenant.id);
+    assert!(matches!(t.store().authenticate("coal_nope").await, Err(Error::Unauthenticated(_))));
+    let stored: Vec<String> = sqlx::query_scalar("SELECT key_hash FROM api_keys")
+        .fetch_all(t.store().pool())
+        .await
+        .unwrap();
+    assert_eq!(stored, vec![sha256_hex(k.key.as_bytes())]);
+    let db = std::fs::read(t.store().data_dir().join("coalition.db")).unwrap();
+    let wal = std::fs::read(t.store().data_dir().join("coalition.db-wal")).unwrap_or_default();
+    let needle = k.key.as_bytes();
+    for bytes in [db, wal] {
+        assert!(!bytes.windows(needle.len()).any(|w| w == needle), "the key itself is on disk");
+    }
+    assert!(new_id("x").starts_with("x_"));
+}
