@@ -5,3 +5,4 @@
 //! service; only `job` speaks gRPC, so everything else can be tested and benchmarked alone.
 
 pub mod sim;
+pub mod rl;

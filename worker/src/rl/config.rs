@@ -1,0 +1,468 @@
+//! The experiment spec: one serde struct (TOML spec files are exactly its serde form) with
+//! documented defaults and a `validate()` that names the offending field by its dotted path.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::gail::RewardForm;
+use super::iadrl::Algorithm;
+use crate::sim::SimConfig;
+
+/// A whole experiment: algorithm, environment, networks, hyper-parameters, data, budget.
+/// "Env steps" count coalition-steps: one step of one coalition (CleanRL's `global_step`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Run name, used in file names and logs. Default `"iadrl"`.
+    pub name: String,
+    /// `iadrl | gail | ppo | bc`. Default `iadrl` (paper §III).
+    pub algorithm: Algorithm,
+    /// β of eq. (5), in [0, 1]. Default 0.1 (paper §IV-A-2). Only IADRL reads it: GAIL
+    /// forces 1, PPO 0, BC uses no reward.
+    pub beta: f64,
+    /// The simulator, reward table included. Default `SimConfig::default()`.
+    pub env: SimConfig,
+    /// Network sizes. Defaults from paper §IV-A-1.
+    pub networks: NetworkConfig,
+    /// PPO hyper-parameters. Defaults: ML-Agents' PPO trainer (which the paper ran) where it
+    /// has one, else CleanRL `ppo_continuous_action`.
+    pub ppo: PpoConfig,
+    /// Discriminator hyper-parameters. Defaults: ML-Agents' GAIL reward provider.
+    pub discriminator: DiscriminatorConfig,
+    /// Behaviour-cloning hyper-parameters (algorithm `bc`).
+    pub bc: BcConfig,
+    /// Which τ_E to use.
+    pub dataset: DatasetConfig,
+    /// Training budget, env (coalition) steps. Default 2,000,000.
+    pub budget_env_steps: u64,
+    /// Master seed: network init, sampling, minibatches, environment resets. Default 0.
+    pub seed: u64,
+    /// Simulated worlds stepped together (each holds `env.coalitions` coalitions). Default 1.
+    pub num_worlds: usize,
+    /// Evaluate every this many iterations; 0 = only at the end. Default 10.
+    pub eval_interval: u64,
+    /// Evaluation episodes (deterministic policy). Default 10.
+    pub eval_episodes: usize,
+    /// Checkpoint every this many iterations; 0 = never. Environments are re-seeded at every
+    /// checkpoint boundary so that a resumed run continues the same curve. Default 10.
+    pub checkpoint_interval: u64,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        Self {
+            name: "iadrl".into(),
+            algorithm: Algorithm::Iadrl,
+            beta: 0.1,
+            env: SimConfig::default(),
+            networks: NetworkConfig::default(),
+            ppo: PpoConfig::default(),
+            discriminator: DiscriminatorConfig::default(),
+            bc: BcConfig::default(),
+            dataset: DatasetConfig::default(),
+            budget_env_steps: 2_000_000,
+            seed: 0,
+            num_worlds: 1,
+            eval_interval: 10,
+            eval_episodes: 10,
+            checkpoint_interval: 10,
+        }
+    }
+}
+
+/// Hidden layers × units of one fully connected network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MlpConfig {
+    /// Hidden layers (M in the paper).
+    pub layers: usize,
+    /// Units per hidden layer (N in the paper).
+    pub units: usize,
+}
+
+impl MlpConfig {
+    /// The hidden widths as a list.
+    pub fn hidden(&self) -> Vec<usize> {
+        vec![self.units; self.layers]
+    }
+}
+
+/// The three networks (paper §IV-A-1).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Policy π: default 3 × 512 (M_π, N_π).
+    pub policy: MlpConfig,
+    /// Critic V: default 3 × 512 (M_Q, N_Q).
+    pub critic: MlpConfig,
+    /// Discriminator D: default 2 × 128 (M_D, N_D).
+    pub discriminator: MlpConfig,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            policy: MlpConfig {
+                layers: 3,
+                units: 512,
+            },
+            critic: MlpConfig {
+                layers: 3,
+                units: 512,
+            },
+            discriminator: MlpConfig {
+                layers: 2,
+                units: 128,
+            },
+        }
+    }
+}
+
+/// PPO hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    /// Adam learning rate. Default 3e-4 (ML-Agents, CleanRL).
+    pub learning_rate: f64,
+    /// Anneal the learning rate linearly to 0 over the budget. Default true (ML-Agents
+    /// `learning_rate_schedule: linear`).
+    pub anneal_lr: bool,
+    /// Discount γ. Default 0.99 (ML-Agents).
+    pub gamma: f64,
+    /// GAE λ. Default 0.95 (ML-Agents).
+    pub gae_lambda: f64,
+    /// Ratio clip ε of eq. (9). Default 0.2 (ML-Agents; the paper: 0.1 or 0.2).
+    pub clip_coef: f64,
+    /// Value clip; 0 disables value clipping. Default 0.2 (CleanRL `clip_vloss`).
+    pub vf_clip_coef: f64,
+    /// Entropy bonus (λ of eq. 3). Default 0.005 (ML-Agents `beta`).
+    pub ent_coef: f64,
+    /// Value-loss weight. Default 0.5 (CleanRL).
+    pub vf_coef: f64,
+    /// Global gradient-norm clip. Default 0.5 (CleanRL).
+    pub max_grad_norm: f64,
+    /// Passes over each rollout. Default 3 (ML-Agents `num_epoch`).
+    pub update_epochs: usize,
+    /// Minibatches per pass. Default 10 (ML-Agents: buffer 10240 / batch 1024).
+    pub num_minibatches: usize,
+    /// Rollout length per agent, steps. Default 2048 (× 5 coalitions = ML-Agents'
+    /// `buffer_size` 10240).
+    pub rollout_steps: usize,
+    /// Normalise advantages per minibatch. Default true (CleanRL).
+    pub norm_adv: bool,
+    /// Scale rewards by the running std of the discounted return. Default true (CleanRL
+    /// `NormalizeReward`).
+    pub norm_reward: bool,
+    /// Clip normalised observations to ±this. Default 10 (CleanRL).
+    pub obs_clip: f64,
+    /// Adam ε. Default 1e-5 (CleanRL).
+    pub adam_eps: f64,
+    /// Initial log-std of the policy. Default 0 (σ = 1, CleanRL).
+    pub init_log_std: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            vf_clip_coef: 0.2,
+            ent_coef: 0.005,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            update_epochs: 3,
+            num_minibatches: 10,
+            rollout_steps: 2048,
+            norm_adv: true,
+            norm_reward: true,
+            obs_clip: 10.0,
+            adam_eps: 1e-5,
+            init_log_std: 0.0,
+        }
+    }
+}
+
+/// Discriminator hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiscriminatorConfig {
+    /// Adam learning rate. Default 3e-4 (ML-Agents GAIL).
+    pub learning_rate: f64,
+    /// Gradient-penalty weight; 0 disables it. Default 1. ML-Agents' GAIL uses 10, but with
+    /// 10 our D barely told expert from random actions on the toy task (mean D 0.46 vs 0.51
+    /// after 400 steps; 0.27 vs 0.71 with 1), see `tests/rl/learning_toy.rs`.
+    pub gradient_penalty: f64,
+    /// Passes over each rollout per iteration. Default 3 (ML-Agents: same as PPO's epochs).
+    pub update_epochs: usize,
+    /// Minibatches per pass (each paired with an equal expert batch). Default 10.
+    pub num_minibatches: usize,
+    /// `log1m_d` (eq. 6, r_im = ln(1 − D)) or `ml_agents` (r_im = −ln D). Default `log1m_d`.
+    pub reward_form: RewardForm,
+}
+
+impl Default for DiscriminatorConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            gradient_penalty: 1.0,
+            update_epochs: 3,
+            num_minibatches: 10,
+            reward_form: RewardForm::Log1mD,
+        }
+    }
+}
+
+/// Behaviour cloning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BcConfig {
+    /// Adam learning rate. Default 3e-4 (ML-Agents behavioral_cloning).
+    pub learning_rate: f64,
+    /// Minibatch size. Default 256.
+    pub batch_size: usize,
+    /// Gradient steps per iteration (between measuring rollouts). Default 200.
+    pub updates_per_iteration: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            batch_size: 256,
+            updates_per_iteration: 200,
+        }
+    }
+}
+
+/// Which demonstrations τ_E to use.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatasetConfig {
+    /// A dataset file; when absent the default τ_E is recorded in-process with the scripted
+    /// demonstrator for `env`. Default absent.
+    pub path: Option<PathBuf>,
+    /// Episodes per Fig. 4 scenario when recording. Default 10 (paper §IV-A-3: 40 in all).
+    pub episodes_per_scenario: usize,
+    /// Recording seed. Default 0.
+    pub seed: u64,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            path: None,
+            episodes_per_scenario: 10,
+            seed: 0,
+        }
+    }
+}
+
+/// An invalid experiment config: the dotted path of the field and what is allowed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{field}` {message}")]
+pub struct ConfigError {
+    field: String,
+    message: String,
+}
+
+impl ConfigError {
+    /// An error for `field` (dotted path, e.g. `ppo.clip_coef`).
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// Dotted path of the offending field, e.g. `"ppo.clip_coef"`, `"env.reward.ugv_step"`.
+    pub fn field(&self) -> &str {
+        &self.field
+    }
+
+    /// The allowed range and the value given.
+    pub fn message(&self) -> &str {
+        &self.message
+    }
+}
+
+fn real(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            field,
+            format!("must be a finite number in [{lo}, {hi}] (got {v})"),
+        ))
+    }
+}
+
+fn open_above(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            field,
+            format!("must be a finite number in ({lo}, {hi}] (got {v})"),
+        ))
+    }
+}
+
+fn int(field: &str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            field,
+            format!("must be an integer in [{lo}, {hi}] (got {v})"),
+        ))
+    }
+}
+
+fn mlp(field: &str, m: &MlpConfig) -> Result<(), ConfigError> {
+    int(&format!("{field}.layers"), m.layers as u64, 1, 16)?;
+    int(&format!("{field}.units"), m.units as u64, 1, 8192)
+}
+
+/// The dotted key of the TOML line holding byte `pos`: `[table]` headers above it, then the
+/// key before `=` (best effort; `"spec"` when there is none).
+fn toml_key_at(s: &str, pos: usize) -> String {
+    let pos = pos.min(s.len());
+    let line_start = s[..pos].rfind('\n').map_or(0, |i| i + 1);
+    let line = s[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    let table = s[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && l.ends_with(']'))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let key = key.trim_matches(|c| c == '[' || c == ']').trim();
+    match (table, key.is_empty()) {
+        (_, true) => "spec".to_string(),
+        (Some(t), false) if !line.trim_start().starts_with('[') => format!("{t}.{key}"),
+        _ => key.to_string(),
+    }
+}
+
+impl ExperimentConfig {
+    /// Parses a TOML spec (unknown fields refused) and validates it.
+    pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(s).map_err(|e| {
+            let field = e
+                .span()
+                .map(|sp| toml_key_at(s, sp.start))
+                .unwrap_or_else(|| "spec".to_string());
+            ConfigError::new(field, e.message().to_string())
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The spec as TOML.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Number of agents (coalitions over all worlds).
+    pub fn num_agents(&self) -> usize {
+        self.num_worlds * self.env.coalitions
+    }
+
+    /// Env steps per iteration.
+    pub fn steps_per_iteration(&self) -> u64 {
+        (self.ppo.rollout_steps * self.num_agents()) as u64
+    }
+
+    /// Iterations the budget allows (at least 1).
+    pub fn num_iterations(&self) -> u64 {
+        self.budget_env_steps
+            .div_ceil(self.steps_per_iteration().max(1))
+            .max(1)
+    }
+
+    /// The β eq. (5) uses for this algorithm.
+    pub fn effective_beta(&self) -> f64 {
+        self.algorithm.effective_beta(self.beta)
+    }
+
+    /// Checks every field; the error names the first offending one and its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.name.is_empty() || self.name.len() > 128 {
+            return Err(ConfigError::new(
+                "name",
+                "must be 1 to 128 characters (got an empty or longer name)",
+            ));
+        }
+        real("beta", self.beta, 0.0, 1.0)?;
+        self.env
+            .validate()
+            .map_err(|e| ConfigError::new(format!("env.{}", e.field()), e.message().to_string()))?;
+        mlp("networks.policy", &self.networks.policy)?;
+        mlp("networks.critic", &self.networks.critic)?;
+        mlp("networks.discriminator", &self.networks.discriminator)?;
+        let p = &self.ppo;
+        open_above("ppo.learning_rate", p.learning_rate, 0.0, 1.0)?;
+        real("ppo.gamma", p.gamma, 0.0, 1.0)?;
+        real("ppo.gae_lambda", p.gae_lambda, 0.0, 1.0)?;
+        open_above("ppo.clip_coef", p.clip_coef, 0.0, 1.0)?;
+        real("ppo.vf_clip_coef", p.vf_clip_coef, 0.0, 1.0e6)?;
+        real("ppo.ent_coef", p.ent_coef, 0.0, 1.0)?;
+        real("ppo.vf_coef", p.vf_coef, 0.0, 100.0)?;
+        open_above("ppo.max_grad_norm", p.max_grad_norm, 0.0, 1.0e6)?;
+        int("ppo.update_epochs", p.update_epochs as u64, 1, 100)?;
+        int("ppo.rollout_steps", p.rollout_steps as u64, 1, 1_000_000)?;
+        let batch = (p.rollout_steps * self.num_agents().max(1)) as u64;
+        int("ppo.num_minibatches", p.num_minibatches as u64, 1, batch)?;
+        open_above("ppo.obs_clip", p.obs_clip, 0.0, 1.0e6)?;
+        open_above("ppo.adam_eps", p.adam_eps, 0.0, 1.0)?;
+        real("ppo.init_log_std", p.init_log_std, -5.0, 2.0)?;
+        let d = &self.discriminator;
+        open_above("discriminator.learning_rate", d.learning_rate, 0.0, 1.0)?;
+        real(
+            "discriminator.gradient_penalty",
+            d.gradient_penalty,
+            0.0,
+            1.0e4,
+        )?;
+        int(
+            "discriminator.update_epochs",
+            d.update_epochs as u64,
+            1,
+            100,
+        )?;
+        int(
+            "discriminator.num_minibatches",
+            d.num_minibatches as u64,
+            1,
+            batch,
+        )?;
+        let b = &self.bc;
+        open_above("bc.learning_rate", b.learning_rate, 0.0, 1.0)?;
+        int("bc.batch_size", b.batch_size as u64, 1, 1_000_000)?;
+        int(
+            "bc.updates_per_iteration",
+            b.updates_per_iteration as u64,
+            1,
+            1_000_000,
+        )?;
+        int(
+            "dataset.episodes_per_scenario",
+            self.dataset.episodes_per_scenario as u64,
+            1,
+            10_000,
+        )?;
+        int(
+            "budget_env_steps",
+            self.budget_env_steps,
+            1,
+            100_000_000_000,
+        )?;
+        int("num_worlds", self.num_worlds as u64, 1, 1024)?;
+        int("eval_episodes", self.eval_episodes as u64, 1, 100_000)?;
+        Ok(())
+    }
+}

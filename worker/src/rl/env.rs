@@ -1,0 +1,66 @@
+//! The trainer's view of an environment: a batched, auto-resetting `VecEnv` over flat `f32`
+//! buffers. `rl` sees the simulator only through this trait (**architecture invariant**).
+
+/// Outcome of one finished episode of one agent (one coalition), as the trainer logs it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EpisodeStats {
+    /// Index of the agent (`world * coalitions + coalition`).
+    pub agent: usize,
+    /// Sum of extrinsic rewards over the episode.
+    pub ret: f64,
+    /// Control steps in the episode.
+    pub steps: u64,
+    /// All the coalition's targets were reached (terminated, not truncated).
+    pub success: bool,
+    /// UGV–obstacle collisions (contact starts).
+    pub ugv_obstacle: u64,
+    /// UGV–agent collisions.
+    pub ugv_agent: u64,
+    /// UAV–obstacle collisions.
+    pub uav_obstacle: u64,
+    /// UAV–agent collisions.
+    pub uav_agent: u64,
+    /// Low targets reached by the UAV.
+    pub bad_targets: u64,
+    /// Steps the UAV spent airborne.
+    pub airborne_steps: u64,
+    /// The UAV's battery ran out.
+    pub battery_failure: bool,
+    /// Targets reached / targets in the episode.
+    pub targets_reached: u64,
+    /// Targets in the episode.
+    pub targets_total: u64,
+    /// Path when recording was asked for: one point at reset then one per step,
+    /// `[ugv x, y, z, uav x, y, z, docked (0/1)]`, m.
+    pub trajectory: Option<Vec<[f32; 7]>>,
+    /// The episode's targets, `[x, y, z, high (0/1)]`, m (filled with the trajectory).
+    pub targets: Vec<[f32; 4]>,
+}
+
+/// A batch of `num_agents()` agents stepping in lock-step, each auto-resetting when its
+/// episode ends. All buffers are row-major `[agent][component]`.
+pub trait VecEnv {
+    /// Length of one agent's observation.
+    fn obs_dim(&self) -> usize;
+    /// Length of one agent's action (each component in [−1, 1]).
+    fn act_dim(&self) -> usize;
+    /// Number of agents (coalitions over all worlds).
+    fn num_agents(&self) -> usize;
+    /// Resets every agent deterministically from `seed`; writes the first observations.
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), String>;
+    /// Steps all agents with `actions` (already bounded to [−1, 1]). Writes the next
+    /// observations (the first of a new episode where one ended), rewards and done flags;
+    /// `final_obs` receives, for agents whose episode ended this step, the last observation of
+    /// that episode (used to bootstrap truncated episodes). Returns the finished episodes.
+    fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) -> Result<Vec<EpisodeStats>, String>;
+    /// Turns trajectory recording on or off for subsequent episodes.
+    fn set_record_trajectories(&mut self, _on: bool) {}
+}

@@ -1,0 +1,142 @@
+//! The imitation model: discriminator D(o, a) of GAIL (Ho & Ermon 2016), paper eq. (3) and
+//! (6), with a gradient penalty.
+//!
+//! Conventions (DESIGN.md §4): D(o, a) = σ(z(o, a)) ∈ (0, 1) is trained to say **1 on policy
+//! data and 0 on expert data**, i.e. to maximise eq. (3)
+//! `V(ω) = E_π[ln D] + E_τE[ln(1 − D)]` (the entropy term of eq. (3) regularises the policy,
+//! and lives in the PPO loss as the entropy bonus). The imitation reward is eq. (6)
+//! `r_im = ln(1 − D)` — the log-probability that (o, a) is expert — or, as an option, the
+//! ML-Agents form `−ln D` (non-negative). Logs are guarded by ε. The gradient penalty follows
+//! ML-Agents' GAIL reward provider (`gail_reward_provider.py`): on points interpolated between
+//! expert and policy samples, `mean((‖∂D/∂x‖ − 1)²)`, weighted by `gradient_penalty`.
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::nn::{AdamW, Mlp};
+
+/// Guard added inside the reward logs.
+pub const LOG_EPS: f64 = 1e-7;
+
+/// Which imitation reward eq. (6) uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardForm {
+    /// `r_im = ln(1 − D + ε)` (paper eq. 6, ≤ 0).
+    #[default]
+    Log1mD,
+    /// `r_im = −ln(D + ε)` (ML-Agents, ≥ 0).
+    MlAgents,
+}
+
+/// `softplus(z) = ln(1 + eᶻ)`, computed stably as `relu(z) + ln(1 + e^(−|z|))`.
+pub fn softplus(z: &Tensor) -> candle_core::Result<Tensor> {
+    z.relu()? + z.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?
+}
+
+/// Negative of eq. (3) (without its entropy term), to minimise, from D's logits:
+/// `L_D = −mean ln σ(z_π) − mean ln(1 − σ(z_E)) = mean softplus(−z_π) + mean softplus(z_E)`.
+pub fn discriminator_loss(
+    policy_logits: &Tensor,
+    expert_logits: &Tensor,
+) -> candle_core::Result<Tensor> {
+    softplus(&policy_logits.neg()?)?.mean_all()? + softplus(expert_logits)?.mean_all()?
+}
+
+/// Gradient penalty at the inputs `x [B, in]`: `mean_b (sqrt(‖∂D/∂x_b‖² + ε) − 1)²` with
+/// `∂D/∂x = D(1 − D)·∂z/∂x` (ML-Agents uses ε = 1e-7 inside the square root).
+pub fn gradient_penalty(net: &Mlp, x: &Tensor) -> candle_core::Result<Tensor> {
+    let (z, hs) = net.forward_with_hidden(x)?;
+    let d = candle_nn_sigmoid(&z)?; // [B, 1]
+    let dd = (&d * d.affine(-1.0, 1.0)?)?; // D(1 − D)
+    let g = net.input_grad(x.dim(0)?, &hs)?.broadcast_mul(&dd)?;
+    let norm = g.sqr()?.sum(1)?.affine(1.0, 1e-7)?.sqrt()?;
+    norm.affine(1.0, -1.0)?.sqr()?.mean_all()
+}
+
+fn candle_nn_sigmoid(z: &Tensor) -> candle_core::Result<Tensor> {
+    // σ(z) = 1 / (1 + e^(−z)), with an op whose backward is defined in candle-core.
+    z.neg()?.exp()?.affine(1.0, 1.0)?.recip()
+}
+
+/// Imitation reward from one logit, eq. (6) or the ML-Agents form.
+pub fn imitation_reward(logit: f32, form: RewardForm) -> f32 {
+    let d = 1.0 / (1.0 + (-(logit as f64)).exp());
+    match form {
+        RewardForm::Log1mD => (1.0 - d + LOG_EPS).ln() as f32,
+        RewardForm::MlAgents => (-(d + LOG_EPS).ln()) as f32,
+    }
+}
+
+/// `D(o, a) = σ(z)` for a logit.
+pub fn prob(logit: f32) -> f64 {
+    1.0 / (1.0 + (-(logit as f64)).exp())
+}
+
+/// The discriminator network and its optimiser.
+#[derive(Debug)]
+pub struct Discriminator {
+    /// `[obs ‖ action] → logit`.
+    pub net: Mlp,
+    /// Its AdamW.
+    pub opt: AdamW,
+}
+
+/// Losses of one discriminator minibatch step.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DiscStep {
+    /// `L_D` of [`discriminator_loss`].
+    pub loss: f64,
+    /// The gradient penalty (unweighted).
+    pub gradient_penalty: f64,
+    /// Mean D on the expert half.
+    pub expert_score: f64,
+    /// Mean D on the policy half.
+    pub policy_score: f64,
+}
+
+impl Discriminator {
+    /// One gradient step on a policy batch and an expert batch of inputs `[B, obs + act]`;
+    /// `alpha [B]` are the interpolation weights for the penalty points
+    /// `x = α·x_π + (1 − α)·x_E`.
+    pub fn train_step(
+        &mut self,
+        policy_x: &Tensor,
+        expert_x: &Tensor,
+        alpha: &[f32],
+        gp_weight: f64,
+    ) -> candle_core::Result<DiscStep> {
+        let zp = self.net.forward(policy_x)?;
+        let ze = self.net.forward(expert_x)?;
+        let loss = discriminator_loss(&zp, &ze)?;
+        let mut total = loss.clone();
+        let mut gp_v = 0.0;
+        if gp_weight > 0.0 {
+            let a = Tensor::from_slice(alpha, (alpha.len(), 1), &Device::Cpu)?;
+            let interp =
+                (policy_x.broadcast_mul(&a)? + expert_x.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
+            let interp = interp.detach();
+            let gp = gradient_penalty(&self.net, &interp)?;
+            gp_v = gp.to_scalar::<f32>()? as f64;
+            total = (total + gp.affine(gp_weight, 0.0)?)?;
+        }
+        let grads = total.backward()?;
+        let vars = self.net.vars();
+        self.opt.step(&vars, &grads, None)?;
+        let mean_prob = |z: &Tensor| -> candle_core::Result<f64> {
+            let v = z.flatten_all()?.to_vec1::<f32>()?;
+            Ok(v.iter().map(|&z| prob(z)).sum::<f64>() / v.len().max(1) as f64)
+        };
+        Ok(DiscStep {
+            loss: loss.to_scalar::<f32>()? as f64,
+            gradient_penalty: gp_v,
+            expert_score: mean_prob(&ze)?,
+            policy_score: mean_prob(&zp)?,
+        })
+    }
+
+    /// Logits for a batch of inputs.
+    pub fn logits(&self, x: &Tensor) -> candle_core::Result<Vec<f32>> {
+        self.net.forward(x)?.flatten_all()?.to_vec1::<f32>()
+    }
+}

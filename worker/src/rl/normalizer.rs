@@ -1,0 +1,168 @@
+//! Running mean/variance normalisers: observations (shared by policy, critic and
+//! discriminator) and the discounted-return scale used to normalise rewards (both as in
+//! CleanRL's `NormalizeObservation` / `NormalizeReward` wrappers).
+
+use serde::{Deserialize, Serialize};
+
+/// Per-component running mean and variance, merged batch by batch (Chan et al.'s parallel
+/// algorithm, as `RunningMeanStd` in CleanRL / Stable-Baselines3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunningMeanStd {
+    /// Mean per component.
+    pub mean: Vec<f64>,
+    /// Population variance per component.
+    pub var: Vec<f64>,
+    /// Samples seen (starts at 1e-4 to avoid division by zero, as SB3).
+    pub count: f64,
+}
+
+impl RunningMeanStd {
+    /// Fresh statistics for `dim` components: mean 0, variance 1.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 1e-4,
+        }
+    }
+
+    /// Merges a batch of rows (`data.len()` is a multiple of the dimension).
+    pub fn update(&mut self, data: &[f32]) {
+        let dim = self.mean.len();
+        if dim == 0 || data.is_empty() {
+            return;
+        }
+        let n = (data.len() / dim) as f64;
+        let mut bmean = vec![0f64; dim];
+        for row in data.chunks_exact(dim) {
+            for (m, &x) in bmean.iter_mut().zip(row) {
+                *m += x as f64;
+            }
+        }
+        bmean.iter_mut().for_each(|m| *m /= n);
+        let mut bvar = vec![0f64; dim];
+        for row in data.chunks_exact(dim) {
+            for ((v, &x), m) in bvar.iter_mut().zip(row).zip(&bmean) {
+                let d = x as f64 - m;
+                *v += d * d;
+            }
+        }
+        bvar.iter_mut().for_each(|v| *v /= n);
+        let tot = self.count + n;
+        for i in 0..dim {
+            let delta = bmean[i] - self.mean[i];
+            let m_a = self.var[i] * self.count;
+            let m_b = bvar[i] * n;
+            let m2 = m_a + m_b + delta * delta * self.count * n / tot;
+            self.mean[i] += delta * n / tot;
+            self.var[i] = m2 / tot;
+        }
+        self.count = tot;
+    }
+}
+
+/// Observation normaliser: `clip((o − mean) / sqrt(var + 1e-8), −clip, clip)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObsNormalizer {
+    /// The statistics.
+    pub stats: RunningMeanStd,
+    /// Clip bound after normalisation (CleanRL: 10).
+    pub clip: f64,
+}
+
+/// Added to the variance before the square root.
+pub const NORM_EPS: f64 = 1e-8;
+
+impl ObsNormalizer {
+    /// Fresh normaliser for `dim` components.
+    pub fn new(dim: usize, clip: f64) -> Self {
+        Self {
+            stats: RunningMeanStd::new(dim),
+            clip,
+        }
+    }
+
+    /// Normalises rows in place with the current statistics.
+    pub fn normalize(&self, data: &mut [f32]) {
+        let dim = self.stats.mean.len();
+        let scale: Vec<f64> = self
+            .stats
+            .var
+            .iter()
+            .map(|v| 1.0 / (v + NORM_EPS).sqrt())
+            .collect();
+        for row in data.chunks_exact_mut(dim) {
+            for i in 0..dim {
+                let z = (row[i] as f64 - self.stats.mean[i]) * scale[i];
+                row[i] = z.clamp(-self.clip, self.clip) as f32;
+            }
+        }
+    }
+}
+
+/// Reward scaling by the running standard deviation of each agent's discounted return
+/// (CleanRL `NormalizeReward`: `r / sqrt(var(G) + ε)`, no mean shift).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardScaler {
+    /// Statistics of the discounted return.
+    pub stats: RunningMeanStd,
+    /// Per-agent discounted return so far.
+    pub returns: Vec<f64>,
+    /// Discount.
+    pub gamma: f64,
+}
+
+impl RewardScaler {
+    /// Fresh scaler for `agents` agents.
+    pub fn new(agents: usize, gamma: f64) -> Self {
+        Self {
+            stats: RunningMeanStd::new(1),
+            returns: vec![0.0; agents],
+            gamma,
+        }
+    }
+
+    /// Scales one step of rewards in place; `done` resets an agent's return afterwards.
+    pub fn scale(&mut self, rewards: &mut [f32], done: &[bool]) {
+        let g: Vec<f32> = self
+            .returns
+            .iter_mut()
+            .zip(rewards.iter())
+            .map(|(ret, &r)| {
+                *ret = *ret * self.gamma + r as f64;
+                *ret as f32
+            })
+            .collect();
+        self.stats.update(&g);
+        let s = 1.0 / (self.stats.var[0] + NORM_EPS).sqrt();
+        rewards.iter_mut().for_each(|r| *r = (*r as f64 * s) as f32);
+        for (ret, &d) in self.returns.iter_mut().zip(done) {
+            if d {
+                *ret = 0.0;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merged_statistics_equal_the_whole_batch() {
+        let data: Vec<f32> = (0..40).map(|i| ((i * 7) % 11) as f32 * 0.5 - 2.0).collect();
+        let mut a = RunningMeanStd::new(2);
+        a.update(&data[..16]);
+        a.update(&data[16..]);
+        let mut b = RunningMeanStd::new(2);
+        b.update(&data);
+        for i in 0..2 {
+            assert!((a.mean[i] - b.mean[i]).abs() < 1e-9);
+            assert!((a.var[i] - b.var[i]).abs() < 1e-9);
+        }
+        // Column 0 holds the even entries; its population mean by direct computation:
+        let col: Vec<f64> = data.iter().step_by(2).map(|&x| x as f64).collect();
+        let m = col.iter().sum::<f64>() / 20.0;
+        assert!((b.mean[0] - m).abs() < 1e-4);
+    }
+}

@@ -1,0 +1,133 @@
+//! PPO (Schulman et al. 2017), the generator/policy update of IADRL: GAE(λ) advantages, the
+//! clipped surrogate (paper eq. 8–9), the clipped value loss and the entropy bonus.
+//!
+//! Implementation follows CleanRL's `ppo_continuous_action.py` (Huang et al., "The 37
+//! Implementation Details of PPO", 2022). The paper writes the surrogate with the critic's
+//! Q; as DESIGN.md §4 decides, a state-value critic V(o) and the GAE advantage take its place.
+
+use candle_core::Tensor;
+
+/// GAE(λ) over a rollout of `T` steps × `N` agents (row-major `[t][n]`).
+///
+/// * `values[t, n] = V(o_t)`, `last_values[n] = V(o_T)` (the observation after the rollout);
+/// * `final_values[t, n] = V(o_final)` of the episode that ended at step `t` (only read where
+///   `truncated`): a truncated episode bootstraps from its last observation, a terminated one
+///   does not (its future is zero).
+///
+/// `δ_t = r_t + γ·(1 − term_t)·V_next − V_t`, with `V_next = final_values[t]` if the episode
+/// ended at `t`, else `values[t+1]`; `A_t = δ_t + γλ·(1 − done_t)·A_{t+1}`; returns
+/// `R_t = A_t + V_t`. Returns `(advantages, returns)`.
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    final_values: &[f32],
+    last_values: &[f32],
+    terminated: &[bool],
+    truncated: &[bool],
+    n: usize,
+    gamma: f64,
+    lambda: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let t_len = rewards.len() / n;
+    let mut adv = vec![0f32; rewards.len()];
+    let mut next_adv = vec![0f64; n];
+    for t in (0..t_len).rev() {
+        for a in 0..n {
+            let i = t * n + a;
+            let done = terminated[i] || truncated[i];
+            let v_next = if done {
+                final_values[i] as f64
+            } else if t + 1 == t_len {
+                last_values[a] as f64
+            } else {
+                values[i + n] as f64
+            };
+            let not_term = if terminated[i] { 0.0 } else { 1.0 };
+            let delta = rewards[i] as f64 + gamma * not_term * v_next - values[i] as f64;
+            let carry = if done { 0.0 } else { next_adv[a] };
+            let ai = delta + gamma * lambda * carry;
+            next_adv[a] = ai;
+            adv[i] = ai as f32;
+        }
+    }
+    let ret = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, ret)
+}
+
+/// Normalises advantages to mean 0, std 1 (per minibatch, CleanRL `norm_adv`); std is the
+/// unbiased estimate as `torch.std`, plus 1e-8.
+pub fn normalize_advantages(adv: &mut [f32]) {
+    let n = adv.len() as f64;
+    if n < 2.0 {
+        return;
+    }
+    let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / n;
+    let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    let std = var.sqrt() + 1e-8;
+    adv.iter_mut()
+        .for_each(|a| *a = ((*a as f64 - mean) / std) as f32);
+}
+
+/// The clipped surrogate loss of eq. (8)–(9) (negated, to minimise) and its diagnostics.
+#[derive(Debug)]
+pub struct PolicyLoss {
+    /// `mean(max(−A·ρ, −A·clip(ρ, 1−ε, 1+ε)))`, ρ = π/π_old.
+    pub loss: Tensor,
+    /// `mean((ρ − 1) − ln ρ)` (the low-variance KL estimator, Schulman 2020).
+    pub approx_kl: f64,
+    /// Fraction of samples with `|ρ − 1| > ε`.
+    pub clip_frac: f64,
+}
+
+/// Eq. (8)–(9): `J = E[min(ρ·A, f(ε, A))]` where `f` clips the ratio to `[1−ε, 1+ε]`; we
+/// minimise `−J`: `pg_loss1 = −A·ρ`, `pg_loss2 = −A·clip(ρ)`, `loss = mean(max(pg_loss1,
+/// pg_loss2))`. `new_logp` carries the gradient; the others are constants. Shapes `[B]`.
+pub fn clipped_policy_loss(
+    new_logp: &Tensor,
+    old_logp: &Tensor,
+    adv: &Tensor,
+    clip: f64,
+) -> candle_core::Result<PolicyLoss> {
+    let logratio = (new_logp - old_logp)?;
+    let ratio = logratio.exp()?;
+    let pg_loss1 = (adv.neg()? * &ratio)?;
+    let pg_loss2 = (adv.neg()? * ratio.clamp(1.0 - clip, 1.0 + clip)?)?;
+    let loss = pg_loss1.maximum(&pg_loss2)?.mean_all()?;
+    let r = ratio.to_vec1::<f32>()?;
+    let lr = logratio.to_vec1::<f32>()?;
+    let n = r.len().max(1) as f64;
+    let approx_kl = r
+        .iter()
+        .zip(&lr)
+        .map(|(&r, &l)| (r as f64 - 1.0) - l as f64)
+        .sum::<f64>()
+        / n;
+    let clip_frac = r.iter().filter(|&&r| (r as f64 - 1.0).abs() > clip).count() as f64 / n;
+    Ok(PolicyLoss {
+        loss,
+        approx_kl,
+        clip_frac,
+    })
+}
+
+/// Value loss with clipping (CleanRL `clip_vloss`):
+/// `v_loss_unclipped = (V − R)²`, `v_clipped = V_old + clip(V − V_old, −c, c)`,
+/// `v_loss_clipped = (v_clipped − R)²`, `loss = ½·mean(max(v_loss_unclipped, v_loss_clipped))`;
+/// without clipping `½·mean((V − R)²)`. Shapes `[B]`.
+pub fn value_loss(
+    new_v: &Tensor,
+    old_v: &Tensor,
+    returns: &Tensor,
+    clip: Option<f64>,
+) -> candle_core::Result<Tensor> {
+    let v_loss_unclipped = (new_v - returns)?.sqr()?;
+    let per = match clip {
+        Some(c) => {
+            let v_clipped = (old_v + (new_v - old_v)?.clamp(-c, c)?)?;
+            let v_loss_clipped = (v_clipped - returns)?.sqr()?;
+            v_loss_unclipped.maximum(&v_loss_clipped)?
+        }
+        None => v_loss_unclipped,
+    };
+    per.mean_all()?.affine(0.5, 0.0)
+}

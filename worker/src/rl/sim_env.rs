@@ -1,0 +1,133 @@
+//! The adapter from the simulator's batched [`VecSim`] to the trainer's [`VecEnv`] — the only
+//! place in `rl` that touches `sim`'s stepping types.
+
+use super::env::{EpisodeStats, VecEnv};
+use crate::sim::{EpisodeInfo, SimConfig, VecSim};
+
+/// A [`VecSim`] seen as a [`VecEnv`].
+pub struct SimEnv {
+    sim: VecSim,
+    cfg: SimConfig,
+    worlds: usize,
+}
+
+impl std::fmt::Debug for SimEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimEnv")
+            .field("worlds", &self.worlds)
+            .field("agents", &self.sim.num_agents())
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimEnv {
+    /// `num_worlds` worlds of `cfg`.
+    pub fn new(cfg: SimConfig, num_worlds: usize) -> Result<Self, String> {
+        let sim = VecSim::new(cfg.clone(), num_worlds).map_err(|e| e.to_string())?;
+        Ok(Self {
+            sim,
+            cfg,
+            worlds: num_worlds,
+        })
+    }
+
+    /// The simulator.
+    pub fn sim(&self) -> &VecSim {
+        &self.sim
+    }
+}
+
+/// Converts the simulator's episode record.
+pub fn episode_stats(e: &EpisodeInfo) -> EpisodeStats {
+    let (trajectory, targets) = match &e.trajectory {
+        Some(t) => (
+            Some(
+                t.points
+                    .iter()
+                    .map(|p| {
+                        [
+                            p.ugv[0],
+                            p.ugv[1],
+                            p.ugv[2],
+                            p.uav[0],
+                            p.uav[1],
+                            p.uav[2],
+                            p.docked as u8 as f32,
+                        ]
+                    })
+                    .collect(),
+            ),
+            t.targets
+                .iter()
+                .map(|g| [g.pos[0], g.pos[1], g.pos[2], g.high as u8 as f32])
+                .collect(),
+        ),
+        None => (None, Vec::new()),
+    };
+    EpisodeStats {
+        agent: e.agent,
+        ret: e.episode_return as f64,
+        steps: e.steps as u64,
+        success: e.success,
+        ugv_obstacle: e.collisions.ugv_obstacle as u64,
+        ugv_agent: e.collisions.ugv_agent as u64,
+        uav_obstacle: e.collisions.uav_obstacle as u64,
+        uav_agent: e.collisions.uav_agent as u64,
+        bad_targets: e.bad_targets as u64,
+        airborne_steps: e.uav_airborne_steps as u64,
+        battery_failure: e.battery_failure,
+        targets_reached: e.targets_reached as u64,
+        targets_total: e.targets_total as u64,
+        trajectory,
+        targets,
+    }
+}
+
+impl VecEnv for SimEnv {
+    fn obs_dim(&self) -> usize {
+        self.sim.obs_dim()
+    }
+
+    fn act_dim(&self) -> usize {
+        self.sim.act_dim()
+    }
+
+    fn num_agents(&self) -> usize {
+        self.sim.num_agents()
+    }
+
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), String> {
+        self.sim.reset(seed, obs);
+        Ok(())
+    }
+
+    fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) -> Result<Vec<EpisodeStats>, String> {
+        self.sim.step(actions, obs, rewards, terminated, truncated);
+        let d = self.sim.obs_dim();
+        let fin = self.sim.final_obs();
+        for i in 0..self.sim.num_agents() {
+            if terminated[i] || truncated[i] {
+                final_obs[i * d..(i + 1) * d].copy_from_slice(&fin[i * d..(i + 1) * d]);
+            }
+        }
+        Ok(self.sim.finished().iter().map(episode_stats).collect())
+    }
+
+    fn set_record_trajectories(&mut self, on: bool) {
+        if self.cfg.record_trajectory != on {
+            self.cfg.record_trajectory = on;
+            // Recording is a simulator config flag: rebuild (callers reset right after).
+            if let Ok(sim) = VecSim::new(self.cfg.clone(), self.worlds) {
+                self.sim = sim;
+            }
+        }
+    }
+}

@@ -1,0 +1,101 @@
+//! Validation refuses bad configs and names the field; specs round-trip through TOML.
+
+use coalition_worker::rl::{Algorithm, ExperimentConfig};
+
+fn field_of(cfg: &ExperimentConfig) -> String {
+    cfg.validate()
+        .expect_err("must be refused")
+        .field()
+        .to_string()
+}
+
+#[test]
+fn defaults_are_valid_and_documented_values() {
+    let c = ExperimentConfig::default();
+    c.validate().unwrap();
+    assert_eq!(c.algorithm, Algorithm::Iadrl);
+    assert_eq!(c.beta, 0.1);
+    assert_eq!(
+        (c.networks.policy.layers, c.networks.policy.units),
+        (3, 512)
+    );
+    assert_eq!(
+        (c.networks.critic.layers, c.networks.critic.units),
+        (3, 512)
+    );
+    assert_eq!(
+        (
+            c.networks.discriminator.layers,
+            c.networks.discriminator.units
+        ),
+        (2, 128)
+    );
+}
+
+#[test]
+fn bad_values_name_their_field() {
+    let mut c = ExperimentConfig::default();
+    c.ppo.clip_coef = 0.0;
+    assert_eq!(field_of(&c), "ppo.clip_coef");
+    let msg = c.validate().unwrap_err().to_string();
+    assert!(
+        msg.contains("ppo.clip_coef") && msg.contains("(0, 1]"),
+        "{msg}"
+    );
+
+    let mut c = ExperimentConfig::default();
+    c.beta = 1.5;
+    assert_eq!(field_of(&c), "beta");
+
+    let mut c = ExperimentConfig::default();
+    c.ppo.gamma = f64::NAN;
+    assert_eq!(field_of(&c), "ppo.gamma");
+
+    let mut c = ExperimentConfig::default();
+    c.networks.critic.units = 0;
+    assert_eq!(field_of(&c), "networks.critic.units");
+
+    let mut c = ExperimentConfig::default();
+    c.discriminator.gradient_penalty = -1.0;
+    assert_eq!(field_of(&c), "discriminator.gradient_penalty");
+
+    let mut c = ExperimentConfig::default();
+    c.num_worlds = 0;
+    assert_eq!(field_of(&c), "num_worlds");
+
+    let mut c = ExperimentConfig::default();
+    c.ppo.num_minibatches = 1_000_000;
+    assert_eq!(field_of(&c), "ppo.num_minibatches");
+
+    // The simulator's own validation, prefixed with `env.`.
+    let mut c = ExperimentConfig::default();
+    c.env.reward.ugv_step = f32::INFINITY;
+    assert_eq!(field_of(&c), "env.reward.ugv_step");
+    let mut c = ExperimentConfig::default();
+    c.env.coalitions = 0;
+    assert_eq!(field_of(&c), "env.coalitions");
+}
+
+#[test]
+fn toml_specs_round_trip_and_refuse_unknown_fields() {
+    let mut c = ExperimentConfig::default();
+    c.algorithm = Algorithm::Gail;
+    c.ppo.rollout_steps = 64;
+    c.env.coalitions = 5;
+    let s = c.to_toml_string();
+    let back = ExperimentConfig::from_toml_str(&s).unwrap();
+    assert_eq!(back, c);
+
+    let partial =
+        ExperimentConfig::from_toml_str("algorithm = \"ppo\"\n[ppo]\nclip_coef = 0.1\n").unwrap();
+    assert_eq!(partial.algorithm, Algorithm::Ppo);
+    assert_eq!(partial.ppo.clip_coef, 0.1);
+    assert_eq!(partial.ppo.gamma, 0.99);
+
+    let e = ExperimentConfig::from_toml_str("[ppo]\nclip_coeff = 0.1\n").unwrap_err();
+    assert!(e.to_string().contains("clip_coeff"), "{e}");
+    let e = ExperimentConfig::from_toml_str("algorithm = \"sac\"\n").unwrap_err();
+    assert_eq!(e.field(), "algorithm");
+    let e = ExperimentConfig::from_toml_str("[ppo]\nclip_coef = 2.0\n").unwrap_err();
+    assert_eq!(e.field(), "ppo.clip_coef");
+}

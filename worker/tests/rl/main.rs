@@ -1,0 +1,8 @@
+//! The trainer's integration tests: golden maths, config validation, checkpoint/resume
+//! equivalence, and small learning tests (toy environment and the real simulator).
+
+mod checkpoint;
+mod config;
+mod golden;
+mod learning_toy;
+mod toy;
