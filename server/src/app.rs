@@ -12,6 +12,7 @@ use tokio::sync::watch;
 
 use crate::queue::{Queue, QueueConfig};
 use crate::state::{AppState, Limits};
+use crate::supervisor::stopped;
 use crate::store::{Store, SystemClock};
 
 /// How to run the service.
@@ -116,7 +117,7 @@ async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Rec
         }
         tokio::select! {
             _ = tokio::time::sleep(every) => {}
-            _ = stop.wait_for(|s| *s) => return,
+            _ = stopped(&mut stop) => return,
         }
     }
 }

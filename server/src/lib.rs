@@ -7,6 +7,7 @@
 
 pub mod app;
 pub mod cli;
+pub mod client;
 pub mod datasets;
 pub mod error;
 pub mod grpc;
@@ -14,4 +15,5 @@ pub mod queue;
 pub mod rest;
 pub mod state;
 pub mod store;
+pub mod supervisor;
 pub mod telemetry;

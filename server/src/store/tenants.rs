@@ -93,6 +93,22 @@ impl Store {
         Ok(ApiKey { tenant, key })
     }
 
+    /// A further API key for an existing tenant (shown once, stored hashed).
+    pub async fn create_api_key(&self, tenant: &Tenant) -> Result<ApiKey> {
+        let key = format!("coal_{}", random_hex(32));
+        sqlx::query("INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)")
+            .bind(sha256_hex(key.as_bytes()))
+            .bind(&tenant.id)
+            .bind(&key[..13])
+            .bind(self.now_ms())
+            .execute(&self.pool)
+            .await?;
+        Ok(ApiKey {
+            tenant: tenant.clone(),
+            key,
+        })
+    }
+
     /// The tenant a key belongs to; `Unauthenticated` for an unknown or revoked key.
     pub async fn authenticate(&self, key: &str) -> Result<Tenant> {
         let hash = sha256_hex(key.as_bytes());

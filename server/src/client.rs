@@ -1,0 +1,169 @@
+//! A gRPC client of the public `Experiments` service, for the CLI, `quickstart` and tests:
+//! the API key rides on every call, downloads are resumable and checked against their SHA-256.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Duration;
+
+use coalition_proto::v1 as pb;
+use coalition_proto::v1::experiments_client::ExperimentsClient;
+use sha2::Digest;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Channel, Endpoint};
+
+/// What a client call can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The address or key is malformed.
+    #[error("{0}")]
+    Config(String),
+    /// The server could not be reached.
+    #[error("cannot reach {addr}: {source}")]
+    Connect {
+        /// The address.
+        addr: String,
+        /// Why.
+        source: tonic::transport::Error,
+    },
+    /// The server refused the call.
+    #[error("{}: {}", .0.code(), .0.message())]
+    Status(#[from] tonic::Status),
+    /// A downloaded file does not match its SHA-256.
+    #[error("download corrupt: expected SHA-256 {expected}, got {got}")]
+    Corrupt {
+        /// Announced.
+        expected: String,
+        /// Computed.
+        got: String,
+    },
+    /// Local file trouble.
+    #[error("i/o: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Adds `authorization: Bearer <key>`.
+#[derive(Debug, Clone)]
+pub struct Bearer(Option<MetadataValue<Ascii>>);
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            req.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(req)
+    }
+}
+
+/// The generated client with the key attached.
+pub type Raw = ExperimentsClient<InterceptedService<Channel, Bearer>>;
+
+/// An `Experiments` client.
+#[derive(Debug, Clone)]
+pub struct Client {
+    /// The generated client, for calls without a helper.
+    pub raw: Raw,
+}
+
+impl Client {
+    /// Connects to `addr` (`http://host:port`) with API key `key` (None: no credentials).
+    pub async fn connect(addr: &str, key: Option<&str>) -> Result<Self, ClientError> {
+        let ep = Endpoint::from_shared(addr.to_string())
+            .map_err(|_| ClientError::Config(format!("bad server address `{addr}`")))?
+            .connect_timeout(Duration::from_secs(5))
+            .tcp_nodelay(true);
+        let channel = ep.connect().await.map_err(|source| ClientError::Connect {
+            addr: addr.to_string(),
+            source,
+        })?;
+        let value = match key {
+            Some(k) => Some(
+                format!("Bearer {k}")
+                    .parse()
+                    .map_err(|_| ClientError::Config("API key is not ASCII".into()))?,
+            ),
+            None => None,
+        };
+        let raw = ExperimentsClient::with_interceptor(channel, Bearer(value))
+            .max_decoding_message_size(64 << 20);
+        Ok(Self { raw })
+    }
+
+    /// Queues an experiment.
+    pub async fn create(&self, req: pb::CreateExperimentRequest) -> Result<pb::Experiment, ClientError> {
+        Ok(self.raw.clone().create_experiment(req).await?.into_inner())
+    }
+
+    /// One experiment.
+    pub async fn get(&self, id: &str) -> Result<pb::Experiment, ClientError> {
+        let r = pb::GetExperimentRequest { id: id.into() };
+        Ok(self.raw.clone().get_experiment(r).await?.into_inner())
+    }
+
+    /// The full metric history of `keys` (all when empty).
+    pub async fn metrics(&self, id: &str, keys: &[String]) -> Result<Vec<pb::MetricSeries>, ClientError> {
+        let r = pb::GetMetricsRequest {
+            id: id.into(),
+            keys: keys.to_vec(),
+            from_step: 0,
+            to_step: 0,
+        };
+        Ok(self.raw.clone().get_metrics(r).await?.into_inner().series)
+    }
+
+    /// Downloads the policy to `out`, resuming from a `.part` file left by an earlier try;
+    /// returns its SHA-256 once it matches the server's.
+    pub async fn download_policy(&self, id: &str, out: &Path) -> Result<String, ClientError> {
+        use pb::download_chunk::Chunk;
+        let part = out.with_extension("part");
+        let offset = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
+        let mut s = self
+            .raw
+            .clone()
+            .download_policy(pb::DownloadPolicyRequest { id: id.into(), offset })
+            .await?
+            .into_inner();
+        let info = match s.message().await? {
+            Some(pb::DownloadChunk {
+                chunk: Some(Chunk::Info(i)),
+            }) => i,
+            _ => return Err(tonic::Status::internal("download did not start with its header").into()),
+        };
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&part)?;
+        while let Some(m) = s.message().await? {
+            if let Some(Chunk::Data(d)) = m.chunk {
+                f.write_all(&d)?;
+            }
+        }
+        f.sync_all()?;
+        drop(f);
+        let got = hex::encode(sha2::Sha256::digest(std::fs::read(&part)?));
+        if got != info.sha256 {
+            let _ = std::fs::remove_file(&part);
+            return Err(ClientError::Corrupt {
+                expected: info.sha256,
+                got,
+            });
+        }
+        std::fs::rename(&part, out)?;
+        Ok(got)
+    }
+
+    /// Uploads a dataset file.
+    pub async fn upload_dataset(&self, name: &str, path: &Path) -> Result<pb::Dataset, ClientError> {
+        use pb::upload_dataset_request::Part;
+        let bytes = std::fs::read(path)?;
+        let mut msgs = vec![pb::UploadDatasetRequest {
+            part: Some(Part::Header(pb::DatasetHeader {
+                name: name.into(),
+                size_bytes: bytes.len() as u64,
+                sha256: hex::encode(sha2::Sha256::digest(&bytes)),
+            })),
+        }];
+        msgs.extend(bytes.chunks(1 << 20).map(|c| pb::UploadDatasetRequest {
+            part: Some(Part::Data(c.to_vec())),
+        }));
+        Ok(self.raw.clone().upload_dataset(tokio_stream::iter(msgs)).await?.into_inner())
+    }
+}

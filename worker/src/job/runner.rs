@@ -1,0 +1,152 @@
+//! The trainer thread: builds (or resumes) the trainer, runs iterations, and hands metrics,
+//! checkpoints and the policy to the async side as [`Event`]s. It checks the stop flags between
+//! iterations, so a cancel or a lost lease stops it within one iteration.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use coalition_proto::v1 as pb;
+use tokio::sync::mpsc;
+
+use super::Control;
+use crate::rl::{ExperimentConfig, MetricSink, TrainError, Trainer};
+
+/// What the trainer thread tells the job loop.
+#[derive(Debug)]
+pub enum Event {
+    /// One iteration's metric records.
+    Metrics(Vec<pb::MetricPoint>),
+    /// A file to upload (then delete).
+    Artifact {
+        /// Checkpoint or policy.
+        kind: pb::ArtifactKind,
+        /// The file.
+        path: PathBuf,
+        /// Env step it was taken at.
+        step: u64,
+    },
+    /// The budget is spent and everything is uploaded.
+    Done {
+        /// Final env steps.
+        env_steps: u64,
+    },
+    /// Stopped early on a cancel or a lost lease.
+    Stopped,
+    /// Training failed.
+    Failed {
+        /// What went wrong.
+        error: String,
+        /// Whether another attempt could succeed.
+        retryable: bool,
+    },
+}
+
+struct Collect(Vec<pb::MetricPoint>);
+
+impl MetricSink for Collect {
+    fn record(&mut self, step: u64, key: &str, value: f64) {
+        self.0.push(pb::MetricPoint {
+            key: key.to_string(),
+            step,
+            value,
+        });
+    }
+}
+
+/// Starts the trainer thread.
+pub fn spawn(
+    cfg: ExperimentConfig,
+    resume: Option<PathBuf>,
+    dir: PathBuf,
+    control: Arc<Control>,
+    tx: mpsc::Sender<Event>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let ev = match train(cfg, resume.as_deref(), &dir, &control, &tx) {
+            Ok(ev) => ev,
+            Err(e) => Event::Failed {
+                retryable: matches!(e, TrainError::Io { .. }),
+                error: e.to_string(),
+            },
+        };
+        let _ = tx.blocking_send(ev);
+    })
+}
+
+/// Builds the trainer for `cfg`, resumed from `checkpoint` when given.
+fn build(cfg: ExperimentConfig, checkpoint: Option<&Path>) -> Result<Trainer, TrainError> {
+    use crate::rl::sim_env::SimEnv;
+    let env = SimEnv::new(cfg.env.clone(), cfg.num_worlds).map_err(TrainError::Env)?;
+    let eval_env = SimEnv::new(cfg.env.clone(), 1).map_err(TrainError::Env)?;
+    if cfg.algorithm.needs_dataset() {
+        return Err(TrainError::Dataset(format!(
+            "algorithm `{}` needs demonstrations, which this worker cannot load yet",
+            cfg.algorithm.name()
+        )));
+    }
+    let mut t = Trainer::with_env(cfg, Box::new(env), Box::new(eval_env), None)?;
+    if let Some(p) = checkpoint {
+        t.load_checkpoint(p)?;
+    }
+    Ok(t)
+}
+
+fn train(
+    cfg: ExperimentConfig,
+    resume: Option<&Path>,
+    dir: &Path,
+    control: &Control,
+    tx: &mpsc::Sender<Event>,
+) -> Result<Event, TrainError> {
+    let interval = cfg.checkpoint_interval;
+    let mut trainer = build(cfg, resume)?;
+    let send = |ev: Event| tx.blocking_send(ev).is_ok();
+    let mut saved_at = trainer.iteration();
+    while !trainer.is_done() {
+        if control.stop() {
+            return Ok(Event::Stopped);
+        }
+        let mut sink = Collect(Vec::new());
+        trainer.run_iteration(&mut sink)?;
+        control.env_steps.store(trainer.env_steps(), Ordering::SeqCst);
+        if !send(Event::Metrics(sink.0)) {
+            return Ok(Event::Stopped);
+        }
+        if interval > 0 && trainer.iteration() % interval == 0 && !trainer.is_done() {
+            let path = dir.join(format!("ckpt-{}.safetensors", trainer.iteration()));
+            trainer.save_checkpoint(&path)?;
+            saved_at = trainer.iteration();
+            let step = trainer.env_steps();
+            if !send(Event::Artifact {
+                kind: pb::ArtifactKind::Checkpoint,
+                path,
+                step,
+            }) {
+                return Ok(Event::Stopped);
+            }
+        }
+    }
+    let step = trainer.env_steps();
+    if saved_at != trainer.iteration() || resume.is_none() {
+        let path = dir.join("final.safetensors");
+        trainer.save_checkpoint(&path)?;
+        if !send(Event::Artifact {
+            kind: pb::ArtifactKind::Checkpoint,
+            path,
+            step,
+        }) {
+            return Ok(Event::Stopped);
+        }
+    }
+    let path = dir.join("policy.safetensors");
+    trainer.export_policy(&path)?;
+    if !send(Event::Artifact {
+        kind: pb::ArtifactKind::Policy,
+        path,
+        step,
+    }) {
+        return Ok(Event::Stopped);
+    }
+    Ok(Event::Done { env_steps: step })
+}
