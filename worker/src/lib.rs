@@ -6,3 +6,5 @@
 
 pub mod sim;
 pub mod rl;
+
+pub mod job;
