@@ -5,6 +5,7 @@
 //! service; only `job` speaks gRPC, so everything else can be tested and benchmarked alone.
 
 pub mod sim;
+pub mod demo;
 pub mod rl;
 
 pub mod job;

@@ -331,7 +331,8 @@ pub struct SimConfig {
     pub max_targets: usize,
     /// How targets are chosen. Default random, 1 low + 1 high per coalition.
     pub targets: TargetSelection,
-    /// Episode truncation, control steps. Default 2400 (120 s).
+    /// Episode truncation, control steps. Default 3000 (150 s; the demonstrator's longest
+    /// scenario (d) episodes take ≈ 2000).
     pub max_steps: usize,
     /// Control step, s. Default 0.05 (20 Hz, the paper's sensor rate).
     pub dt: f32,
@@ -358,7 +359,7 @@ impl Default for SimConfig {
             coalitions: 1,
             max_targets: 4,
             targets: TargetSelection::default(),
-            max_steps: 2400,
+            max_steps: 3000,
             dt: 0.05,
             substeps: 1,
             reward: RewardTable::default(),

@@ -25,6 +25,7 @@
 //! (`substeps`); walls are ≥ 0.4 m thick so no agent (≤ 3 m/s, ≤ 0.15 m per step) tunnels.
 
 pub mod agents;
+pub mod bench;
 pub mod config;
 pub mod episode;
 pub mod obs;

@@ -1,6 +1,8 @@
 //! Behaviour tests of `worker::sim` and `worker::demo`, through their public API.
 
 mod config;
+mod dataset;
+mod demo;
 mod determinism;
 mod geometry;
 mod physics;
