@@ -1,16 +1,55 @@
-//! The REST dashboard (axum, its own port): JSON API, HTML pages, `/healthz`, `/metrics`,
-//! `/openapi.json`.
+//! The REST dashboard (axum, its own port): the JSON API under `/api/v1`, the HTML dashboard,
+//! `/healthz`, Prometheus `/metrics` and `/openapi.json`. **API boundary**: HTTP stops here;
+//! errors leave through the one [`error::ApiError`] type.
+
+pub mod api;
+pub mod auth;
+pub mod error;
+pub mod html;
+pub mod ops;
+pub mod svg;
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use axum::Router;
-use axum::routing::get;
+use axum::extract::{MatchedPath, Request, State};
+use axum::middleware::{self, Next};
+use axum::response::Response;
+use axum::routing::{get, post};
 
 use crate::state::AppState;
 
 /// The HTTP router.
 pub fn router(state: Arc<AppState>) -> Router {
     Router::new()
-        .route("/healthz", get(|| async { "ok" }))
+        .route("/", get(html::index))
+        .route("/login", get(html::login_page).post(html::login))
+        .route("/logout", post(html::logout))
+        .route("/experiments/{id}", get(html::experiment))
+        .route("/api/v1/experiments", get(api::list_experiments))
+        .route("/api/v1/experiments/{id}", get(api::get_experiment))
+        .route("/api/v1/experiments/{id}/metrics", get(api::metrics))
+        .route("/api/v1/experiments/{id}/checkpoints", get(api::checkpoints))
+        .route("/api/v1/experiments/{id}/policy", get(api::policy))
+        .route("/api/v1/datasets", get(api::datasets))
+        .route("/healthz", get(ops::healthz))
+        .route("/metrics", get(ops::metrics))
+        .route("/openapi.json", get(ops::openapi))
+        .layer(middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
+}
+
+/// Counts every request and its latency by matched route and status.
+async fn observe(State(s): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|m| m.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".into());
+    let started = Instant::now();
+    let resp = next.run(req).await;
+    s.telemetry
+        .observe("http", &route, resp.status().as_str(), started.elapsed());
+    resp
 }

@@ -1,0 +1,328 @@
+//! The JSON API under `/api/v1`: experiments, metric series (optionally down-sampled),
+//! checkpoints, datasets, and the policy download with HTTP Range support.
+
+use std::sync::Arc;
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use tokio::io::{AsyncReadExt, AsyncSeekExt};
+
+use super::auth;
+use super::error::ApiResult;
+use crate::error::Error;
+use crate::state::AppState;
+use crate::store::{self, ArtifactKind, ExperimentState};
+
+/// An experiment as JSON.
+#[derive(Debug, Serialize)]
+pub struct ExperimentJson {
+    id: String,
+    name: String,
+    state: String,
+    priority: i64,
+    tags: Vec<String>,
+    attempt: i64,
+    max_attempts: i64,
+    env_steps: i64,
+    budget_env_steps: i64,
+    progress: f64,
+    error: Option<String>,
+    cancel_requested: bool,
+    created_unix_ms: i64,
+    started_unix_ms: Option<i64>,
+    finished_unix_ms: Option<i64>,
+    dataset_id: Option<String>,
+    spec_toml: String,
+}
+
+impl From<&store::Experiment> for ExperimentJson {
+    fn from(e: &store::Experiment) -> Self {
+        Self {
+            id: e.id.clone(),
+            name: e.name.clone(),
+            state: e.state.clone(),
+            priority: e.priority,
+            tags: e.tags(),
+            attempt: e.attempt,
+            max_attempts: e.max_attempts,
+            env_steps: e.env_steps,
+            budget_env_steps: e.budget_env_steps,
+            progress: progress(e),
+            error: e.error.clone(),
+            cancel_requested: e.cancel_requested,
+            created_unix_ms: e.created_at,
+            started_unix_ms: e.started_at,
+            finished_unix_ms: e.finished_at,
+            dataset_id: e.dataset_id.clone(),
+            spec_toml: e.spec_toml.clone(),
+        }
+    }
+}
+
+/// Fraction of the budget done, [0, 1].
+pub fn progress(e: &store::Experiment) -> f64 {
+    if e.budget_env_steps <= 0 {
+        0.0
+    } else {
+        (e.env_steps as f64 / e.budget_env_steps as f64).clamp(0.0, 1.0)
+    }
+}
+
+/// `?state=&page_size=&page_token=`
+#[derive(Debug, Deserialize)]
+pub struct ListQuery {
+    state: Option<String>,
+    page_size: Option<u32>,
+    page_token: Option<String>,
+}
+
+/// `GET /api/v1/experiments`
+pub async fn list_experiments(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Query(q): Query<ListQuery>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let t = auth::tenant(&s, &headers).await?;
+    let state = q.state.as_deref().map(str::parse::<ExperimentState>).transpose()?;
+    let page = s
+        .store
+        .list_experiments(&t.id, state, q.page_size.unwrap_or(0), q.page_token.as_deref())
+        .await?;
+    let list: Vec<ExperimentJson> = page.experiments.iter().map(ExperimentJson::from).collect();
+    Ok(Json(serde_json::json!({"experiments": list, "next_page_token": page.next_page_token})))
+}
+
+/// `GET /api/v1/experiments/{id}`
+pub async fn get_experiment(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Json<ExperimentJson>> {
+    let t = auth::tenant(&s, &headers).await?;
+    let e = s.store.experiment(&t.id, &id).await?;
+    Ok(Json(ExperimentJson::from(&e)))
+}
+
+/// `?keys=a,b&since_step=&max_points=`
+#[derive(Debug, Deserialize)]
+pub struct MetricsQuery {
+    keys: Option<String>,
+    since_step: Option<u64>,
+    max_points: Option<usize>,
+}
+
+/// One series as JSON.
+#[derive(Debug, Serialize)]
+pub struct SeriesJson {
+    key: String,
+    steps: Vec<u64>,
+    values: Vec<f64>,
+}
+
+/// `GET /api/v1/experiments/{id}/metrics`: every point, or at most `max_points` per key
+/// (each bucket's minimum and maximum kept).
+pub async fn metrics(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+    Query(q): Query<MetricsQuery>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let t = auth::tenant(&s, &headers).await?;
+    let e = s.store.experiment(&t.id, &id).await?;
+    let keys: Vec<String> = q
+        .keys
+        .as_deref()
+        .map(|k| k.split(',').map(str::trim).filter(|k| !k.is_empty()).map(String::from).collect())
+        .unwrap_or_default();
+    let since = q.since_step.unwrap_or(0);
+    let series = match q.max_points {
+        Some(m) => s.store.series_downsampled(&e.id, &keys, since, m).await?,
+        None => s.store.series(&e.id, &keys, since, None).await?,
+    };
+    let out: Vec<SeriesJson> = series
+        .into_iter()
+        .map(|s| SeriesJson {
+            key: s.key,
+            steps: s.points.iter().map(|p| p.0).collect(),
+            values: s.points.iter().map(|p| p.1).collect(),
+        })
+        .collect();
+    Ok(Json(serde_json::json!({"experiment_id": e.id, "series": out})))
+}
+
+/// A checkpoint as JSON.
+#[derive(Debug, Serialize)]
+pub struct CheckpointJson {
+    id: String,
+    kind: String,
+    step: i64,
+    size_bytes: i64,
+    sha256: String,
+    created_unix_ms: i64,
+}
+
+/// `GET /api/v1/experiments/{id}/checkpoints`
+pub async fn checkpoints(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let t = auth::tenant(&s, &headers).await?;
+    let e = s.store.experiment(&t.id, &id).await?;
+    let cs: Vec<CheckpointJson> = s
+        .store
+        .checkpoints(&e.id)
+        .await?
+        .into_iter()
+        .map(|c| CheckpointJson {
+            id: c.id,
+            kind: c.kind,
+            step: c.step,
+            size_bytes: c.size_bytes,
+            sha256: c.sha256,
+            created_unix_ms: c.created_at,
+        })
+        .collect();
+    Ok(Json(serde_json::json!({"checkpoints": cs})))
+}
+
+/// `GET /api/v1/datasets`
+pub async fn datasets(State(s): State<Arc<AppState>>, headers: HeaderMap) -> ApiResult<Json<serde_json::Value>> {
+    let t = auth::tenant(&s, &headers).await?;
+    let ds: Vec<serde_json::Value> = s
+        .store
+        .datasets(&t.id)
+        .await?
+        .into_iter()
+        .map(|d| {
+            serde_json::json!({"id": d.id, "name": d.name, "size_bytes": d.size_bytes,
+                               "sha256": d.sha256, "created_unix_ms": d.created_at})
+        })
+        .collect();
+    Ok(Json(serde_json::json!({"datasets": ds})))
+}
+
+/// Parses a single `bytes=` range against a file of `size` bytes: `(start, end_inclusive)`.
+pub fn parse_range(v: &str, size: u64) -> Option<(u64, u64)> {
+    let spec = v.trim().strip_prefix("bytes=")?;
+    if spec.contains(',') || size == 0 {
+        return None;
+    }
+    let (a, b) = spec.split_once('-')?;
+    let (start, end) = match (a.trim(), b.trim()) {
+        ("", suffix) => {
+            let n: u64 = suffix.parse().ok()?;
+            if n == 0 {
+                return None;
+            }
+            (size.saturating_sub(n), size - 1)
+        }
+        (s, "") => (s.parse().ok()?, size - 1),
+        (s, e) => (s.parse().ok()?, e.parse::<u64>().ok()?.min(size - 1)),
+    };
+    (start <= end && start < size).then_some((start, end))
+}
+
+/// `GET /api/v1/experiments/{id}/policy`: the policy file; honours a single `Range`.
+pub async fn policy(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> ApiResult<Response> {
+    let t = auth::tenant(&s, &headers).await?;
+    let e = s.store.experiment(&t.id, &id).await?;
+    let p = s
+        .store
+        .latest_checkpoint(&e.id, ArtifactKind::Policy)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
+    let size = p.size_bytes as u64;
+    let range = headers.get(header::RANGE).and_then(|v| v.to_str().ok());
+    let (status, start, end) = match range {
+        None => (StatusCode::OK, 0, size.saturating_sub(1)),
+        Some(r) => match parse_range(r, size) {
+            Some((a, b)) => (StatusCode::PARTIAL_CONTENT, a, b),
+            None => {
+                let mut resp = StatusCode::RANGE_NOT_SATISFIABLE.into_response();
+                if let Ok(v) = HeaderValue::from_str(&format!("bytes */{size}")) {
+                    resp.headers_mut().insert(header::CONTENT_RANGE, v);
+                }
+                return Ok(resp);
+            }
+        },
+    };
+    let len = if size == 0 { 0 } else { end - start + 1 };
+    let mut f = tokio::fs::File::open(s.store.artifact_path(&p.path)).await.map_err(Error::from)?;
+    f.seek(std::io::SeekFrom::Start(start)).await.map_err(Error::from)?;
+    let stream = chunks(f.take(len));
+    let mut resp = Response::new(Body::from_stream(stream));
+    *resp.status_mut() = status;
+    let h = resp.headers_mut();
+    let set = |h: &mut HeaderMap, k: header::HeaderName, v: String| {
+        if let Ok(v) = HeaderValue::from_str(&v) {
+            h.insert(k, v);
+        }
+    };
+    set(h, header::CONTENT_TYPE, "application/octet-stream".into());
+    set(h, header::CONTENT_LENGTH, len.to_string());
+    set(h, header::ACCEPT_RANGES, "bytes".into());
+    set(h, header::ETAG, format!("\"{}\"", p.sha256));
+    set(
+        h,
+        header::CONTENT_DISPOSITION,
+        format!("attachment; filename=\"{}-policy.safetensors\"", e.id),
+    );
+    set(h, header::HeaderName::from_static("x-sha256"), p.sha256.clone());
+    if status == StatusCode::PARTIAL_CONTENT {
+        set(h, header::CONTENT_RANGE, format!("bytes {start}-{end}/{size}"));
+    }
+    Ok(resp)
+}
+
+/// A reader as a stream of 256 KiB chunks.
+fn chunks<R: tokio::io::AsyncRead + Unpin + Send + 'static>(
+    r: R,
+) -> impl tokio_stream::Stream<Item = std::io::Result<Vec<u8>>> + Send {
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tokio::spawn(async move {
+        let mut r = r;
+        loop {
+            let mut buf = vec![0u8; 256 << 10];
+            match r.read(&mut buf).await {
+                Ok(0) => break,
+                Ok(n) => {
+                    buf.truncate(n);
+                    if tx.send(Ok(buf)).await.is_err() {
+                        break;
+                    }
+                }
+                Err(e) => {
+                    let _ = tx.send(Err(e)).await;
+                    break;
+                }
+            }
+        }
+    });
+    tokio_stream::wrappers::ReceiverStream::new(rx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_range;
+
+    #[test]
+    fn ranges_parse_like_rfc_9110() {
+        assert_eq!(parse_range("bytes=0-9", 100), Some((0, 9)));
+        assert_eq!(parse_range("bytes=90-", 100), Some((90, 99)));
+        assert_eq!(parse_range("bytes=-10", 100), Some((90, 99)));
+        assert_eq!(parse_range("bytes=50-500", 100), Some((50, 99)));
+        assert_eq!(parse_range("bytes=100-", 100), None);
+        assert_eq!(parse_range("bytes=5-2", 100), None);
+        assert_eq!(parse_range("bytes=0-1,3-4", 100), None);
+        assert_eq!(parse_range("items=0-1", 100), None);
+    }
+}

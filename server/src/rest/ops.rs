@@ -1,0 +1,119 @@
+//! Operations endpoints: `/healthz` (the database answers), Prometheus `/metrics` (queue depth,
+//! running jobs, live workers, request counts and latencies) and the OpenAPI document.
+
+use std::fmt::Write;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::IntoResponse;
+
+use crate::state::AppState;
+
+/// `GET /healthz`
+pub async fn healthz(State(s): State<Arc<AppState>>) -> impl IntoResponse {
+    match sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(s.store.pool()).await {
+        Ok(_) => (StatusCode::OK, "ok"),
+        Err(e) => {
+            tracing::error!(error = %e, "health check failed");
+            (StatusCode::SERVICE_UNAVAILABLE, "database unavailable")
+        }
+    }
+}
+
+/// `GET /metrics` (Prometheus text format).
+pub async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
+    let mut out = String::new();
+    let counts = s.store.count_by_state().await.unwrap_or_default();
+    let count = |st: &str| counts.iter().find(|c| c.0 == st).map(|c| c.1).unwrap_or(0);
+    out.push_str("# HELP coalition_queue_depth Experiments waiting for a worker.\n# TYPE coalition_queue_depth gauge\n");
+    let _ = writeln!(out, "coalition_queue_depth {}", count("queued"));
+    out.push_str("# HELP coalition_running_jobs Experiments leased by a worker.\n# TYPE coalition_running_jobs gauge\n");
+    let _ = writeln!(out, "coalition_running_jobs {}", count("running"));
+    out.push_str("# HELP coalition_experiments Experiments by state.\n# TYPE coalition_experiments gauge\n");
+    for st in ["queued", "running", "succeeded", "failed", "cancelled"] {
+        let _ = writeln!(out, "coalition_experiments{{state=\"{st}\"}} {}", count(st));
+    }
+    let window = s.queue.config().lease_ttl.max(Duration::from_secs(10));
+    out.push_str("# HELP coalition_workers Workers that called in within one lease length.\n# TYPE coalition_workers gauge\n");
+    let _ = writeln!(out, "coalition_workers {}", s.telemetry.live_workers(window));
+    s.telemetry.render_requests(&mut out);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
+}
+
+/// `GET /openapi.json`
+pub async fn openapi() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "application/json")], OPENAPI)
+}
+
+/// The OpenAPI 3.1 description of the REST API.
+pub const OPENAPI: &str = r##"{
+  "openapi": "3.1.0",
+  "info": {"title": "Coalition dashboard API", "version": "1",
+           "description": "Read-only JSON API of the Coalition training service. Authenticate with `Authorization: Bearer <api key>` (or the session cookie set by POST /login). Another tenant's resources answer 404."},
+  "components": {
+    "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"},
+                        "cookie": {"type": "apiKey", "in": "cookie", "name": "coalition_key"}},
+    "schemas": {
+      "Error": {"type": "object", "properties": {"error": {"type": "object", "properties": {"code": {"type": "string"}, "message": {"type": "string"}}}}},
+      "Experiment": {"type": "object", "properties": {
+        "id": {"type": "string"}, "name": {"type": "string"},
+        "state": {"type": "string", "enum": ["queued", "running", "succeeded", "failed", "cancelled"]},
+        "priority": {"type": "integer"}, "tags": {"type": "array", "items": {"type": "string"}},
+        "attempt": {"type": "integer"}, "max_attempts": {"type": "integer"},
+        "env_steps": {"type": "integer"}, "budget_env_steps": {"type": "integer"}, "progress": {"type": "number"},
+        "error": {"type": ["string", "null"]}, "cancel_requested": {"type": "boolean"},
+        "created_unix_ms": {"type": "integer"}, "started_unix_ms": {"type": ["integer", "null"]},
+        "finished_unix_ms": {"type": ["integer", "null"]}, "dataset_id": {"type": ["string", "null"]},
+        "spec_toml": {"type": "string"}}},
+      "Series": {"type": "object", "properties": {"key": {"type": "string"},
+        "steps": {"type": "array", "items": {"type": "integer"}}, "values": {"type": "array", "items": {"type": "number"}}}},
+      "Checkpoint": {"type": "object", "properties": {"id": {"type": "string"}, "kind": {"type": "string", "enum": ["checkpoint", "policy"]},
+        "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}}
+    }
+  },
+  "security": [{"bearer": []}, {"cookie": []}],
+  "paths": {
+    "/api/v1/experiments": {"get": {"summary": "List experiments, newest first",
+      "parameters": [{"name": "state", "in": "query", "schema": {"type": "string"}},
+                     {"name": "page_size", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": 100}},
+                     {"name": "page_token", "in": "query", "schema": {"type": "string"}}],
+      "responses": {"200": {"description": "A page", "content": {"application/json": {"schema": {"type": "object", "properties": {
+        "experiments": {"type": "array", "items": {"$ref": "#/components/schemas/Experiment"}}, "next_page_token": {"type": ["string", "null"]}}}}}},
+        "401": {"description": "No valid key", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}}}},
+    "/api/v1/experiments/{id}": {"get": {"summary": "One experiment",
+      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}],
+      "responses": {"200": {"description": "The experiment", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Experiment"}}}},
+                    "404": {"description": "No such experiment of this tenant"}}}},
+    "/api/v1/experiments/{id}/metrics": {"get": {"summary": "Metric series; with max_points, each series is cut into max_points/2 step buckets keeping each bucket's minimum and maximum",
+      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
+                     {"name": "keys", "in": "query", "description": "comma-separated; all keys when absent", "schema": {"type": "string"}},
+                     {"name": "since_step", "in": "query", "schema": {"type": "integer"}},
+                     {"name": "max_points", "in": "query", "schema": {"type": "integer", "minimum": 2}}],
+      "responses": {"200": {"description": "Series", "content": {"application/json": {"schema": {"type": "object", "properties": {
+        "experiment_id": {"type": "string"}, "series": {"type": "array", "items": {"$ref": "#/components/schemas/Series"}}}}}}}}}},
+    "/api/v1/experiments/{id}/checkpoints": {"get": {"summary": "Checkpoints and the policy",
+      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}],
+      "responses": {"200": {"description": "Artifacts", "content": {"application/json": {"schema": {"type": "object", "properties": {
+        "checkpoints": {"type": "array", "items": {"$ref": "#/components/schemas/Checkpoint"}}}}}}}}}},
+    "/api/v1/experiments/{id}/policy": {"get": {"summary": "The trained policy (safetensors); supports a single Range; ETag and x-sha256 carry its SHA-256",
+      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
+                     {"name": "Range", "in": "header", "schema": {"type": "string"}}],
+      "responses": {"200": {"description": "The file"}, "206": {"description": "A range of the file"},
+                    "404": {"description": "No policy yet"}, "416": {"description": "Range not satisfiable"}}}},
+    "/api/v1/datasets": {"get": {"summary": "The tenant's datasets", "responses": {"200": {"description": "Datasets"}}}},
+    "/healthz": {"get": {"summary": "Liveness and database check", "security": [], "responses": {"200": {"description": "ok"}}}},
+    "/metrics": {"get": {"summary": "Prometheus metrics", "security": [], "responses": {"200": {"description": "text exposition format"}}}}
+  }
+}"##;
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_openapi_document_is_valid_json() {
+        let v: serde_json::Value = serde_json::from_str(super::OPENAPI).unwrap();
+        assert_eq!(v["openapi"], "3.1.0");
+        assert!(v["paths"]["/api/v1/experiments/{id}/metrics"].is_object());
+    }
+}
