@@ -1,12 +1,28 @@
 //! Local training commands (no server): `train`, `eval`, `plot`, `reproduce`, and `bench train`.
 
+use std::fs;
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
+use coalition_worker::rl::{
+    self, EpisodeSummary, ExperimentConfig, JsonlSink, MetricSink, Trainer, keys, plot,
+    sim_env::SimEnv,
+};
+use coalition_worker::sim::{Layout, TargetSelection};
 
 /// Local trainer subcommands.
 #[derive(Subcommand, Debug)]
 pub enum TrainCommand {
     /// Train locally from a spec; resumes if --out holds a checkpoint.
     Train(TrainArgs),
+    /// Evaluate an exported policy with the deterministic action.
+    Eval(EvalArgs),
+    /// Learning curves and the Fig. 12 path plot of a training directory, as SVG.
+    Plot(PlotArgs),
+    /// Run IADRL, PPO, GAIL and BC on one budget and write REPRODUCTION.md with plots.
+    Reproduce(ReproduceArgs),
 }
 
 /// `coalition train`
@@ -14,10 +30,51 @@ pub enum TrainCommand {
 pub struct TrainArgs {
     /// Experiment spec (TOML).
     #[arg(long)]
-    pub config: std::path::PathBuf,
+    pub config: PathBuf,
     /// Output directory (checkpoints, metrics, policy).
     #[arg(long)]
-    pub out: std::path::PathBuf,
+    pub out: PathBuf,
+    /// No progress bar (log lines instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `coalition eval`
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Policy file written by `train` (`policy.safetensors`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Layout to evaluate on (default: the one it was trained on): simple or complex.
+    #[arg(long)]
+    pub layout: Option<String>,
+    /// Episodes.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Reset seed.
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `coalition plot`
+#[derive(Args, Debug)]
+pub struct PlotArgs {
+    /// Training directory (holds metrics.jsonl and policy.safetensors).
+    pub dir: PathBuf,
+}
+
+/// `coalition reproduce`
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// The ≤ 5-minute variant.
+    #[arg(long)]
+    pub quick: bool,
+    /// Output directory for runs, plots and REPRODUCTION.md.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// `coalition bench train`
@@ -30,10 +87,532 @@ pub struct BenchTrainArgs {
 
 pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
     match cmd {
-        TrainCommand::Train(_) => anyhow::bail!("train: not built yet"),
+        TrainCommand::Train(a) => {
+            let text = fs::read_to_string(&a.config)
+                .with_context(|| format!("reading {}", a.config.display()))?;
+            let cfg = ExperimentConfig::from_toml_str(&text)
+                .with_context(|| format!("spec {}", a.config.display()))?;
+            let out = train_dir(&cfg, &a.out, !a.quiet)?;
+            println!(
+                "done: {} env steps; policy {}",
+                out.env_steps,
+                a.out.join(POLICY).display()
+            );
+            if let Some(e) = out.eval {
+                println!(
+                    "eval: completion {:.2}, return {:.1}, steps {:.0}, collisions UGV {:.2} / UAV {:.2}",
+                    e.completion_rate,
+                    e.mean_return,
+                    e.mean_steps,
+                    e.collisions_ugv,
+                    e.collisions_uav
+                );
+            }
+            Ok(())
+        }
+        TrainCommand::Eval(a) => eval_cmd(&a),
+        TrainCommand::Plot(a) => plot_dir(&a.dir),
+        TrainCommand::Reproduce(a) => reproduce(&a),
     }
 }
 
-pub fn bench(_args: BenchTrainArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench train: not built yet")
+/// File names inside a training directory.
+pub const CHECKPOINT: &str = "checkpoint.safetensors";
+/// The exported policy.
+pub const POLICY: &str = "policy.safetensors";
+/// One JSON record per metric.
+pub const METRICS: &str = "metrics.jsonl";
+
+/// What a finished local run produced.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// Final evaluation.
+    pub eval: Option<EpisodeSummary>,
+    /// Wall-clock seconds of this invocation.
+    pub seconds: f64,
+}
+
+/// Forwards records to a JSONL file and remembers the latest training figures for the bar.
+struct TeeSink<W: Write> {
+    file: JsonlSink<W>,
+    completion: Option<f64>,
+    ret: Option<f64>,
+}
+
+impl<W: Write> MetricSink for TeeSink<W> {
+    fn record(&mut self, step: u64, key: &str, value: f64) {
+        self.file.record(step, key, value);
+        if key == keys::COMPLETION_RATE {
+            self.completion = Some(value);
+        } else if key == keys::EPISODIC_RETURN {
+            self.ret = Some(value);
+        }
+    }
+}
+
+/// Keeps only the records at or before `step` (after a resume, the curve continues from the
+/// checkpoint; records the interrupted run wrote after it are dropped).
+fn truncate_metrics(path: &Path, step: u64) -> anyhow::Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let f = fs::File::open(path)?;
+    let mut keep = String::new();
+    for line in std::io::BufReader::new(f).lines() {
+        let line = line?;
+        let v: serde_json::Value = match serde_json::from_str(&line) {
+            Ok(v) => v,
+            Err(_) => continue,
+        };
+        if v["step"].as_u64().is_some_and(|s| s <= step) {
+            keep.push_str(&line);
+            keep.push('\n');
+        }
+    }
+    fs::write(path, keep)?;
+    Ok(())
+}
+
+/// Trains `cfg` into `dir` (resuming from its checkpoint if present), saving checkpoints at
+/// the config's boundaries and the policy at the end.
+pub fn train_dir(
+    cfg: &ExperimentConfig,
+    dir: &Path,
+    progress: bool,
+) -> anyhow::Result<TrainOutcome> {
+    let started = std::time::Instant::now();
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut trainer = Trainer::new(cfg.clone(), None)?;
+    let ck = dir.join(CHECKPOINT);
+    let metrics_path = dir.join(METRICS);
+    if ck.exists() {
+        trainer
+            .load_checkpoint(&ck)
+            .with_context(|| format!("resuming from {}", ck.display()))?;
+        truncate_metrics(&metrics_path, trainer.env_steps())?;
+        eprintln!(
+            "resuming {} at iteration {} ({} env steps)",
+            ck.display(),
+            trainer.iteration(),
+            trainer.env_steps()
+        );
+    } else if metrics_path.exists() {
+        fs::remove_file(&metrics_path)?;
+    }
+    fs::write(dir.join("spec.toml"), cfg.to_toml_string())?;
+    let file = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)?;
+    let mut sink = TeeSink {
+        file: JsonlSink::new(std::io::BufWriter::new(file)),
+        completion: None,
+        ret: None,
+    };
+    let bar = if progress {
+        let b = indicatif::ProgressBar::new(cfg.budget_env_steps);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} env steps ({per_sec}, eta {eta}) {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b.set_position(trainer.env_steps());
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    while !trainer.is_done() {
+        let s = trainer.run_iteration(&mut sink)?;
+        let msg = format!(
+            "{}: completion {} return {}",
+            cfg.algorithm.name(),
+            sink.completion.map_or("–".into(), |c| format!("{c:.2}")),
+            sink.ret.map_or("–".into(), |r| format!("{r:.1}")),
+        );
+        bar.set_position(s.env_steps.min(cfg.budget_env_steps));
+        bar.set_message(msg.clone());
+        if !progress {
+            eprintln!(
+                "[{}] it {} {} env steps {msg}",
+                cfg.name, s.iteration, s.env_steps
+            );
+        }
+        if s.checkpoint_due {
+            sink.file_flush();
+            trainer.save_checkpoint(&ck)?;
+            trainer.export_policy(&dir.join(POLICY))?;
+        }
+    }
+    bar.finish();
+    sink.file_flush();
+    trainer.save_checkpoint(&ck)?;
+    trainer.export_policy(&dir.join(POLICY))?;
+    let eval = trainer.last_eval().map(|e| e.summary.clone());
+    if let Some(e) = &eval {
+        fs::write(dir.join("eval.json"), serde_json::to_string_pretty(e)?)?;
+    }
+    Ok(TrainOutcome {
+        env_steps: trainer.env_steps(),
+        eval,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+impl<W: Write> TeeSink<W> {
+    fn file_flush(&mut self) {
+        self.file.flush();
+    }
+}
+
+/// Evaluates a policy file on `layout` (or its own), `episodes` deterministic episodes.
+pub fn eval_policy(
+    policy: &Path,
+    layout: Option<Layout>,
+    targets: Option<TargetSelection>,
+    coalitions: Option<usize>,
+    episodes: usize,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<(rl::EvalReport, String)> {
+    let pf = rl::policy::load(policy)?;
+    let mut env_cfg = pf.env.clone();
+    if let Some(l) = layout {
+        env_cfg.layout = l;
+    }
+    if let Some(t) = targets {
+        env_cfg.targets = t;
+    }
+    if let Some(c) = coalitions {
+        env_cfg.coalitions = c;
+    }
+    let lname = env_cfg.layout.name().to_string();
+    let mut env = SimEnv::new(env_cfg, 1).map_err(anyhow::Error::msg)?;
+    use coalition_worker::rl::VecEnv;
+    if env.obs_dim() != pf.policy.net.in_dim() {
+        bail!(
+            "the policy expects {} observation floats, this environment gives {}",
+            pf.policy.net.in_dim(),
+            env.obs_dim()
+        );
+    }
+    let rep =
+        rl::eval::run_deterministic(&mut env, &pf.policy, &pf.obs_norm, episodes, seed, record)?;
+    Ok((rep, lname))
+}
+
+fn eval_cmd(a: &EvalArgs) -> anyhow::Result<()> {
+    let layout = a.layout.as_deref().map(str::parse::<Layout>).transpose()?;
+    let (rep, lname) = eval_policy(&a.policy, layout, None, None, a.episodes, a.seed, false)?;
+    let s = &rep.summary;
+    if a.json {
+        let mut v = serde_json::to_value(s)?;
+        v["layout"] = serde_json::json!(lname);
+        v["policy"] = serde_json::json!(a.policy.display().to_string());
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!(
+            "layout {lname}, {} episodes (deterministic policy)",
+            s.episodes
+        );
+        println!("  completion rate  {:.3}", s.completion_rate);
+        println!("  mean return      {:.2}", s.mean_return);
+        println!("  mean steps       {:.1}", s.mean_steps);
+        println!(
+            "  collisions/ep    UGV {:.2} (obstacle {:.2}, agent {:.2}); UAV {:.2} (obstacle {:.2}, agent {:.2})",
+            s.collisions_ugv,
+            s.collisions_ugv_obstacle,
+            s.collisions_ugv_agent,
+            s.collisions_uav,
+            s.collisions_uav_obstacle,
+            s.collisions_uav_agent
+        );
+        println!(
+            "  bad targets {:.2}, UAV airborne steps {:.1}, battery failures {:.2}",
+            s.bad_targets, s.airborne_steps, s.battery_failures
+        );
+    }
+    Ok(())
+}
+
+/// Reads `metrics.jsonl` into `key → [(step, value)]`.
+pub fn read_metrics(
+    path: &Path,
+) -> anyhow::Result<std::collections::BTreeMap<String, Vec<(f64, f64)>>> {
+    let f = fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut m: std::collections::BTreeMap<String, Vec<(f64, f64)>> = Default::default();
+    for line in std::io::BufReader::new(f).lines() {
+        let v: serde_json::Value = match serde_json::from_str(&line?) {
+            Ok(v) => v,
+            Err(_) => continue,
+        };
+        if let (Some(s), Some(k), Some(x)) =
+            (v["step"].as_f64(), v["key"].as_str(), v["value"].as_f64())
+        {
+            m.entry(k.to_string()).or_default().push((s, x));
+        }
+    }
+    Ok(m)
+}
+
+/// Trailing moving average over `w` points (curves of noisy per-iteration means).
+pub fn smooth(points: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
+    (0..points.len())
+        .map(|i| {
+            let lo = i.saturating_sub(w.saturating_sub(1));
+            let n = (i + 1 - lo) as f64;
+            (
+                points[i].0,
+                points[lo..=i].iter().map(|p| p.1).sum::<f64>() / n,
+            )
+        })
+        .collect()
+}
+
+/// The learning-curve figures: (file stem, title, y label, keys).
+const FIGURES: &[(&str, &str, &str, &[&str])] = &[
+    (
+        "return",
+        "Episode return (extrinsic)",
+        "return",
+        &[keys::EPISODIC_RETURN],
+    ),
+    (
+        "completion",
+        "Task completion rate",
+        "completion",
+        &[keys::COMPLETION_RATE, keys::EVAL_COMPLETION_RATE],
+    ),
+    (
+        "steps",
+        "Steps per episode",
+        "steps",
+        &[keys::EPISODIC_LENGTH],
+    ),
+    (
+        "collisions",
+        "Collisions per episode",
+        "collisions",
+        &[
+            keys::COLLISIONS_TOTAL,
+            keys::COLLISIONS_UGV,
+            keys::COLLISIONS_UAV,
+        ],
+    ),
+    (
+        "losses",
+        "Losses",
+        "loss",
+        &[
+            keys::POLICY_LOSS,
+            keys::VALUE_LOSS,
+            keys::DISC_LOSS,
+            keys::BC_LOSS,
+        ],
+    ),
+];
+
+fn plot_dir(dir: &Path) -> anyhow::Result<()> {
+    let m = read_metrics(&dir.join(METRICS))?;
+    let pdir = dir.join("plots");
+    fs::create_dir_all(&pdir)?;
+    for (stem, title, yl, ks) in FIGURES {
+        let series: Vec<plot::Series> = ks
+            .iter()
+            .filter_map(|k| {
+                m.get(*k).map(|p| plot::Series {
+                    label: k.to_string(),
+                    points: smooth(p, 5),
+                })
+            })
+            .collect();
+        if series.is_empty() {
+            continue;
+        }
+        let svg = plot::line_chart(title, "env steps", yl, &series);
+        let path = pdir.join(format!("{stem}.svg"));
+        fs::write(&path, svg)?;
+        println!("{}", path.display());
+    }
+    let policy = dir.join(POLICY);
+    if policy.exists() {
+        let path = pdir.join("paths.svg");
+        fs::write(&path, path_test_svg(&policy, "Fig. 12 path test")?.0)?;
+        println!("{}", path.display());
+    }
+    Ok(())
+}
+
+/// The Fig. 12 test: targets (−5, −5, 5) and (−5, −5, 1), one coalition, 5 trials.
+pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
+    let (rep, _) = eval_policy(
+        policy,
+        None,
+        Some(TargetSelection::PathTest),
+        Some(1),
+        5,
+        2020,
+        true,
+    )?;
+    let trials: Vec<plot::PathTrial> = rep
+        .episodes
+        .iter()
+        .map(|e| plot::PathTrial {
+            points: e.trajectory.clone().unwrap_or_default(),
+            targets: e.targets.clone(),
+            success: e.success,
+        })
+        .collect();
+    let ok = trials.iter().filter(|t| t.success).count();
+    Ok((
+        plot::path_plot(
+            &format!("{title}: {ok}/5 trials reached both targets"),
+            &trials,
+        ),
+        rep.summary,
+    ))
+}
+
+fn reproduce(_a: &ReproduceArgs) -> anyhow::Result<()> {
+    bail!("reproduce: not built yet")
+}
+
+/// The PyTorch reference of the update benchmark (DESIGN.md §7), embedded so the bench runs
+/// from any checkout; run with the interpreter named by `COALITION_TORCH_PYTHON`.
+const TORCH_SCRIPT: &str = include_str!("../../../specs/reference/torch_ppo_update.py");
+
+fn torch_reference(obs: usize) -> Option<serde_json::Value> {
+    let python = std::env::var("COALITION_TORCH_PYTHON").ok()?;
+    let script =
+        std::env::temp_dir().join(format!("coalition_torch_ppo_{}.py", std::process::id()));
+    fs::write(&script, TORCH_SCRIPT).ok()?;
+    let threads = candle_core_threads();
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .arg(obs.to_string())
+        .arg(threads.to_string())
+        .output()
+        .ok();
+    let _ = fs::remove_file(&script);
+    let out = out?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+}
+
+fn candle_core_threads() -> usize {
+    rl::bench::ppo_update(4, 2, 4, 0, 1)
+        .map(|b| b.threads)
+        .unwrap_or(1)
+}
+
+/// Env steps per second of whole training iterations (rollout + update) for `cfg`.
+fn throughput(cfg: &ExperimentConfig, iterations: usize) -> anyhow::Result<f64> {
+    let expert = rl::data::load_expert(cfg)?;
+    let mut t = Trainer::for_sim(cfg.clone(), expert)?;
+    // One iteration of warm-up (allocations, page faults), then timed ones.
+    t.run_iteration(&mut rl::NullSink)?;
+    let start = std::time::Instant::now();
+    let s0 = t.env_steps();
+    for _ in 0..iterations {
+        t.run_iteration(&mut rl::NullSink)?;
+    }
+    Ok((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64())
+}
+
+/// The throughput configuration: 5 coalitions, no evaluation or checkpoints inside the timing.
+pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
+    let mut c = base.clone();
+    c.env.coalitions = 5;
+    c.eval_interval = 0;
+    c.checkpoint_interval = 0;
+    c.budget_env_steps = u64::MAX / 4;
+    c
+}
+
+pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
+    let obs = coalition_worker::sim::ObsLayout::from_config(&Default::default()).dim();
+    let u = rl::bench::ppo_update(obs, 256, 512, 10, 50)?;
+    let torch = torch_reference(obs);
+    let torch_ms = torch.as_ref().and_then(|v| v["ppo_update_ms"].as_f64());
+    let mut fig = serde_json::json!({
+        "figure": "ppo_update",
+        "obs": u.obs, "batch": u.batch, "hidden": "3x512 policy + 3x512 critic",
+        "candle_ms": u.ms, "candle_gflops": u.gflops, "threads": u.threads,
+    });
+    match (&torch, torch_ms) {
+        (Some(t), Some(ms)) => {
+            fig["torch_ms"] = serde_json::json!(ms);
+            fig["torch_version"] = t["torch"].clone();
+            fig["torch_over_candle"] = serde_json::json!(ms / u.ms);
+        }
+        _ => {
+            fig["torch"] = serde_json::json!(
+                "torch not available (set COALITION_TORCH_PYTHON to a python with torch)"
+            )
+        }
+    }
+    emit(&args, &fig);
+
+    let mut algos = vec![rl::Algorithm::Ppo];
+    if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
+        algos.push(rl::Algorithm::Iadrl);
+    }
+    for alg in algos {
+        let mut paper = throughput_config(&ExperimentConfig::default());
+        paper.algorithm = alg;
+        paper.ppo.rollout_steps = 512;
+        let sps = throughput(&paper, 2)?;
+        emit(
+            &args,
+            &serde_json::json!({
+                "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128)",
+                "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
+            }),
+        );
+        let quick_text = include_str!("../../../specs/quick.toml");
+        let mut quick = throughput_config(&ExperimentConfig::from_toml_str(quick_text)?);
+        quick.algorithm = alg;
+        let sps = throughput(&quick, 2)?;
+        emit(
+            &args,
+            &serde_json::json!({
+                "figure": "train_throughput", "spec": "specs/quick.toml",
+                "algorithm": alg.name(), "coalitions": 5,
+                "rollout_steps": quick.ppo.rollout_steps, "env_steps_per_s": sps,
+            }),
+        );
+    }
+    Ok(())
+}
+
+fn emit(args: &BenchTrainArgs, v: &serde_json::Value) {
+    if args.json {
+        println!("{v}");
+    } else {
+        let mut parts: Vec<String> = Vec::new();
+        if let Some(o) = v.as_object() {
+            for (k, x) in o {
+                let s = match x {
+                    serde_json::Value::Number(n) => n
+                        .as_f64()
+                        .map(|f| {
+                            if f.fract() == 0.0 {
+                                format!("{f:.0}")
+                            } else {
+                                format!("{f:.2}")
+                            }
+                        })
+                        .unwrap_or_default(),
+                    serde_json::Value::String(s) => s.clone(),
+                    other => other.to_string(),
+                };
+                parts.push(format!("{k}={s}"));
+            }
+        }
+        println!("{}", parts.join("  "));
+    }
 }

@@ -58,6 +58,13 @@ impl<W: Write> JsonlSink<W> {
     }
 }
 
+impl<W: Write> JsonlSink<W> {
+    /// Flushes the writer (best effort).
+    pub fn flush(&mut self) {
+        let _ = self.out.flush();
+    }
+}
+
 impl<W: Write> MetricSink for JsonlSink<W> {
     fn record(&mut self, step: u64, key: &str, value: f64) {
         let v = if value.is_finite() {

@@ -8,8 +8,10 @@
 //! number where they are implemented.
 
 pub mod bc;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod data;
 pub mod env;
 pub mod error;
 pub mod eval;
@@ -19,6 +21,7 @@ pub mod iadrl;
 pub mod metrics;
 pub mod nn;
 pub mod normalizer;
+pub mod plot;
 pub mod policy;
 pub mod ppo;
 pub mod rng;

@@ -7,6 +7,11 @@
 
 use candle_core::Tensor;
 
+use super::config::PpoConfig;
+use super::gaussian;
+use super::nn::{AdamW, Mlp};
+use super::policy::Policy;
+
 /// GAE(λ) over a rollout of `T` steps × `N` agents (row-major `[t][n]`).
 ///
 /// * `values[t, n] = V(o_t)`, `last_values[n] = V(o_T)` (the observation after the rollout);
@@ -130,4 +135,70 @@ pub fn value_loss(
         None => v_loss_unclipped,
     };
     per.mean_all()?.affine(0.5, 0.0)
+}
+
+/// One PPO minibatch (rows gathered from the rollout).
+#[derive(Debug)]
+pub struct Minibatch {
+    /// Normalised observations `[B, obs]`.
+    pub obs: Tensor,
+    /// Unclipped sampled actions `[B, act]`.
+    pub actions: Tensor,
+    /// Log-probs at sampling time `[B]`.
+    pub old_logp: Tensor,
+    /// Advantages `[B]` (already normalised if asked).
+    pub adv: Tensor,
+    /// GAE returns `[B]`.
+    pub returns: Tensor,
+    /// Values at sampling time `[B]`.
+    pub old_values: Tensor,
+}
+
+/// Figures of one minibatch step.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepStats {
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Approximate KL.
+    pub approx_kl: f64,
+    /// Clip fraction.
+    pub clip_frac: f64,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+}
+
+/// One gradient step on `loss = pg_loss − ent_coef·entropy + vf_coef·v_loss` (CleanRL), policy
+/// and critic together, AdamW with global gradient-norm clipping. `opt` must have been made for
+/// `policy.vars()` followed by `critic.vars()`.
+pub fn update_minibatch(
+    policy: &Policy,
+    critic: &Mlp,
+    opt: &mut AdamW,
+    mb: &Minibatch,
+    p: &PpoConfig,
+) -> candle_core::Result<StepStats> {
+    let mean = policy.net.forward(&mb.obs)?;
+    let new_logp = gaussian::log_prob(&mean, policy.log_std.as_tensor(), &mb.actions)?;
+    let entropy = gaussian::entropy(policy.log_std.as_tensor())?;
+    let pl = clipped_policy_loss(&new_logp, &mb.old_logp, &mb.adv, p.clip_coef)?;
+    let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
+    let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
+    let vl = value_loss(&new_v, &mb.old_values, &mb.returns, vclip)?;
+    let loss = ((&pl.loss - entropy.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?;
+    let grads = loss.backward()?;
+    let mut vars = policy.vars();
+    vars.extend(critic.vars());
+    let grad_norm = opt.step(&vars, &grads, Some(p.max_grad_norm))?;
+    Ok(StepStats {
+        policy_loss: pl.loss.to_scalar::<f32>()? as f64,
+        value_loss: vl.to_scalar::<f32>()? as f64,
+        entropy: entropy.to_scalar::<f32>()? as f64,
+        approx_kl: pl.approx_kl,
+        clip_frac: pl.clip_frac,
+        grad_norm,
+    })
 }

@@ -24,6 +24,7 @@ use super::normalizer::{ObsNormalizer, RewardScaler};
 use super::policy::{self, Policy};
 use super::ppo;
 use super::rng::Rng;
+use super::sim_env::SimEnv;
 
 /// Checkpoint format tag.
 pub const CHECKPOINT_FORMAT: &str = "coalition-checkpoint/1";
@@ -270,6 +271,44 @@ impl Trainer {
             needs_reset: true,
             last_eval: None,
         })
+    }
+
+    /// A trainer on the simulator for `cfg`. τ_E is `dataset` when given (checked against the
+    /// observation layout), else the spec's `dataset.path`, else recorded in-process with the
+    /// scripted demonstrator; PPO needs none.
+    pub fn new(
+        cfg: ExperimentConfig,
+        dataset: Option<crate::demo::Dataset>,
+    ) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let expert = match dataset {
+            Some(ds) if cfg.algorithm.needs_dataset() => {
+                Some(super::data::from_dataset(&ds, &cfg.env)?)
+            }
+            Some(_) => None,
+            None => super::data::load_expert(&cfg)?,
+        };
+        Self::for_sim(cfg, expert)
+    }
+
+    /// [`Trainer::new`] (recording or loading τ_E as it does), then the state of the
+    /// checkpoint at `path`.
+    pub fn resume(cfg: ExperimentConfig, path: &Path) -> Result<Self, TrainError> {
+        let mut t = Self::new(cfg, None)?;
+        t.load_checkpoint(path)?;
+        Ok(t)
+    }
+
+    /// A trainer on the simulator: `num_worlds` worlds of `cfg.env` for training and one world
+    /// for evaluation. `expert` is τ_E (required unless PPO).
+    pub fn for_sim(cfg: ExperimentConfig, expert: Option<ExpertData>) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let env = SimEnv::new(cfg.env.clone(), cfg.num_worlds).map_err(TrainError::Env)?;
+        let eval_env = SimEnv::new(cfg.env.clone(), 1).map_err(TrainError::Env)?;
+        let agents = cfg.num_agents();
+        let mut t = Self::with_env(cfg, Box::new(env), Box::new(eval_env), expert)?;
+        t.agents = agents;
+        Ok(t)
     }
 
     /// The config.
@@ -619,7 +658,6 @@ impl Trainer {
         let rows = adv.len();
         let mb = rows.div_ceil(p.num_minibatches).max(1);
         let mut perm: Vec<usize> = (0..rows).collect();
-        let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
         let it = self.iteration;
         let mut acc = [0f64; 6];
         let mut k = 0.0;
@@ -647,33 +685,25 @@ impl Trainer {
                     ppo::normalize_advantages(&mut ad);
                 }
                 let dev = &Device::Cpu;
-                let xo = Tensor::from_vec(xo, (b, d), dev)?;
-                let xa = Tensor::from_vec(xa, (b, a), dev)?;
-                let lp = Tensor::from_vec(lp, b, dev)?;
-                let ad = Tensor::from_vec(ad, b, dev)?;
-                let rt = Tensor::from_vec(rt, b, dev)?;
-                let vo = Tensor::from_vec(vo, b, dev)?;
-                let mean = self.policy.net.forward(&xo)?;
-                let new_logp = gaussian::log_prob(&mean, self.policy.log_std.as_tensor(), &xa)?;
-                let entropy = gaussian::entropy(self.policy.log_std.as_tensor())?;
-                let pl = ppo::clipped_policy_loss(&new_logp, &lp, &ad, p.clip_coef)?;
-                let new_v = self.critic.forward(&xo)?.squeeze(1)?;
-                let vl = ppo::value_loss(&new_v, &vo, &rt, vclip)?;
-                let loss = ((&pl.loss - entropy.affine(p.ent_coef, 0.0)?)?
-                    + vl.affine(p.vf_coef, 0.0)?)?;
-                let pl_v = check_finite(keys::POLICY_LOSS, pl.loss.to_scalar::<f32>()? as f64, it)?;
-                let vl_v = check_finite(keys::VALUE_LOSS, vl.to_scalar::<f32>()? as f64, it)?;
-                let grads = loss.backward()?;
-                let mut vars = self.policy.vars();
-                vars.extend(self.critic.vars());
-                let gn = self.opt.step(&vars, &grads, Some(p.max_grad_norm))?;
-                check_finite(keys::GRAD_NORM, gn, it)?;
-                acc[0] += pl_v;
-                acc[1] += vl_v;
-                acc[2] += entropy.to_scalar::<f32>()? as f64;
-                acc[3] += pl.approx_kl;
-                acc[4] += pl.clip_frac;
-                acc[5] += gn;
+                let mbt = ppo::Minibatch {
+                    obs: Tensor::from_vec(xo, (b, d), dev)?,
+                    actions: Tensor::from_vec(xa, (b, a), dev)?,
+                    old_logp: Tensor::from_vec(lp, b, dev)?,
+                    adv: Tensor::from_vec(ad, b, dev)?,
+                    returns: Tensor::from_vec(rt, b, dev)?,
+                    old_values: Tensor::from_vec(vo, b, dev)?,
+                };
+                let st =
+                    ppo::update_minibatch(&self.policy, &self.critic, &mut self.opt, &mbt, &p)?;
+                check_finite(keys::POLICY_LOSS, st.policy_loss, it)?;
+                check_finite(keys::VALUE_LOSS, st.value_loss, it)?;
+                check_finite(keys::GRAD_NORM, st.grad_norm, it)?;
+                acc[0] += st.policy_loss;
+                acc[1] += st.value_loss;
+                acc[2] += st.entropy;
+                acc[3] += st.approx_kl;
+                acc[4] += st.clip_frac;
+                acc[5] += st.grad_norm;
                 k += 1.0;
             }
         }

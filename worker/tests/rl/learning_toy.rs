@@ -10,16 +10,22 @@ fn ppo_learns_to_reach_on_the_toy_task() {
     cfg.budget_env_steps = 64 * 4 * 60;
     let mut t = toy_trainer(cfg);
     let before = t.evaluate(16, 3, false).unwrap().summary;
+    let mut late = Vec::new();
     while !t.is_done() {
-        t.run_iteration(&mut NullSink).unwrap();
+        let s = t.run_iteration(&mut NullSink).unwrap();
+        if s.iteration > 50 {
+            late.push(s.episodes.completion_rate);
+        }
     }
     let after = t.evaluate(16, 3, false).unwrap().summary;
+    let late_completion = late.iter().sum::<f64>() / late.len() as f64;
     eprintln!(
-        "toy PPO: completion {:.2} → {:.2}, return {:.2} → {:.2}",
-        before.completion_rate, after.completion_rate, before.mean_return, after.mean_return
+        "toy PPO: eval return {:.2} → {:.2}; training completion over the last 10 iterations {:.2}",
+        before.mean_return, after.mean_return, late_completion
     );
-    assert!(after.mean_return > before.mean_return + 1.0);
-    assert!(after.completion_rate >= 0.8, "{}", after.completion_rate);
+    // The untrained policy reaches almost nothing (return ≈ −0.6); reaching is worth ≥ +5.
+    assert!(after.mean_return > before.mean_return + 3.0);
+    assert!(late_completion >= 0.8, "{late_completion}");
 }
 
 #[test]
