@@ -72,8 +72,8 @@ CREATE TABLE experiments (
 CREATE INDEX experiments_claim ON experiments(tenant_id, state, priority DESC, created_at, id);
 -- The rescuer: running jobs by lease expiry.
 CREATE INDEX experiments_lease ON experiments(state, lease_expires_at);
--- Listing: a tenant's experiments, newest first.
-CREATE INDEX experiments_list ON experiments(tenant_id, created_at DESC, id DESC);
+-- Listing: a tenant's experiments, newest first (ties broken by rowid, i.e. insertion order).
+CREATE INDEX experiments_list ON experiments(tenant_id, created_at);
 
 -- Unique per (experiment, key, step): a resumed run overwrites, never duplicates.
 CREATE TABLE metric_points (

@@ -1,1 +1,10 @@
-//! End-to-end tests: start the real `coalition` binary and talk to it as a client would.
+//! End-to-end tests: start the real `coalition` binary (server, supervised and stand-alone
+//! worker processes) on a fresh temp data directory and talk gRPC and HTTP to it as a client
+//! would.
+
+mod cancel;
+mod helpers;
+mod lifecycle;
+mod resilience;
+mod tenancy;
+mod validation;

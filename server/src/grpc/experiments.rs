@@ -138,27 +138,33 @@ async fn watch_loop(
 ) -> Result<()> {
     use pb::watch_event::Event;
     let mut changes = state.changes.subscribe();
-    let mut cursor = r.from_step;
+    // Next step to send, per key: each key's points are sent in step order, keys
+    // independently, from one snapshot of the store per round.
+    let mut cursor: std::collections::HashMap<String, u64> = std::collections::HashMap::new();
     let mut last: Option<(String, i64, i64, bool)> = None;
     let mut seen = std::collections::HashSet::new();
     loop {
         changes.borrow_and_update();
         let e = state.store.experiment(tenant_id, &r.id).await?;
-        let series = state.store.series(&e.id, &r.keys, cursor, None).await?;
-        let mut points: Vec<pb::MetricPoint> = series
-            .iter()
-            .flat_map(|s| {
-                s.points.iter().map(|(step, value)| pb::MetricPoint {
+        let from = cursor.values().copied().min().unwrap_or(r.from_step).max(r.from_step);
+        let series = state.store.series(&e.id, &r.keys, from, None).await?;
+        let mut points: Vec<pb::MetricPoint> = Vec::new();
+        for s in &series {
+            let next = cursor.get(&s.key).copied().unwrap_or(r.from_step);
+            for &(step, value) in s.points.iter().filter(|p| p.0 >= next) {
+                points.push(pb::MetricPoint {
                     key: s.key.clone(),
-                    step: *step,
-                    value: *value,
-                })
-            })
-            .collect();
-        points.sort_by(|a, b| a.step.cmp(&b.step).then_with(|| a.key.cmp(&b.key)));
-        if let Some(p) = points.last() {
-            cursor = p.step + 1;
+                    step,
+                    value,
+                });
+            }
+            if let Some(&(step, _)) = s.points.last()
+                && step >= next
+            {
+                cursor.insert(s.key.clone(), step + 1);
+            }
         }
+        points.sort_by(|a, b| a.step.cmp(&b.step).then_with(|| a.key.cmp(&b.key)));
         for chunk in points.chunks(5000) {
             let ev = Event::Metrics(pb::MetricBatch { points: chunk.to_vec() });
             if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {

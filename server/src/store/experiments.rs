@@ -162,6 +162,14 @@ impl Experiment {
     }
 }
 
+/// A listed row and its rowid (the paging key's tie-breaker).
+#[derive(Debug, FromRow)]
+struct RowWithSeq {
+    seq: i64,
+    #[sqlx(flatten)]
+    experiment: Experiment,
+}
+
 /// A page of experiments.
 #[derive(Debug, Clone)]
 pub struct Page {
@@ -171,15 +179,15 @@ pub struct Page {
     pub next_page_token: Option<String>,
 }
 
-fn encode_token(created_at: i64, id: &str) -> String {
-    hex::encode(format!("{created_at}:{id}"))
+fn encode_token(created_at: i64, rowid: i64) -> String {
+    hex::encode(format!("{created_at}:{rowid}"))
 }
 
-fn decode_token(t: &str) -> Result<(i64, String)> {
+fn decode_token(t: &str) -> Result<(i64, i64)> {
     let bad = || Error::invalid("page_token", "is not a token this server issued");
     let raw = String::from_utf8(hex::decode(t).map_err(|_| bad())?).map_err(|_| bad())?;
     let (a, b) = raw.split_once(':').ok_or_else(bad)?;
-    Ok((a.parse().map_err(|_| bad())?, b.to_string()))
+    Ok((a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?))
 }
 
 impl Store {
@@ -287,31 +295,32 @@ impl Store {
             1..=100 => page_size,
             _ => return Err(Error::invalid("page_size", format!("must be in [0, 100] (got {page_size})"))),
         };
-        let (after_ts, after_id) = match page_token.filter(|t| !t.is_empty()) {
+        let (after_ts, after_row) = match page_token.filter(|t| !t.is_empty()) {
             Some(t) => decode_token(t)?,
-            None => (i64::MAX, String::new()),
+            None => (i64::MAX, i64::MAX),
         };
-        let mut rows = sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS} FROM experiments
+        // Keyset paging on (created_at, rowid): stable under inserts, ties in insertion order.
+        let mut rows: Vec<RowWithSeq> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT rowid AS seq, {COLUMNS} FROM experiments
              WHERE tenant_id = ?1 AND (?2 IS NULL OR state = ?2)
-               AND (created_at < ?3 OR (created_at = ?3 AND (?4 = '' OR id < ?4)))
-             ORDER BY created_at DESC, id DESC LIMIT ?5"
+               AND (created_at < ?3 OR (created_at = ?3 AND rowid < ?4))
+             ORDER BY created_at DESC, rowid DESC LIMIT ?5"
         )))
         .bind(tenant_id)
         .bind(state.map(|s| s.as_str()))
         .bind(after_ts)
-        .bind(&after_id)
+        .bind(after_row)
         .bind(size as i64 + 1)
         .fetch_all(&self.pool)
         .await?;
         let next_page_token = if rows.len() > size as usize {
             rows.truncate(size as usize);
-            rows.last().map(|e| encode_token(e.created_at, &e.id))
+            rows.last().map(|r| encode_token(r.experiment.created_at, r.seq))
         } else {
             None
         };
         Ok(Page {
-            experiments: rows,
+            experiments: rows.into_iter().map(|r| r.experiment).collect(),
             next_page_token,
         })
     }

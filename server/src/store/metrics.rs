@@ -46,6 +46,14 @@ fn upsert_sql(rows: usize) -> String {
     s
 }
 
+/// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
+const KEYS_SQL: &str = "WITH RECURSIVE k(key) AS (
+        SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1
+        UNION ALL
+        SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1 AND key > k.key)
+        FROM k WHERE k.key IS NOT NULL)
+    SELECT key FROM k WHERE key IS NOT NULL";
+
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
 impl Store {
@@ -104,21 +112,14 @@ impl Store {
 
     /// The metric keys an experiment has, sorted.
     pub async fn metric_keys(&self, experiment_id: &str) -> Result<Vec<String>> {
-        // Skip-scan over the primary key: one index seek per distinct key.
-        Ok(sqlx::query_scalar(
-            "WITH RECURSIVE k(key) AS (
-                 SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1
-                 UNION ALL
-                 SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1 AND key > k.key)
-                 FROM k WHERE k.key IS NOT NULL)
-             SELECT key FROM k WHERE key IS NOT NULL",
-        )
+        Ok(sqlx::query_scalar(KEYS_SQL)
         .bind(experiment_id)
         .fetch_all(&self.pool)
         .await?)
     }
 
-    /// Full history of `keys` (all keys when empty) over `[from_step, to_step]`.
+    /// Full history of `keys` (all keys when empty) over `[from_step, to_step]`, read in one
+    /// transaction so that every key is seen at the same commit.
     pub async fn series(
         &self,
         experiment_id: &str,
@@ -126,7 +127,15 @@ impl Store {
         from_step: u64,
         to_step: Option<u64>,
     ) -> Result<Vec<Series>> {
-        let keys = self.resolve_keys(experiment_id, keys).await?;
+        let mut tx = self.pool.begin().await?;
+        let keys = if keys.is_empty() {
+            sqlx::query_scalar(KEYS_SQL)
+                .bind(experiment_id)
+                .fetch_all(&mut *tx)
+                .await?
+        } else {
+            keys.to_vec()
+        };
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
             let points: Vec<(i64, f64)> = sqlx::query_as(
@@ -137,13 +146,14 @@ impl Store {
             .bind(&key)
             .bind(clamp(from_step))
             .bind(to_step.map(clamp).unwrap_or(i64::MAX))
-            .fetch_all(&self.pool)
+            .fetch_all(&mut *tx)
             .await?;
             out.push(Series {
                 key,
                 points: points.into_iter().map(|(s, v)| (s as u64, v)).collect(),
             });
         }
+        tx.commit().await?;
         Ok(out)
     }
 

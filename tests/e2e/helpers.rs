@@ -1,0 +1,326 @@
+//! `spawn_server()` and friends: the real `coalition` binary on a fresh temp data directory,
+//! listening on ports the OS picked (read back from its first stdout line), plus a tiny HTTP/1.1
+//! client for the REST API and direct `Workers` calls for the lease-fencing tests.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use coalition_proto::v1 as pb;
+use coalition_server::client::Client;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_coalition");
+pub const WORKER_TOKEN: &str = "wtok_e2e_test_token";
+
+/// Options of one `coalition serve`.
+#[derive(Clone, Debug)]
+pub struct ServeOpts {
+    pub workers: usize,
+    pub lease_ttl_ms: u64,
+    pub backoff_ms: u64,
+}
+
+impl Default for ServeOpts {
+    fn default() -> Self {
+        Self {
+            workers: 0,
+            lease_ttl_ms: 30_000,
+            backoff_ms: 200,
+        }
+    }
+}
+
+/// A running `coalition serve`.
+pub struct TestServer {
+    pub child: Child,
+    pub dir: Arc<tempfile::TempDir>,
+    pub grpc: String,
+    pub http: String,
+    pub opts: ServeOpts,
+    pub runs: usize,
+}
+
+impl Drop for TestServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn data_dir(dir: &Path) -> PathBuf {
+    dir.join("data")
+}
+
+fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
+    let log = std::fs::File::create(dir.join(format!("serve-{run}.log"))).unwrap();
+    let mut child = Command::new(BIN)
+        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--data"])
+        .arg(data_dir(dir))
+        .args(["--workers", &opts.workers.to_string()])
+        .args(["--lease-ttl-ms", &opts.lease_ttl_ms.to_string()])
+        .args(["--backoff-ms", &opts.backoff_ms.to_string()])
+        .args(["--rescue-interval-ms", "100"])
+        .args(["--worker-token", WORKER_TOKEN])
+        .stdout(Stdio::piped())
+        .stderr(log)
+        .spawn()
+        .expect("start coalition serve");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .expect("read the listening line");
+    let v: serde_json::Value = serde_json::from_str(&line)
+        .unwrap_or_else(|e| panic!("serve did not print its ports ({e}): {line:?}; see {}", dir.display()));
+    (
+        child,
+        format!("http://{}", v["grpc"].as_str().unwrap()),
+        v["http"].as_str().unwrap().to_string(),
+    )
+}
+
+/// Starts `coalition serve` on a fresh data directory.
+pub async fn spawn_server(opts: ServeOpts) -> TestServer {
+    let dir = Arc::new(tempfile::tempdir().unwrap());
+    let (child, grpc, http) = start(dir.path(), &opts, 0);
+    TestServer {
+        child,
+        dir,
+        grpc,
+        http,
+        opts,
+        runs: 1,
+    }
+}
+
+impl TestServer {
+    pub fn data(&self) -> PathBuf {
+        data_dir(self.dir.path())
+    }
+
+    /// SIGKILLs the server (no clean shutdown) and starts it again on the same data directory.
+    pub fn kill_and_restart(&mut self, opts: ServeOpts) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+        let (child, grpc, http) = start(self.dir.path(), &opts, self.runs);
+        self.runs += 1;
+        self.child = child;
+        self.grpc = grpc;
+        self.http = http;
+        self.opts = opts;
+    }
+
+    /// Creates a tenant with `coalition tenant create` and returns its API key.
+    pub fn tenant(&self, name: &str, max_running: i64, max_queued: i64) -> String {
+        let out = Command::new(BIN)
+            .args(["tenant", "create", name, "--json", "--data"])
+            .arg(self.data())
+            .args(["--max-running", &max_running.to_string(), "--max-queued", &max_queued.to_string()])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["key"].as_str().unwrap().to_string()
+    }
+
+    pub async fn client(&self, key: &str) -> Client {
+        Client::connect(&self.grpc, Some(key)).await.unwrap()
+    }
+
+    /// A `coalition worker` process of this test (so it can be SIGKILLed).
+    pub fn spawn_worker(&self, name: &str) -> Child {
+        let log = std::fs::File::create(self.dir.path().join(format!("{name}.log"))).unwrap();
+        Command::new(BIN)
+            .args(["worker", "--server", &self.grpc, "--token", WORKER_TOKEN, "--id", name, "--work-dir"])
+            .arg(self.dir.path().join(name))
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.path().join(format!("{name}.log"))).unwrap_or_default()
+    }
+
+    /// Pids of this server's child processes (its supervised workers).
+    pub fn worker_pids(&self) -> Vec<u32> {
+        let pid = self.child.id();
+        let mut out = vec![];
+        if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+            for t in tasks.flatten() {
+                if let Ok(s) = std::fs::read_to_string(t.path().join("children")) {
+                    out.extend(s.split_whitespace().filter_map(|p| p.parse::<u32>().ok()));
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    /// `Workers` client presenting `token`.
+    pub async fn workers(&self, token: &str) -> pb::workers_client::WorkersClient<tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>> {
+        let ch = tonic::transport::Endpoint::from_shared(self.grpc.clone()).unwrap().connect().await.unwrap();
+        pb::workers_client::WorkersClient::with_interceptor(ch, Bearer(format!("Bearer {token}")))
+    }
+
+    /// GET on the REST port.
+    pub async fn get(&self, path: &str, headers: &[(&str, &str)]) -> HttpResponse {
+        http(&self.http, "GET", path, headers, b"").await
+    }
+}
+
+/// Adds an authorization header.
+#[derive(Clone)]
+pub struct Bearer(pub String);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        req.metadata_mut().insert("authorization", self.0.parse().unwrap());
+        Ok(req)
+    }
+}
+
+/// A parsed HTTP response.
+#[derive(Debug)]
+pub struct HttpResponse {
+    pub status: u16,
+    pub headers: Vec<(String, String)>,
+    pub body: Vec<u8>,
+}
+
+impl HttpResponse {
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k.eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.as_str())
+    }
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&self.body)))
+    }
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+}
+
+/// One HTTP/1.1 request with `Connection: close` (chunked bodies decoded).
+pub async fn http(addr: &str, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> HttpResponse {
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n", body.len());
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str("\r\n");
+    s.write_all(req.as_bytes()).await.unwrap();
+    s.write_all(body).await.unwrap();
+    let mut raw = vec![];
+    s.read_to_end(&mut raw).await.unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("header end");
+    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
+    let mut lines = head.split("\r\n");
+    let status: u16 = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        .collect();
+    let mut body = raw[split + 4..].to_vec();
+    let chunked = headers
+        .iter()
+        .any(|(k, v)| k.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked"));
+    if chunked {
+        let mut out = vec![];
+        let mut rest = &body[..];
+        loop {
+            let nl = rest.windows(2).position(|w| w == b"\r\n").unwrap();
+            let n = usize::from_str_radix(String::from_utf8_lossy(&rest[..nl]).trim(), 16).unwrap();
+            if n == 0 {
+                break;
+            }
+            out.extend_from_slice(&rest[nl + 2..nl + 2 + n]);
+            rest = &rest[nl + 2 + n + 2..];
+        }
+        body = out;
+    }
+    HttpResponse { status, headers, body }
+}
+
+/// The tiny PPO spec e2e tests train: small nets, short episodes, `iterations` iterations of
+/// `rollout` steps, a checkpoint every `ckpt` iterations.
+pub fn tiny_spec(name: &str, iterations: u64, rollout: u32, ckpt: u64) -> pb::ExperimentSpec {
+    let mlp = Some(pb::MlpSpec {
+        layers: Some(1),
+        units: Some(16),
+    });
+    pb::ExperimentSpec {
+        name: Some(name.into()),
+        algorithm: pb::Algorithm::Ppo as i32,
+        env: Some(pb::EnvSpec {
+            max_steps: Some(50),
+            ..Default::default()
+        }),
+        networks: Some(pb::NetworkSpec {
+            policy: mlp,
+            critic: mlp,
+            discriminator: mlp,
+        }),
+        ppo: Some(pb::PpoSpec {
+            rollout_steps: Some(rollout),
+            num_minibatches: Some(2),
+            update_epochs: Some(1),
+            ..Default::default()
+        }),
+        budget_env_steps: Some(iterations * rollout as u64),
+        eval_interval: Some(0),
+        eval_episodes: Some(1),
+        checkpoint_interval: Some(ckpt),
+        ..Default::default()
+    }
+}
+
+pub fn create_req(request_id: &str, spec: pb::ExperimentSpec) -> pb::CreateExperimentRequest {
+    pb::CreateExperimentRequest {
+        request_id: request_id.into(),
+        spec: Some(spec),
+        priority: 0,
+        tags: vec![],
+    }
+}
+
+/// Polls `GetExperiment` until `done(e)` or the timeout.
+pub async fn wait_for(c: &Client, id: &str, secs: u64, done: impl Fn(&pb::Experiment) -> bool) -> pb::Experiment {
+    let end = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let e = c.get(id).await.unwrap();
+        if done(&e) {
+            return e;
+        }
+        assert!(Instant::now() < end, "timed out waiting; last state {:?} error {:?}", e.state(), e.error);
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+pub fn is_state(s: pb::ExperimentState) -> impl Fn(&pb::Experiment) -> bool {
+    move |e| e.state == s as i32
+}
+
+pub fn sha256_hex(b: &[u8]) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(b))
+}
+
+pub fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> tonic::Code {
+    match r {
+        Ok(v) => panic!("expected an error, got {v:?}"),
+        Err(s) => s.code(),
+    }
+}
+
+pub fn client_code<T: std::fmt::Debug>(r: Result<T, coalition_server::client::ClientError>) -> tonic::Status {
+    match r {
+        Err(coalition_server::client::ClientError::Status(s)) => s,
+        other => panic!("expected a status, got {other:?}"),
+    }
+}

@@ -1,0 +1,216 @@
+//! Submit → a worker process runs it → succeeded; metrics, artifacts, idempotency, paging, the
+//! dashboard.
+
+use std::collections::BTreeMap;
+
+use coalition_proto::v1 as pb;
+
+use crate::helpers::*;
+
+#[tokio::test]
+async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        ..Default::default()
+    })
+    .await;
+    let key = s.tenant("alice", 2, 10);
+    let c = s.client(&key).await;
+    let name = "<script>alert('x')</script> & co";
+    let e = c.create(create_req("r1", tiny_spec(name, 8, 64, 3))).await.unwrap();
+    assert_eq!(e.state, pb::ExperimentState::Queued as i32);
+    assert_eq!(e.budget_env_steps, 512);
+
+    // Watch: state changes, metric points and checkpoints; the stream ends when it ends.
+    let mut stream = c
+        .raw
+        .clone()
+        .watch_experiment(pb::WatchExperimentRequest {
+            id: e.id.clone(),
+            from_step: 0,
+            keys: vec![],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let (mut states, mut watched, mut ckpts) = (vec![], BTreeMap::new(), 0);
+    let watch = async {
+        while let Some(ev) = stream.message().await.unwrap() {
+            match ev.event.unwrap() {
+                pb::watch_event::Event::Experiment(x) => states.push(x.state),
+                pb::watch_event::Event::Metrics(b) => {
+                    for p in b.points {
+                        watched.insert((p.key, p.step), p.value);
+                    }
+                }
+                pb::watch_event::Event::Checkpoint(_) => ckpts += 1,
+            }
+        }
+    };
+    tokio::time::timeout(std::time::Duration::from_secs(120), watch).await.expect("watch ended");
+    assert_eq!(*states.last().unwrap(), pb::ExperimentState::Succeeded as i32, "{states:?}");
+    assert!(ckpts >= 2, "checkpoints and the policy were announced");
+
+    let e = c.get(&e.id).await.unwrap();
+    assert_eq!(e.state, pb::ExperimentState::Succeeded as i32, "{}", e.error);
+    assert_eq!(e.env_steps, 512);
+    assert!(e.has_policy);
+    assert_eq!(e.attempt, 1);
+
+    // gRPC history == watch stream == REST series.
+    let history = c.metrics(&e.id, &[]).await.unwrap();
+    assert!(history.len() > 5, "several metric keys");
+    let mut grpc = BTreeMap::new();
+    for s in &history {
+        for (st, v) in s.steps.iter().zip(&s.values) {
+            grpc.insert((s.key.clone(), *st), *v);
+        }
+    }
+    assert_eq!(grpc, watched);
+    let auth = format!("Bearer {key}");
+    let rest = s.get(&format!("/api/v1/experiments/{}/metrics", e.id), &[("Authorization", &auth)]).await;
+    assert_eq!(rest.status, 200);
+    let mut over_rest = BTreeMap::new();
+    for series in rest.json()["series"].as_array().unwrap() {
+        let k = series["key"].as_str().unwrap().to_string();
+        for (st, v) in series["steps"].as_array().unwrap().iter().zip(series["values"].as_array().unwrap()) {
+            over_rest.insert((k.clone(), st.as_u64().unwrap()), v.as_f64().unwrap());
+        }
+    }
+    // JSON numbers are compared to 1e-12 relative: serde_json's default float parser may be
+    // one ulp off (its exact mode is a feature we do not enable); keys and steps must match.
+    assert_eq!(over_rest.keys().collect::<Vec<_>>(), grpc.keys().collect::<Vec<_>>());
+    for (k, v) in &grpc {
+        let r = over_rest[k];
+        assert!((r - v).abs() <= 1e-12 * v.abs().max(1.0), "{k:?}: {r} vs {v}");
+    }
+    let steps: Vec<u64> = history.iter().find(|s| s.key == "losses/policy_loss").unwrap().steps.clone();
+    assert_eq!(steps, (1..=8).map(|i| i * 64).collect::<Vec<_>>());
+
+    // The policy: gRPC download, REST download and the checkpoint list agree on the SHA-256,
+    // and the file is safetensors.
+    let listed = c
+        .raw
+        .clone()
+        .list_checkpoints(pb::ListCheckpointsRequest { id: e.id.clone() })
+        .await
+        .unwrap()
+        .into_inner()
+        .checkpoints;
+    let policy = listed.iter().find(|c| c.kind == pb::ArtifactKind::Policy as i32).unwrap();
+    assert!(listed.iter().any(|c| c.kind == pb::ArtifactKind::Checkpoint as i32 && c.step == 192));
+    let out = s.dir.path().join("policy.safetensors");
+    let sha = c.download_policy(&e.id, &out).await.unwrap();
+    let bytes = std::fs::read(&out).unwrap();
+    assert_eq!(sha, policy.sha256);
+    assert_eq!(sha256_hex(&bytes), policy.sha256);
+    assert_eq!(bytes.len() as u64, policy.size_bytes);
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("the policy is safetensors");
+    assert!(!st.names().is_empty());
+    let rest = s.get(&format!("/api/v1/experiments/{}/policy", e.id), &[("Authorization", &auth)]).await;
+    assert_eq!(rest.status, 200);
+    assert_eq!(rest.body, bytes);
+    assert_eq!(rest.header("x-sha256"), Some(policy.sha256.as_str()));
+    let part = s
+        .get(&format!("/api/v1/experiments/{}/policy", e.id), &[("Authorization", &auth), ("Range", "bytes=10-99")])
+        .await;
+    assert_eq!(part.status, 206);
+    assert_eq!(part.body, bytes[10..100].to_vec());
+    assert_eq!(part.header("content-range").unwrap(), format!("bytes 10-99/{}", bytes.len()));
+    // Resuming a download from an offset returns the rest.
+    let mut tail = c
+        .raw
+        .clone()
+        .download_policy(pb::DownloadPolicyRequest { id: e.id.clone(), offset: 100 })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut got = vec![];
+    while let Some(m) = tail.message().await.unwrap() {
+        if let Some(pb::download_chunk::Chunk::Data(d)) = m.chunk {
+            got.extend(d);
+        }
+    }
+    assert_eq!(got, bytes[100..].to_vec());
+
+    // Dashboard: login sets an HttpOnly cookie; the name is escaped.
+    let login = http(&s.http, "POST", "/login", &[("Content-Type", "application/x-www-form-urlencoded")], format!("key={key}").as_bytes()).await;
+    assert_eq!(login.status, 303);
+    let cookie = login.header("set-cookie").unwrap().to_string();
+    assert!(cookie.contains("HttpOnly"), "{cookie}");
+    let cookie = cookie.split(';').next().unwrap().to_string();
+    let page = s.get(&format!("/experiments/{}", e.id), &[("Cookie", &cookie)]).await;
+    assert_eq!(page.status, 200);
+    let html = page.text();
+    assert!(html.contains("&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; co"));
+    assert!(!html.contains("<script>"));
+    assert!(html.contains("<svg"), "learning curves");
+    let index = s.get("/", &[("Cookie", &cookie)]).await;
+    assert!(index.text().contains(&e.id));
+    // Without the cookie: the login form, and a key in the URL is not accepted.
+    let anon = s.get(&format!("/?key={key}"), &[]).await;
+    assert_eq!(anon.status, 303);
+    let bad = http(&s.http, "POST", "/login", &[("Content-Type", "application/x-www-form-urlencoded")], b"key=nope").await;
+    assert_eq!(bad.status, 401);
+
+    // Ops endpoints.
+    assert_eq!(s.get("/healthz", &[]).await.status, 200);
+    let prom = s.get("/metrics", &[]).await.text();
+    assert!(prom.contains("coalition_queue_depth 0"), "{prom}");
+    assert!(prom.contains("coalition_experiments{state=\"succeeded\"} 1"));
+    assert!(prom.contains("route=\"Workers/ReportMetrics\""));
+    assert!(prom.contains("coalition_workers 1"));
+    let openapi = s.get("/openapi.json", &[]).await.json();
+    assert_eq!(openapi["openapi"], "3.1.0");
+    let down = s
+        .get(&format!("/api/v1/experiments/{}/metrics?keys=losses/policy_loss&max_points=4", e.id), &[("Authorization", &auth)])
+        .await
+        .json();
+    let n = down["series"][0]["steps"].as_array().unwrap().len();
+    assert!((2..=4).contains(&n), "{n}");
+}
+
+#[tokio::test]
+async fn create_is_idempotent_and_listing_pages_through_everything() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let key = s.tenant("bob", 1, 100);
+    let c = s.client(&key).await;
+    let a = c.create(create_req("same", tiny_spec("one", 2, 32, 0))).await.unwrap();
+    let b = c.create(create_req("same", tiny_spec("two", 3, 32, 0))).await.unwrap();
+    assert_eq!(a.id, b.id);
+    assert_eq!(b.name, "one", "a repeat returns the first result");
+    let mut ids = vec![a.id.clone()];
+    for i in 0..24 {
+        ids.push(c.create(create_req(&format!("r{i}"), tiny_spec("x", 1, 32, 0))).await.unwrap().id);
+    }
+    let mut seen = vec![];
+    let mut token = String::new();
+    let mut pages = 0;
+    loop {
+        let p = c
+            .raw
+            .clone()
+            .list_experiments(pb::ListExperimentsRequest {
+                page_size: 10,
+                page_token: token.clone(),
+                state: pb::ExperimentState::Queued as i32,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        pages += 1;
+        seen.extend(p.experiments.into_iter().map(|e| e.id));
+        if p.next_page_token.is_empty() {
+            break;
+        }
+        token = p.next_page_token;
+    }
+    assert_eq!(pages, 3);
+    ids.reverse();
+    assert_eq!(seen, ids, "newest first, each once");
+    // The effective spec shows every default filled in.
+    let e = c.get(&a.id).await.unwrap();
+    let spec = e.spec.unwrap();
+    assert_eq!(spec.beta, Some(0.1));
+    assert_eq!(spec.env.unwrap().reward.unwrap().uav_step, Some(-0.6));
+}

@@ -1,0 +1,183 @@
+//! INVALID_ARGUMENT naming the field and its range: one row per spec rule, plus the request's
+//! own fields and malformed uploads (which leave nothing behind).
+
+use coalition_proto::v1 as pb;
+
+use crate::helpers::*;
+
+type Edit = fn(&mut pb::ExperimentSpec);
+
+fn env(s: &mut pb::ExperimentSpec) -> &mut pb::EnvSpec {
+    s.env.get_or_insert_with(Default::default)
+}
+fn ppo(s: &mut pb::ExperimentSpec) -> &mut pb::PpoSpec {
+    s.ppo.get_or_insert_with(Default::default)
+}
+fn disc(s: &mut pb::ExperimentSpec) -> &mut pb::DiscriminatorSpec {
+    s.discriminator.get_or_insert_with(Default::default)
+}
+
+/// (field named in the error, a fragment of the allowed range, the edit that breaks it).
+const RULES: &[(&str, &str, Edit)] = &[
+    ("name", "1 to 128", |s| s.name = Some(String::new())),
+    ("algorithm", "known value", |s| s.algorithm = 42),
+    ("beta", "[0, 1]", |s| s.beta = Some(1.5)),
+    ("beta", "[0, 1]", |s| s.beta = Some(f64::NAN)),
+    ("env.layout", "known value", |s| env(s).layout = 9),
+    ("env.coalitions", "[1, 16]", |s| env(s).coalitions = Some(0)),
+    ("env.coalitions", "[1, 16]", |s| env(s).coalitions = Some(17)),
+    ("env.max_targets", "[1, 32]", |s| env(s).max_targets = Some(0)),
+    ("env.max_steps", "[1,", |s| env(s).max_steps = Some(0)),
+    ("env.dt", "[0.001, 0.5]", |s| env(s).dt = Some(2.0)),
+    ("env.substeps", "[1, 64]", |s| env(s).substeps = Some(0)),
+    ("env.targets.scenario", "SCENARIO_A", |s| {
+        env(s).targets = Some(pb::TargetSpec {
+            selection: Some(pb::target_spec::Selection::Scenario(0)),
+        })
+    }),
+    ("env.targets.high", "at least 1", |s| {
+        env(s).targets = Some(pb::TargetSpec {
+            selection: Some(pb::target_spec::Selection::Random(pb::RandomTargets { low: 0, high: 0 })),
+        })
+    }),
+    ("env.reward.ugv_step", "[-10000, 10000]", |s| {
+        env(s).reward = Some(pb::RewardTableSpec {
+            ugv_step: Some(1e9),
+            ..Default::default()
+        })
+    }),
+    ("env.reward.final_reward", "[-10000, 10000]", |s| {
+        env(s).reward = Some(pb::RewardTableSpec {
+            final_reward: Some(f32::INFINITY),
+            ..Default::default()
+        })
+    }),
+    ("env.uav.max_speed", "[0.01, 20]", |s| {
+        env(s).uav = Some(pb::UavSpec {
+            max_speed: Some(0.0),
+            ..Default::default()
+        })
+    }),
+    ("env.ugv.reach_height", "[0.2, 3]", |s| {
+        env(s).ugv = Some(pb::UgvSpec {
+            reach_height: Some(10.0),
+            ..Default::default()
+        })
+    }),
+    ("networks.policy.layers", "[1, 16]", |s| {
+        s.networks = Some(pb::NetworkSpec {
+            policy: Some(pb::MlpSpec { layers: Some(0), units: None }),
+            ..Default::default()
+        })
+    }),
+    ("networks.critic.units", "[1, 8192]", |s| {
+        s.networks = Some(pb::NetworkSpec {
+            critic: Some(pb::MlpSpec { layers: None, units: Some(100_000) }),
+            ..Default::default()
+        })
+    }),
+    ("ppo.learning_rate", "(0, 1]", |s| ppo(s).learning_rate = Some(0.0)),
+    ("ppo.gamma", "[0, 1]", |s| ppo(s).gamma = Some(1.01)),
+    ("ppo.clip_coef", "(0, 1]", |s| ppo(s).clip_coef = Some(-0.2)),
+    ("ppo.update_epochs", "[1, 100]", |s| ppo(s).update_epochs = Some(0)),
+    ("ppo.rollout_steps", "[1, 1000000]", |s| ppo(s).rollout_steps = Some(0)),
+    ("ppo.num_minibatches", "[1,", |s| ppo(s).num_minibatches = Some(1_000_000)),
+    ("discriminator.learning_rate", "(0, 1]", |s| disc(s).learning_rate = Some(2.0)),
+    ("discriminator.reward_form", "known value", |s| disc(s).reward_form = 7),
+    ("bc.batch_size", "[1,", |s| {
+        s.bc = Some(pb::BcSpec {
+            batch_size: Some(0),
+            ..Default::default()
+        })
+    }),
+    ("dataset.episodes_per_scenario", "[1, 10000]", |s| {
+        s.dataset = Some(pb::DatasetSpec {
+            episodes_per_scenario: Some(0),
+            ..Default::default()
+        })
+    }),
+    ("dataset.dataset_id", "your datasets", |s| {
+        s.dataset = Some(pb::DatasetSpec {
+            dataset_id: Some("ds_missing".into()),
+            ..Default::default()
+        })
+    }),
+    ("budget_env_steps", "[1,", |s| s.budget_env_steps = Some(0)),
+    ("num_worlds", "[1, 1024]", |s| s.num_worlds = Some(0)),
+    ("eval_episodes", "[1,", |s| s.eval_episodes = Some(0)),
+];
+
+#[tokio::test]
+async fn every_spec_rule_is_refused_naming_its_field_and_range() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("val", 1, 100)).await;
+    let mut failures = vec![];
+    for (i, (field, range, edit)) in RULES.iter().enumerate() {
+        let mut spec = tiny_spec("v", 1, 32, 0);
+        edit(&mut spec);
+        match c.create(create_req(&format!("v{i}"), spec)).await {
+            Err(coalition_server::client::ClientError::Status(st))
+                if st.code() == tonic::Code::InvalidArgument
+                    && st.message().contains(&format!("`{field}`"))
+                    && st.message().contains(range) => {}
+            other => failures.push(format!("rule {i} ({field}): {other:?}")),
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    // Nothing was queued by the refused requests.
+    let listed = c.raw.clone().list_experiments(pb::ListExperimentsRequest::default()).await.unwrap().into_inner();
+    assert!(listed.experiments.is_empty());
+}
+
+#[tokio::test]
+async fn bad_request_fields_are_refused_naming_the_field() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("req", 1, 100)).await;
+    let cases: Vec<(&str, pb::CreateExperimentRequest)> = vec![
+        ("request_id", create_req("", tiny_spec("x", 1, 32, 0))),
+        ("priority", pb::CreateExperimentRequest { priority: 500, ..create_req("p", tiny_spec("x", 1, 32, 0)) }),
+        ("tags", pb::CreateExperimentRequest { tags: vec!["t".into(); 17], ..create_req("t", tiny_spec("x", 1, 32, 0)) }),
+        ("tags[0]", pb::CreateExperimentRequest { tags: vec!["".into()], ..create_req("t0", tiny_spec("x", 1, 32, 0)) }),
+    ];
+    for (field, req) in cases {
+        let st = client_code(c.create(req).await);
+        assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}");
+        assert!(st.message().contains(&format!("`{field}`")), "{field}: {}", st.message());
+    }
+    let st = client_code(c.raw.clone().list_experiments(pb::ListExperimentsRequest { page_size: 1000, ..Default::default() }).await.map(|r| r.into_inner()).map_err(Into::into));
+    assert!(st.message().contains("`page_size`"));
+    let st = client_code(c.raw.clone().list_experiments(pb::ListExperimentsRequest { page_token: "garbage".into(), ..Default::default() }).await.map(|r| r.into_inner()).map_err(Into::into));
+    assert!(st.message().contains("`page_token`"));
+}
+
+#[tokio::test]
+async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
+    use pb::upload_dataset_request::Part;
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("up", 1, 10)).await;
+    let data = vec![7u8; 3000];
+    let header = |sha: String, size: u64| pb::UploadDatasetRequest {
+        part: Some(Part::Header(pb::DatasetHeader { name: "d".into(), size_bytes: size, sha256: sha })),
+    };
+    let chunk = |b: &[u8]| pb::UploadDatasetRequest { part: Some(Part::Data(b.to_vec())) };
+    let cases = vec![
+        ("header", vec![chunk(&data)]),
+        ("sha256", vec![header(sha256_hex(b"other"), 3000), chunk(&data)]),
+        ("data", vec![header(sha256_hex(&data), 3000), chunk(&data[..1000])]),
+        ("data", vec![header(sha256_hex(&data), 1000), chunk(&data)]),
+    ];
+    for (field, msgs) in cases {
+        let r = c.raw.clone().upload_dataset(tokio_stream::iter(msgs)).await;
+        match r {
+            Err(st) => {
+                assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}: {st:?}");
+                assert!(st.message().contains(&format!("`{field}`")), "{field}: {}", st.message());
+            }
+            Ok(d) => panic!("{field}: accepted {d:?}"),
+        }
+    }
+    let listed = c.raw.clone().list_datasets(pb::ListDatasetsRequest {}).await.unwrap().into_inner();
+    assert!(listed.datasets.is_empty());
+    assert_eq!(std::fs::read_dir(s.data().join("tmp")).unwrap().count(), 0);
+    assert_eq!(std::fs::read_dir(s.data().join("datasets")).unwrap().count(), 0);
+}
