@@ -6,6 +6,7 @@ mod demo;
 mod determinism;
 mod geometry;
 mod physics;
+mod render;
 mod rewards;
 mod sensors;
 
