@@ -12,8 +12,8 @@ use tokio::sync::watch;
 
 use crate::queue::{Queue, QueueConfig};
 use crate::state::{AppState, Limits};
-use crate::supervisor::stopped;
 use crate::store::{Store, SystemClock};
+use crate::supervisor::stopped;
 
 /// How to run the service.
 #[derive(Debug, Clone)]
@@ -68,12 +68,16 @@ impl Application {
 
     /// The bound gRPC address.
     pub fn grpc_addr(&self) -> SocketAddr {
-        self.grpc.local_addr().unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
+        self.grpc
+            .local_addr()
+            .unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
     }
 
     /// The bound HTTP address.
     pub fn http_addr(&self) -> SocketAddr {
-        self.http.local_addr().unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
+        self.http
+            .local_addr()
+            .unwrap_or_else(|_| ([127, 0, 0, 1], 0).into())
     }
 
     /// The shared state (the CLI uses it to create tenants in-process).
@@ -82,13 +86,24 @@ impl Application {
     }
 
     /// Serves gRPC and HTTP and runs the rescuer until `shutdown` resolves.
-    pub async fn run(self, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    pub async fn run(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
         let (stop_tx, stop_rx) = watch::channel(false);
         let wait = |mut rx: watch::Receiver<bool>| async move {
             let _ = rx.wait_for(|s| *s).await;
         };
-        let rescuer = tokio::spawn(rescue_loop(self.state.clone(), self.rescue_interval, stop_rx.clone()));
-        let grpc = tokio::spawn(crate::grpc::serve(self.state.clone(), self.grpc, wait(stop_rx.clone())));
+        let rescuer = tokio::spawn(rescue_loop(
+            self.state.clone(),
+            self.rescue_interval,
+            stop_rx.clone(),
+        ));
+        let grpc = tokio::spawn(crate::grpc::serve(
+            self.state.clone(),
+            self.grpc,
+            wait(stop_rx.clone()),
+        ));
         let router = crate::rest::router(self.state.clone());
         let http = tokio::spawn(async move {
             axum::serve(self.http, router)
@@ -109,7 +124,12 @@ async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Rec
     loop {
         match state.queue.rescue().await {
             Ok(r) if r != Default::default() => {
-                tracing::warn!(requeued = r.requeued, failed = r.failed, cancelled = r.cancelled, "rescued expired leases");
+                tracing::warn!(
+                    requeued = r.requeued,
+                    failed = r.failed,
+                    cancelled = r.cancelled,
+                    "rescued expired leases"
+                );
                 state.changed();
             }
             Ok(_) => {}

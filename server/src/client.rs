@@ -91,7 +91,10 @@ impl Client {
     }
 
     /// Queues an experiment.
-    pub async fn create(&self, req: pb::CreateExperimentRequest) -> Result<pb::Experiment, ClientError> {
+    pub async fn create(
+        &self,
+        req: pb::CreateExperimentRequest,
+    ) -> Result<pb::Experiment, ClientError> {
         Ok(self.raw.clone().create_experiment(req).await?.into_inner())
     }
 
@@ -102,7 +105,11 @@ impl Client {
     }
 
     /// The full metric history of `keys` (all when empty).
-    pub async fn metrics(&self, id: &str, keys: &[String]) -> Result<Vec<pb::MetricSeries>, ClientError> {
+    pub async fn metrics(
+        &self,
+        id: &str,
+        keys: &[String],
+    ) -> Result<Vec<pb::MetricSeries>, ClientError> {
         let r = pb::GetMetricsRequest {
             id: id.into(),
             keys: keys.to_vec(),
@@ -121,16 +128,26 @@ impl Client {
         let mut s = self
             .raw
             .clone()
-            .download_policy(pb::DownloadPolicyRequest { id: id.into(), offset })
+            .download_policy(pb::DownloadPolicyRequest {
+                id: id.into(),
+                offset,
+            })
             .await?
             .into_inner();
         let info = match s.message().await? {
             Some(pb::DownloadChunk {
                 chunk: Some(Chunk::Info(i)),
             }) => i,
-            _ => return Err(tonic::Status::internal("download did not start with its header").into()),
+            _ => {
+                return Err(
+                    tonic::Status::internal("download did not start with its header").into(),
+                );
+            }
         };
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&part)?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&part)?;
         while let Some(m) = s.message().await? {
             if let Some(Chunk::Data(d)) = m.chunk {
                 f.write_all(&d)?;
@@ -151,7 +168,11 @@ impl Client {
     }
 
     /// Uploads a dataset file.
-    pub async fn upload_dataset(&self, name: &str, path: &Path) -> Result<pb::Dataset, ClientError> {
+    pub async fn upload_dataset(
+        &self,
+        name: &str,
+        path: &Path,
+    ) -> Result<pb::Dataset, ClientError> {
         use pb::upload_dataset_request::Part;
         let bytes = std::fs::read(path)?;
         let mut msgs = vec![pb::UploadDatasetRequest {
@@ -164,6 +185,11 @@ impl Client {
         msgs.extend(bytes.chunks(1 << 20).map(|c| pb::UploadDatasetRequest {
             part: Some(Part::Data(c.to_vec())),
         }));
-        Ok(self.raw.clone().upload_dataset(tokio_stream::iter(msgs)).await?.into_inner())
+        Ok(self
+            .raw
+            .clone()
+            .upload_dataset(tokio_stream::iter(msgs))
+            .await?
+            .into_inner())
     }
 }

@@ -156,7 +156,11 @@ impl Queue {
 
     /// Checks that `token` is the current lease of running experiment `id`.
     pub async fn check_lease(&self, id: &str, token: &str) -> Result<Experiment> {
-        let e = self.store.experiment_any(id).await.map_err(|_| Error::LeaseLost)?;
+        let e = self
+            .store
+            .experiment_any(id)
+            .await
+            .map_err(|_| Error::LeaseLost)?;
         if e.state() == ExperimentState::Running && e.lease_token.as_deref() == Some(token) {
             Ok(e)
         } else {
@@ -196,7 +200,13 @@ impl Queue {
 
     /// Ends an attempt with `error`: re-queued with backoff if `retryable` and attempts
     /// remain, else failed.
-    pub async fn fail(&self, id: &str, token: &str, error: &str, retryable: bool) -> Result<ExperimentState> {
+    pub async fn fail(
+        &self,
+        id: &str,
+        token: &str,
+        error: &str,
+        retryable: bool,
+    ) -> Result<ExperimentState> {
         let now = self.store.now_ms();
         let error: String = error.chars().take(2000).collect();
         let state: Option<String> = sqlx::query_scalar(

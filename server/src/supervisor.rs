@@ -70,7 +70,12 @@ async fn slot(cfg: SupervisorConfig, i: usize, mut stop: watch::Receiver<bool>) 
             }
         };
         let up = started.elapsed();
-        tracing::warn!(slot = i, ?status, uptime_ms = up.as_millis() as u64, "worker process exited; restarting");
+        tracing::warn!(
+            slot = i,
+            ?status,
+            uptime_ms = up.as_millis() as u64,
+            "worker process exited; restarting"
+        );
         delay = if up > Duration::from_secs(10) {
             Duration::from_millis(250)
         } else {

@@ -57,7 +57,9 @@ impl Telemetry {
     /// The Prometheus text exposition of the request metrics.
     pub fn render_requests(&self, out: &mut String) {
         let m = self.requests.lock().unwrap_or_else(|e| e.into_inner());
-        out.push_str("# HELP coalition_requests_total Requests served, by API, route and status.\n");
+        out.push_str(
+            "# HELP coalition_requests_total Requests served, by API, route and status.\n",
+        );
         out.push_str("# TYPE coalition_requests_total counter\n");
         for ((api, route, code), h) in m.iter() {
             let _ = writeln!(
@@ -86,9 +88,21 @@ impl Telemetry {
                     h.counts[i]
                 );
             }
-            let _ = writeln!(out, "coalition_request_duration_seconds_bucket{{{l},le=\"+Inf\"}} {}", h.count);
-            let _ = writeln!(out, "coalition_request_duration_seconds_sum{{{l}}} {}", h.sum);
-            let _ = writeln!(out, "coalition_request_duration_seconds_count{{{l}}} {}", h.count);
+            let _ = writeln!(
+                out,
+                "coalition_request_duration_seconds_bucket{{{l},le=\"+Inf\"}} {}",
+                h.count
+            );
+            let _ = writeln!(
+                out,
+                "coalition_request_duration_seconds_sum{{{l}}} {}",
+                h.sum
+            );
+            let _ = writeln!(
+                out,
+                "coalition_request_duration_seconds_count{{{l}}} {}",
+                h.count
+            );
         }
     }
 }

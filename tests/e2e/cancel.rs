@@ -9,7 +9,10 @@ use crate::helpers::*;
 async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() {
     let s = spawn_server(ServeOpts::default()).await;
     let c = s.client(&s.tenant("carol", 1, 10)).await;
-    let e = c.create(create_req("q", tiny_spec("q", 2, 32, 0))).await.unwrap();
+    let e = c
+        .create(create_req("q", tiny_spec("q", 2, 32, 0)))
+        .await
+        .unwrap();
     let x = c
         .raw
         .clone()
@@ -18,7 +21,11 @@ async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() 
         .unwrap()
         .into_inner();
     assert_eq!(x.state, pb::ExperimentState::Cancelled as i32);
-    let again = c.raw.clone().cancel_experiment(pb::CancelExperimentRequest { id: e.id.clone() }).await;
+    let again = c
+        .raw
+        .clone()
+        .cancel_experiment(pb::CancelExperimentRequest { id: e.id.clone() })
+        .await;
     assert_eq!(code(again), tonic::Code::FailedPrecondition);
 }
 
@@ -31,8 +38,14 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
     })
     .await;
     let c = s.client(&s.tenant("dave", 1, 10)).await;
-    let e = c.create(create_req("long", tiny_spec("long", 100_000, 64, 2))).await.unwrap();
-    let running = wait_for(&c, &e.id, 60, |e| e.state == pb::ExperimentState::Running as i32 && e.checkpoint_step > 0).await;
+    let e = c
+        .create(create_req("long", tiny_spec("long", 100_000, 64, 2)))
+        .await
+        .unwrap();
+    let running = wait_for(&c, &e.id, 60, |e| {
+        e.state == pb::ExperimentState::Running as i32 && e.checkpoint_step > 0
+    })
+    .await;
     assert!(running.checkpoint_step > 0);
     let x = c
         .raw
@@ -45,9 +58,15 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
     // Heartbeats come every lease_ttl / 4 = 0.5 s; an iteration takes milliseconds.
     let done = wait_for(&c, &e.id, 10, is_state(pb::ExperimentState::Cancelled)).await;
     assert!(done.env_steps < done.budget_env_steps);
-    assert!(done.checkpoint_step >= running.checkpoint_step, "the last checkpoint is kept");
+    assert!(
+        done.checkpoint_step >= running.checkpoint_step,
+        "the last checkpoint is kept"
+    );
     assert!(!done.has_policy);
     // The worker is free again: the next experiment runs.
-    let next = c.create(create_req("next", tiny_spec("next", 2, 32, 0))).await.unwrap();
+    let next = c
+        .create(create_req("next", tiny_spec("next", 2, 32, 0)))
+        .await
+        .unwrap();
     wait_for(&c, &next.id, 60, is_state(pb::ExperimentState::Succeeded)).await;
 }

@@ -57,7 +57,14 @@ pub fn data_dir(dir: &Path) -> PathBuf {
 fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
     let log = std::fs::File::create(dir.join(format!("serve-{run}.log"))).unwrap();
     let mut child = Command::new(BIN)
-        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--data"])
+        .args([
+            "serve",
+            "--grpc-addr",
+            "127.0.0.1:0",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--data",
+        ])
         .arg(data_dir(dir))
         .args(["--workers", &opts.workers.to_string()])
         .args(["--lease-ttl-ms", &opts.lease_ttl_ms.to_string()])
@@ -72,8 +79,12 @@ fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
     BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut line)
         .expect("read the listening line");
-    let v: serde_json::Value = serde_json::from_str(&line)
-        .unwrap_or_else(|e| panic!("serve did not print its ports ({e}): {line:?}; see {}", dir.display()));
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| {
+        panic!(
+            "serve did not print its ports ({e}): {line:?}; see {}",
+            dir.display()
+        )
+    });
     (
         child,
         format!("http://{}", v["grpc"].as_str().unwrap()),
@@ -117,10 +128,19 @@ impl TestServer {
         let out = Command::new(BIN)
             .args(["tenant", "create", name, "--json", "--data"])
             .arg(self.data())
-            .args(["--max-running", &max_running.to_string(), "--max-queued", &max_queued.to_string()])
+            .args([
+                "--max-running",
+                &max_running.to_string(),
+                "--max-queued",
+                &max_queued.to_string(),
+            ])
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         v["key"].as_str().unwrap().to_string()
     }
@@ -133,7 +153,16 @@ impl TestServer {
     pub fn spawn_worker(&self, name: &str) -> Child {
         let log = std::fs::File::create(self.dir.path().join(format!("{name}.log"))).unwrap();
         Command::new(BIN)
-            .args(["worker", "--server", &self.grpc, "--token", WORKER_TOKEN, "--id", name, "--work-dir"])
+            .args([
+                "worker",
+                "--server",
+                &self.grpc,
+                "--token",
+                WORKER_TOKEN,
+                "--id",
+                name,
+                "--work-dir",
+            ])
             .arg(self.dir.path().join(name))
             .stdout(Stdio::null())
             .stderr(log)
@@ -161,8 +190,17 @@ impl TestServer {
     }
 
     /// `Workers` client presenting `token`.
-    pub async fn workers(&self, token: &str) -> pb::workers_client::WorkersClient<tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>> {
-        let ch = tonic::transport::Endpoint::from_shared(self.grpc.clone()).unwrap().connect().await.unwrap();
+    pub async fn workers(
+        &self,
+        token: &str,
+    ) -> pb::workers_client::WorkersClient<
+        tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>,
+    > {
+        let ch = tonic::transport::Endpoint::from_shared(self.grpc.clone())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
         pb::workers_client::WorkersClient::with_interceptor(ch, Bearer(format!("Bearer {token}")))
     }
 
@@ -178,7 +216,8 @@ pub struct Bearer(pub String);
 
 impl tonic::service::Interceptor for Bearer {
     fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        req.metadata_mut().insert("authorization", self.0.parse().unwrap());
+        req.metadata_mut()
+            .insert("authorization", self.0.parse().unwrap());
         Ok(req)
     }
 }
@@ -199,7 +238,8 @@ impl HttpResponse {
             .map(|(_, v)| v.as_str())
     }
     pub fn json(&self) -> serde_json::Value {
-        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&self.body)))
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&self.body)))
     }
     pub fn text(&self) -> String {
         String::from_utf8_lossy(&self.body).into_owned()
@@ -207,9 +247,18 @@ impl HttpResponse {
 }
 
 /// One HTTP/1.1 request with `Connection: close` (chunked bodies decoded).
-pub async fn http(addr: &str, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> HttpResponse {
+pub async fn http(
+    addr: &str,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &[u8],
+) -> HttpResponse {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n", body.len());
+    let mut req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
     for (k, v) in headers {
         req.push_str(&format!("{k}: {v}\r\n"));
     }
@@ -218,10 +267,20 @@ pub async fn http(addr: &str, method: &str, path: &str, headers: &[(&str, &str)]
     s.write_all(body).await.unwrap();
     let mut raw = vec![];
     s.read_to_end(&mut raw).await.unwrap();
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("header end");
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("header end");
     let head = String::from_utf8_lossy(&raw[..split]).into_owned();
     let mut lines = head.split("\r\n");
-    let status: u16 = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let status: u16 = lines
+        .next()
+        .unwrap()
+        .split(' ')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
     let headers: Vec<(String, String)> = lines
         .filter_map(|l| l.split_once(':'))
         .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
@@ -244,7 +303,11 @@ pub async fn http(addr: &str, method: &str, path: &str, headers: &[(&str, &str)]
         }
         body = out;
     }
-    HttpResponse { status, headers, body }
+    HttpResponse {
+        status,
+        headers,
+        body,
+    }
 }
 
 /// The tiny PPO spec e2e tests train: small nets, short episodes, `iterations` iterations of
@@ -290,14 +353,24 @@ pub fn create_req(request_id: &str, spec: pb::ExperimentSpec) -> pb::CreateExper
 }
 
 /// Polls `GetExperiment` until `done(e)` or the timeout.
-pub async fn wait_for(c: &Client, id: &str, secs: u64, done: impl Fn(&pb::Experiment) -> bool) -> pb::Experiment {
+pub async fn wait_for(
+    c: &Client,
+    id: &str,
+    secs: u64,
+    done: impl Fn(&pb::Experiment) -> bool,
+) -> pb::Experiment {
     let end = Instant::now() + Duration::from_secs(secs);
     loop {
         let e = c.get(id).await.unwrap();
         if done(&e) {
             return e;
         }
-        assert!(Instant::now() < end, "timed out waiting; last state {:?} error {:?}", e.state(), e.error);
+        assert!(
+            Instant::now() < end,
+            "timed out waiting; last state {:?} error {:?}",
+            e.state(),
+            e.error
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -318,7 +391,9 @@ pub fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> tonic::Code {
     }
 }
 
-pub fn client_code<T: std::fmt::Debug>(r: Result<T, coalition_server::client::ClientError>) -> tonic::Status {
+pub fn client_code<T: std::fmt::Debug>(
+    r: Result<T, coalition_server::client::ClientError>,
+) -> tonic::Status {
     match r {
         Err(coalition_server::client::ClientError::Status(s)) => s,
         other => panic!("expected a status, got {other:?}"),

@@ -17,7 +17,10 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     let key = s.tenant("alice", 2, 10);
     let c = s.client(&key).await;
     let name = "<script>alert('x')</script> & co";
-    let e = c.create(create_req("r1", tiny_spec(name, 8, 64, 3))).await.unwrap();
+    let e = c
+        .create(create_req("r1", tiny_spec(name, 8, 64, 3)))
+        .await
+        .unwrap();
     assert_eq!(e.state, pb::ExperimentState::Queued as i32);
     assert_eq!(e.budget_env_steps, 512);
 
@@ -47,12 +50,23 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
             }
         }
     };
-    tokio::time::timeout(std::time::Duration::from_secs(120), watch).await.expect("watch ended");
-    assert_eq!(*states.last().unwrap(), pb::ExperimentState::Succeeded as i32, "{states:?}");
+    tokio::time::timeout(std::time::Duration::from_secs(120), watch)
+        .await
+        .expect("watch ended");
+    assert_eq!(
+        *states.last().unwrap(),
+        pb::ExperimentState::Succeeded as i32,
+        "{states:?}"
+    );
     assert!(ckpts >= 2, "checkpoints and the policy were announced");
 
     let e = c.get(&e.id).await.unwrap();
-    assert_eq!(e.state, pb::ExperimentState::Succeeded as i32, "{}", e.error);
+    assert_eq!(
+        e.state,
+        pb::ExperimentState::Succeeded as i32,
+        "{}",
+        e.error
+    );
     assert_eq!(e.env_steps, 512);
     assert!(e.has_policy);
     assert_eq!(e.attempt, 1);
@@ -68,23 +82,44 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     }
     assert_eq!(grpc, watched);
     let auth = format!("Bearer {key}");
-    let rest = s.get(&format!("/api/v1/experiments/{}/metrics", e.id), &[("Authorization", &auth)]).await;
+    let rest = s
+        .get(
+            &format!("/api/v1/experiments/{}/metrics", e.id),
+            &[("Authorization", &auth)],
+        )
+        .await;
     assert_eq!(rest.status, 200);
     let mut over_rest = BTreeMap::new();
     for series in rest.json()["series"].as_array().unwrap() {
         let k = series["key"].as_str().unwrap().to_string();
-        for (st, v) in series["steps"].as_array().unwrap().iter().zip(series["values"].as_array().unwrap()) {
+        for (st, v) in series["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(series["values"].as_array().unwrap())
+        {
             over_rest.insert((k.clone(), st.as_u64().unwrap()), v.as_f64().unwrap());
         }
     }
     // JSON numbers are compared to 1e-12 relative: serde_json's default float parser may be
     // one ulp off (its exact mode is a feature we do not enable); keys and steps must match.
-    assert_eq!(over_rest.keys().collect::<Vec<_>>(), grpc.keys().collect::<Vec<_>>());
+    assert_eq!(
+        over_rest.keys().collect::<Vec<_>>(),
+        grpc.keys().collect::<Vec<_>>()
+    );
     for (k, v) in &grpc {
         let r = over_rest[k];
-        assert!((r - v).abs() <= 1e-12 * v.abs().max(1.0), "{k:?}: {r} vs {v}");
+        assert!(
+            (r - v).abs() <= 1e-12 * v.abs().max(1.0),
+            "{k:?}: {r} vs {v}"
+        );
     }
-    let steps: Vec<u64> = history.iter().find(|s| s.key == "losses/policy_loss").unwrap().steps.clone();
+    let steps: Vec<u64> = history
+        .iter()
+        .find(|s| s.key == "losses/policy_loss")
+        .unwrap()
+        .steps
+        .clone();
     assert_eq!(steps, (1..=8).map(|i| i * 64).collect::<Vec<_>>());
 
     // The policy: gRPC download, REST download and the checkpoint list agree on the SHA-256,
@@ -97,8 +132,15 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
         .unwrap()
         .into_inner()
         .checkpoints;
-    let policy = listed.iter().find(|c| c.kind == pb::ArtifactKind::Policy as i32).unwrap();
-    assert!(listed.iter().any(|c| c.kind == pb::ArtifactKind::Checkpoint as i32 && c.step == 192));
+    let policy = listed
+        .iter()
+        .find(|c| c.kind == pb::ArtifactKind::Policy as i32)
+        .unwrap();
+    assert!(
+        listed
+            .iter()
+            .any(|c| c.kind == pb::ArtifactKind::Checkpoint as i32 && c.step == 192)
+    );
     let out = s.dir.path().join("policy.safetensors");
     let sha = c.download_policy(&e.id, &out).await.unwrap();
     let bytes = std::fs::read(&out).unwrap();
@@ -107,21 +149,35 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert_eq!(bytes.len() as u64, policy.size_bytes);
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("the policy is safetensors");
     assert!(!st.names().is_empty());
-    let rest = s.get(&format!("/api/v1/experiments/{}/policy", e.id), &[("Authorization", &auth)]).await;
+    let rest = s
+        .get(
+            &format!("/api/v1/experiments/{}/policy", e.id),
+            &[("Authorization", &auth)],
+        )
+        .await;
     assert_eq!(rest.status, 200);
     assert_eq!(rest.body, bytes);
     assert_eq!(rest.header("x-sha256"), Some(policy.sha256.as_str()));
     let part = s
-        .get(&format!("/api/v1/experiments/{}/policy", e.id), &[("Authorization", &auth), ("Range", "bytes=10-99")])
+        .get(
+            &format!("/api/v1/experiments/{}/policy", e.id),
+            &[("Authorization", &auth), ("Range", "bytes=10-99")],
+        )
         .await;
     assert_eq!(part.status, 206);
     assert_eq!(part.body, bytes[10..100].to_vec());
-    assert_eq!(part.header("content-range").unwrap(), format!("bytes 10-99/{}", bytes.len()));
+    assert_eq!(
+        part.header("content-range").unwrap(),
+        format!("bytes 10-99/{}", bytes.len())
+    );
     // Resuming a download from an offset returns the rest.
     let mut tail = c
         .raw
         .clone()
-        .download_policy(pb::DownloadPolicyRequest { id: e.id.clone(), offset: 100 })
+        .download_policy(pb::DownloadPolicyRequest {
+            id: e.id.clone(),
+            offset: 100,
+        })
         .await
         .unwrap()
         .into_inner();
@@ -134,12 +190,21 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert_eq!(got, bytes[100..].to_vec());
 
     // Dashboard: login sets an HttpOnly cookie; the name is escaped.
-    let login = http(&s.http, "POST", "/login", &[("Content-Type", "application/x-www-form-urlencoded")], format!("key={key}").as_bytes()).await;
+    let login = http(
+        &s.http,
+        "POST",
+        "/login",
+        &[("Content-Type", "application/x-www-form-urlencoded")],
+        format!("key={key}").as_bytes(),
+    )
+    .await;
     assert_eq!(login.status, 303);
     let cookie = login.header("set-cookie").unwrap().to_string();
     assert!(cookie.contains("HttpOnly"), "{cookie}");
     let cookie = cookie.split(';').next().unwrap().to_string();
-    let page = s.get(&format!("/experiments/{}", e.id), &[("Cookie", &cookie)]).await;
+    let page = s
+        .get(&format!("/experiments/{}", e.id), &[("Cookie", &cookie)])
+        .await;
     assert_eq!(page.status, 200);
     let html = page.text();
     assert!(html.contains("&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; co"));
@@ -150,7 +215,14 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     // Without the cookie: the login form, and a key in the URL is not accepted.
     let anon = s.get(&format!("/?key={key}"), &[]).await;
     assert_eq!(anon.status, 303);
-    let bad = http(&s.http, "POST", "/login", &[("Content-Type", "application/x-www-form-urlencoded")], b"key=nope").await;
+    let bad = http(
+        &s.http,
+        "POST",
+        "/login",
+        &[("Content-Type", "application/x-www-form-urlencoded")],
+        b"key=nope",
+    )
+    .await;
     assert_eq!(bad.status, 401);
 
     // Ops endpoints.
@@ -163,7 +235,13 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     let openapi = s.get("/openapi.json", &[]).await.json();
     assert_eq!(openapi["openapi"], "3.1.0");
     let down = s
-        .get(&format!("/api/v1/experiments/{}/metrics?keys=losses/policy_loss&max_points=4", e.id), &[("Authorization", &auth)])
+        .get(
+            &format!(
+                "/api/v1/experiments/{}/metrics?keys=losses/policy_loss&max_points=4",
+                e.id
+            ),
+            &[("Authorization", &auth)],
+        )
         .await
         .json();
     let n = down["series"][0]["steps"].as_array().unwrap().len();
@@ -175,13 +253,24 @@ async fn create_is_idempotent_and_listing_pages_through_everything() {
     let s = spawn_server(ServeOpts::default()).await;
     let key = s.tenant("bob", 1, 100);
     let c = s.client(&key).await;
-    let a = c.create(create_req("same", tiny_spec("one", 2, 32, 0))).await.unwrap();
-    let b = c.create(create_req("same", tiny_spec("two", 3, 32, 0))).await.unwrap();
+    let a = c
+        .create(create_req("same", tiny_spec("one", 2, 32, 0)))
+        .await
+        .unwrap();
+    let b = c
+        .create(create_req("same", tiny_spec("two", 3, 32, 0)))
+        .await
+        .unwrap();
     assert_eq!(a.id, b.id);
     assert_eq!(b.name, "one", "a repeat returns the first result");
     let mut ids = vec![a.id.clone()];
     for i in 0..24 {
-        ids.push(c.create(create_req(&format!("r{i}"), tiny_spec("x", 1, 32, 0))).await.unwrap().id);
+        ids.push(
+            c.create(create_req(&format!("r{i}"), tiny_spec("x", 1, 32, 0)))
+                .await
+                .unwrap()
+                .id,
+        );
     }
     let mut seen = vec![];
     let mut token = String::new();

@@ -12,38 +12,97 @@ async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated
     let a = s.client(&s.tenant("tenant-a", 1, 10)).await;
     let key_b = s.tenant("tenant-b", 1, 10);
     let b = s.client(&key_b).await;
-    let e = a.create(create_req("a1", tiny_spec("secret", 2, 32, 0))).await.unwrap();
+    let e = a
+        .create(create_req("a1", tiny_spec("secret", 2, 32, 0)))
+        .await
+        .unwrap();
     let id = e.id.clone();
     let mut raw = b.raw.clone();
     assert_eq!(client_code(b.get(&id).await).code(), tonic::Code::NotFound);
-    assert_eq!(code(raw.cancel_experiment(pb::CancelExperimentRequest { id: id.clone() }).await), tonic::Code::NotFound);
     assert_eq!(
-        code(raw.watch_experiment(pb::WatchExperimentRequest { id: id.clone(), from_step: 0, keys: vec![] }).await),
+        code(
+            raw.cancel_experiment(pb::CancelExperimentRequest { id: id.clone() })
+                .await
+        ),
         tonic::Code::NotFound
     );
     assert_eq!(
-        code(raw.download_policy(pb::DownloadPolicyRequest { id: id.clone(), offset: 0 }).await),
+        code(
+            raw.watch_experiment(pb::WatchExperimentRequest {
+                id: id.clone(),
+                from_step: 0,
+                keys: vec![]
+            })
+            .await
+        ),
         tonic::Code::NotFound
     );
     assert_eq!(
-        code(raw.get_metrics(pb::GetMetricsRequest { id: id.clone(), ..Default::default() }).await),
+        code(
+            raw.download_policy(pb::DownloadPolicyRequest {
+                id: id.clone(),
+                offset: 0
+            })
+            .await
+        ),
         tonic::Code::NotFound
     );
-    assert_eq!(code(raw.list_checkpoints(pb::ListCheckpointsRequest { id: id.clone() }).await), tonic::Code::NotFound);
-    let listed = raw.list_experiments(pb::ListExperimentsRequest::default()).await.unwrap().into_inner();
+    assert_eq!(
+        code(
+            raw.get_metrics(pb::GetMetricsRequest {
+                id: id.clone(),
+                ..Default::default()
+            })
+            .await
+        ),
+        tonic::Code::NotFound
+    );
+    assert_eq!(
+        code(
+            raw.list_checkpoints(pb::ListCheckpointsRequest { id: id.clone() })
+                .await
+        ),
+        tonic::Code::NotFound
+    );
+    let listed = raw
+        .list_experiments(pb::ListExperimentsRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
     assert!(listed.experiments.is_empty());
     // A's experiment is untouched by B's attempts.
-    assert_eq!(a.get(&id).await.unwrap().state, pb::ExperimentState::Queued as i32);
+    assert_eq!(
+        a.get(&id).await.unwrap().state,
+        pb::ExperimentState::Queued as i32
+    );
     // REST: 404 for B, 401 without a key.
-    let rest = s.get(&format!("/api/v1/experiments/{id}"), &[("Authorization", &format!("Bearer {key_b}"))]).await;
+    let rest = s
+        .get(
+            &format!("/api/v1/experiments/{id}"),
+            &[("Authorization", &format!("Bearer {key_b}"))],
+        )
+        .await;
     assert_eq!(rest.status, 404);
     assert_eq!(rest.json()["error"]["code"], "not_found");
-    assert_eq!(s.get(&format!("/api/v1/experiments/{id}"), &[]).await.status, 401);
+    assert_eq!(
+        s.get(&format!("/api/v1/experiments/{id}"), &[])
+            .await
+            .status,
+        401
+    );
     // gRPC: no key and a bad key.
     let anon = Client::connect(&s.grpc, None).await.unwrap();
-    assert_eq!(client_code(anon.get(&id).await).code(), tonic::Code::Unauthenticated);
-    let bad = Client::connect(&s.grpc, Some("coal_not_a_key")).await.unwrap();
-    assert_eq!(client_code(bad.get(&id).await).code(), tonic::Code::Unauthenticated);
+    assert_eq!(
+        client_code(anon.get(&id).await).code(),
+        tonic::Code::Unauthenticated
+    );
+    let bad = Client::connect(&s.grpc, Some("coal_not_a_key"))
+        .await
+        .unwrap();
+    assert_eq!(
+        client_code(bad.get(&id).await).code(),
+        tonic::Code::Unauthenticated
+    );
     assert_eq!(
         client_code(bad.create(create_req("x", tiny_spec("x", 1, 32, 0))).await).code(),
         tonic::Code::Unauthenticated
@@ -51,7 +110,12 @@ async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated
     // An API key is not a worker token, and a wrong worker token is refused.
     let mut w = s.workers("coal_not_a_key").await;
     assert_eq!(
-        code(w.lease(pb::LeaseRequest { worker_id: "evil".into() }).await),
+        code(
+            w.lease(pb::LeaseRequest {
+                worker_id: "evil".into()
+            })
+            .await
+        ),
         tonic::Code::Unauthenticated
     );
 }
@@ -60,11 +124,21 @@ async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated
 async fn a_full_queue_quota_answers_resource_exhausted() {
     let s = spawn_server(ServeOpts::default()).await;
     let c = s.client(&s.tenant("small", 1, 2)).await;
-    c.create(create_req("1", tiny_spec("1", 1, 32, 0))).await.unwrap();
-    c.create(create_req("2", tiny_spec("2", 1, 32, 0))).await.unwrap();
+    c.create(create_req("1", tiny_spec("1", 1, 32, 0)))
+        .await
+        .unwrap();
+    c.create(create_req("2", tiny_spec("2", 1, 32, 0)))
+        .await
+        .unwrap();
     let st = client_code(c.create(create_req("3", tiny_spec("3", 1, 32, 0))).await);
     assert_eq!(st.code(), tonic::Code::ResourceExhausted);
-    assert!(st.message().contains("at most 2 queued"), "{}", st.message());
+    assert!(
+        st.message().contains("at most 2 queued"),
+        "{}",
+        st.message()
+    );
     // Idempotent repeats still answer.
-    c.create(create_req("1", tiny_spec("1", 1, 32, 0))).await.unwrap();
+    c.create(create_req("1", tiny_spec("1", 1, 32, 0)))
+        .await
+        .unwrap();
 }

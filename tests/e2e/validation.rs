@@ -25,8 +25,12 @@ const RULES: &[(&str, &str, Edit)] = &[
     ("beta", "[0, 1]", |s| s.beta = Some(f64::NAN)),
     ("env.layout", "known value", |s| env(s).layout = 9),
     ("env.coalitions", "[1, 16]", |s| env(s).coalitions = Some(0)),
-    ("env.coalitions", "[1, 16]", |s| env(s).coalitions = Some(17)),
-    ("env.max_targets", "[1, 32]", |s| env(s).max_targets = Some(0)),
+    ("env.coalitions", "[1, 16]", |s| {
+        env(s).coalitions = Some(17)
+    }),
+    ("env.max_targets", "[1, 32]", |s| {
+        env(s).max_targets = Some(0)
+    }),
     ("env.max_steps", "[1,", |s| env(s).max_steps = Some(0)),
     ("env.dt", "[0.001, 0.5]", |s| env(s).dt = Some(2.0)),
     ("env.substeps", "[1, 64]", |s| env(s).substeps = Some(0)),
@@ -37,7 +41,10 @@ const RULES: &[(&str, &str, Edit)] = &[
     }),
     ("env.targets.high", "at least 1", |s| {
         env(s).targets = Some(pb::TargetSpec {
-            selection: Some(pb::target_spec::Selection::Random(pb::RandomTargets { low: 0, high: 0 })),
+            selection: Some(pb::target_spec::Selection::Random(pb::RandomTargets {
+                low: 0,
+                high: 0,
+            })),
         })
     }),
     ("env.reward.ugv_step", "[-10000, 10000]", |s| {
@@ -66,24 +73,42 @@ const RULES: &[(&str, &str, Edit)] = &[
     }),
     ("networks.policy.layers", "[1, 16]", |s| {
         s.networks = Some(pb::NetworkSpec {
-            policy: Some(pb::MlpSpec { layers: Some(0), units: None }),
+            policy: Some(pb::MlpSpec {
+                layers: Some(0),
+                units: None,
+            }),
             ..Default::default()
         })
     }),
     ("networks.critic.units", "[1, 8192]", |s| {
         s.networks = Some(pb::NetworkSpec {
-            critic: Some(pb::MlpSpec { layers: None, units: Some(100_000) }),
+            critic: Some(pb::MlpSpec {
+                layers: None,
+                units: Some(100_000),
+            }),
             ..Default::default()
         })
     }),
-    ("ppo.learning_rate", "(0, 1]", |s| ppo(s).learning_rate = Some(0.0)),
+    ("ppo.learning_rate", "(0, 1]", |s| {
+        ppo(s).learning_rate = Some(0.0)
+    }),
     ("ppo.gamma", "[0, 1]", |s| ppo(s).gamma = Some(1.01)),
     ("ppo.clip_coef", "(0, 1]", |s| ppo(s).clip_coef = Some(-0.2)),
-    ("ppo.update_epochs", "[1, 100]", |s| ppo(s).update_epochs = Some(0)),
-    ("ppo.rollout_steps", "[1, 1000000]", |s| ppo(s).rollout_steps = Some(0)),
-    ("ppo.num_minibatches", "[1,", |s| ppo(s).num_minibatches = Some(1_000_000)),
-    ("discriminator.learning_rate", "(0, 1]", |s| disc(s).learning_rate = Some(2.0)),
-    ("discriminator.reward_form", "known value", |s| disc(s).reward_form = 7),
+    ("ppo.update_epochs", "[1, 100]", |s| {
+        ppo(s).update_epochs = Some(0)
+    }),
+    ("ppo.rollout_steps", "[1, 1000000]", |s| {
+        ppo(s).rollout_steps = Some(0)
+    }),
+    ("ppo.num_minibatches", "[1,", |s| {
+        ppo(s).num_minibatches = Some(1_000_000)
+    }),
+    ("discriminator.learning_rate", "(0, 1]", |s| {
+        disc(s).learning_rate = Some(2.0)
+    }),
+    ("discriminator.reward_form", "known value", |s| {
+        disc(s).reward_form = 7
+    }),
     ("bc.batch_size", "[1,", |s| {
         s.bc = Some(pb::BcSpec {
             batch_size: Some(0),
@@ -125,7 +150,13 @@ async fn every_spec_rule_is_refused_naming_its_field_and_range() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
     // Nothing was queued by the refused requests.
-    let listed = c.raw.clone().list_experiments(pb::ListExperimentsRequest::default()).await.unwrap().into_inner();
+    let listed = c
+        .raw
+        .clone()
+        .list_experiments(pb::ListExperimentsRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
     assert!(listed.experiments.is_empty());
 }
 
@@ -135,18 +166,60 @@ async fn bad_request_fields_are_refused_naming_the_field() {
     let c = s.client(&s.tenant("req", 1, 100)).await;
     let cases: Vec<(&str, pb::CreateExperimentRequest)> = vec![
         ("request_id", create_req("", tiny_spec("x", 1, 32, 0))),
-        ("priority", pb::CreateExperimentRequest { priority: 500, ..create_req("p", tiny_spec("x", 1, 32, 0)) }),
-        ("tags", pb::CreateExperimentRequest { tags: vec!["t".into(); 17], ..create_req("t", tiny_spec("x", 1, 32, 0)) }),
-        ("tags[0]", pb::CreateExperimentRequest { tags: vec!["".into()], ..create_req("t0", tiny_spec("x", 1, 32, 0)) }),
+        (
+            "priority",
+            pb::CreateExperimentRequest {
+                priority: 500,
+                ..create_req("p", tiny_spec("x", 1, 32, 0))
+            },
+        ),
+        (
+            "tags",
+            pb::CreateExperimentRequest {
+                tags: vec!["t".into(); 17],
+                ..create_req("t", tiny_spec("x", 1, 32, 0))
+            },
+        ),
+        (
+            "tags[0]",
+            pb::CreateExperimentRequest {
+                tags: vec!["".into()],
+                ..create_req("t0", tiny_spec("x", 1, 32, 0))
+            },
+        ),
     ];
     for (field, req) in cases {
         let st = client_code(c.create(req).await);
         assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}");
-        assert!(st.message().contains(&format!("`{field}`")), "{field}: {}", st.message());
+        assert!(
+            st.message().contains(&format!("`{field}`")),
+            "{field}: {}",
+            st.message()
+        );
     }
-    let st = client_code(c.raw.clone().list_experiments(pb::ListExperimentsRequest { page_size: 1000, ..Default::default() }).await.map(|r| r.into_inner()).map_err(Into::into));
+    let st = client_code(
+        c.raw
+            .clone()
+            .list_experiments(pb::ListExperimentsRequest {
+                page_size: 1000,
+                ..Default::default()
+            })
+            .await
+            .map(|r| r.into_inner())
+            .map_err(Into::into),
+    );
     assert!(st.message().contains("`page_size`"));
-    let st = client_code(c.raw.clone().list_experiments(pb::ListExperimentsRequest { page_token: "garbage".into(), ..Default::default() }).await.map(|r| r.into_inner()).map_err(Into::into));
+    let st = client_code(
+        c.raw
+            .clone()
+            .list_experiments(pb::ListExperimentsRequest {
+                page_token: "garbage".into(),
+                ..Default::default()
+            })
+            .await
+            .map(|r| r.into_inner())
+            .map_err(Into::into),
+    );
     assert!(st.message().contains("`page_token`"));
 }
 
@@ -157,13 +230,25 @@ async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
     let c = s.client(&s.tenant("up", 1, 10)).await;
     let data = vec![7u8; 3000];
     let header = |sha: String, size: u64| pb::UploadDatasetRequest {
-        part: Some(Part::Header(pb::DatasetHeader { name: "d".into(), size_bytes: size, sha256: sha })),
+        part: Some(Part::Header(pb::DatasetHeader {
+            name: "d".into(),
+            size_bytes: size,
+            sha256: sha,
+        })),
     };
-    let chunk = |b: &[u8]| pb::UploadDatasetRequest { part: Some(Part::Data(b.to_vec())) };
+    let chunk = |b: &[u8]| pb::UploadDatasetRequest {
+        part: Some(Part::Data(b.to_vec())),
+    };
     let cases = vec![
         ("header", vec![chunk(&data)]),
-        ("sha256", vec![header(sha256_hex(b"other"), 3000), chunk(&data)]),
-        ("data", vec![header(sha256_hex(&data), 3000), chunk(&data[..1000])]),
+        (
+            "sha256",
+            vec![header(sha256_hex(b"other"), 3000), chunk(&data)],
+        ),
+        (
+            "data",
+            vec![header(sha256_hex(&data), 3000), chunk(&data[..1000])],
+        ),
         ("data", vec![header(sha256_hex(&data), 1000), chunk(&data)]),
     ];
     for (field, msgs) in cases {
@@ -171,13 +256,28 @@ async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
         match r {
             Err(st) => {
                 assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}: {st:?}");
-                assert!(st.message().contains(&format!("`{field}`")), "{field}: {}", st.message());
+                assert!(
+                    st.message().contains(&format!("`{field}`")),
+                    "{field}: {}",
+                    st.message()
+                );
             }
             Ok(d) => panic!("{field}: accepted {d:?}"),
         }
     }
-    let listed = c.raw.clone().list_datasets(pb::ListDatasetsRequest {}).await.unwrap().into_inner();
+    let listed = c
+        .raw
+        .clone()
+        .list_datasets(pb::ListDatasetsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
     assert!(listed.datasets.is_empty());
     assert_eq!(std::fs::read_dir(s.data().join("tmp")).unwrap().count(), 0);
-    assert_eq!(std::fs::read_dir(s.data().join("datasets")).unwrap().count(), 0);
+    assert_eq!(
+        std::fs::read_dir(s.data().join("datasets"))
+            .unwrap()
+            .count(),
+        0
+    );
 }

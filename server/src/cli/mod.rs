@@ -1,8 +1,8 @@
 //! Command-line entry: the `coalition` subcommands, each group in its own module.
 
+mod service_cmds;
 mod sim_cmds;
 mod train_cmds;
-mod service_cmds;
 
 use clap::{Parser, Subcommand};
 

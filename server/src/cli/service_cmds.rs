@@ -91,7 +91,11 @@ pub struct ServeArgs {
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
     /// The server's gRPC address.
-    #[arg(long, env = "COALITION_SERVER", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "COALITION_SERVER",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub server: String,
     /// The worker token the server printed at start.
     #[arg(long, env = "COALITION_WORKER_TOKEN", hide_env_values = true)]
@@ -137,7 +141,11 @@ pub struct TenantCreateArgs {
 #[derive(Args, Debug, Clone)]
 pub struct ClientOpts {
     /// The server's gRPC address.
-    #[arg(long, env = "COALITION_SERVER", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long,
+        env = "COALITION_SERVER",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub server: String,
     /// Your API key.
     #[arg(long, env = "COALITION_KEY", hide_env_values = true)]
@@ -288,7 +296,10 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
             ServiceCommand::Datasets(DatasetsCommand::Upload(a)) => {
                 let c = a.client.connect().await?;
                 let name = a.name.clone().unwrap_or_else(|| {
-                    a.file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+                    a.file
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default()
                 });
                 let d = c.upload_dataset(&name, &a.file).await?;
                 println!("{} {} bytes sha256={}", d.id, d.size_bytes, d.sha256);
@@ -296,7 +307,12 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
             }
             ServiceCommand::Datasets(DatasetsCommand::List(a)) => {
                 let c = a.client.connect().await?;
-                let ds = c.raw.clone().list_datasets(pb::ListDatasetsRequest {}).await?.into_inner();
+                let ds = c
+                    .raw
+                    .clone()
+                    .list_datasets(pb::ListDatasetsRequest {})
+                    .await?
+                    .into_inner();
                 for d in ds.datasets {
                     println!("{}\t{}\t{} bytes\t{}", d.id, d.name, d.size_bytes, d.sha256);
                 }
@@ -308,8 +324,9 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
 }
 
 fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,h2=warn,tower=warn"));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,sqlx=warn,h2=warn,tower=warn")
+    });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -351,8 +368,14 @@ impl Running {
     }
 }
 
-async fn start(o: &ServiceOpts, fall_back_to_free_ports: bool) -> anyhow::Result<(Running, String)> {
-    let token = o.worker_token.clone().unwrap_or_else(|| format!("wtok_{}", random_hex(24)));
+async fn start(
+    o: &ServiceOpts,
+    fall_back_to_free_ports: bool,
+) -> anyhow::Result<(Running, String)> {
+    let token = o
+        .worker_token
+        .clone()
+        .unwrap_or_else(|| format!("wtok_{}", random_hex(24)));
     let mut cfg = server_config(o, token.clone());
     let app = match Application::build(cfg.clone()).await {
         Ok(a) => a,
@@ -464,7 +487,10 @@ async fn tenant_create(a: TenantCreateArgs) -> anyhow::Result<()> {
         )
         .await?;
     if a.json {
-        println!("{}", serde_json::json!({"tenant": k.tenant.name, "tenant_id": k.tenant.id, "key": k.key}));
+        println!(
+            "{}",
+            serde_json::json!({"tenant": k.tenant.name, "tenant_id": k.tenant.id, "key": k.key})
+        );
     } else {
         println!("tenant {} ({})", k.tenant.name, k.tenant.id);
         println!("API key (shown once, store it now): {}", k.key);
@@ -475,8 +501,10 @@ async fn tenant_create(a: TenantCreateArgs) -> anyhow::Result<()> {
 
 /// Reads a TOML spec into the protobuf spec.
 pub fn load_spec(path: &Path, dataset: Option<&str>) -> anyhow::Result<pb::ExperimentSpec> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let cfg = ExperimentConfig::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let cfg = ExperimentConfig::from_toml_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     if cfg.dataset.path.is_some() {
         bail!(
             "{}: `dataset.path` names a file on this machine; upload it with `coalition datasets upload` and pass --dataset ID",
@@ -491,14 +519,19 @@ async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
     let c = a.client.connect().await?;
     let e = c
         .create(pb::CreateExperimentRequest {
-            request_id: a.request_id.unwrap_or_else(|| format!("cli-{}", random_hex(8))),
+            request_id: a
+                .request_id
+                .unwrap_or_else(|| format!("cli-{}", random_hex(8))),
             spec: Some(spec),
             priority: a.priority,
             tags: a.tags,
         })
         .await?;
     if a.json {
-        println!("{}", serde_json::json!({"id": e.id, "name": e.name, "state": state_name(e.state)}));
+        println!(
+            "{}",
+            serde_json::json!({"id": e.id, "name": e.name, "state": state_name(e.state)})
+        );
     } else {
         println!("{} {} {}", e.id, e.name, state_name(e.state));
     }
@@ -508,8 +541,10 @@ async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
 async fn list(a: ListArgs) -> anyhow::Result<()> {
     let state = match a.state.as_deref() {
         None => pb::ExperimentState::Unspecified,
-        Some(s) => pb::ExperimentState::from_str_name(&format!("EXPERIMENT_STATE_{}", s.to_uppercase()))
-            .with_context(|| format!("unknown state `{s}`"))?,
+        Some(s) => {
+            pb::ExperimentState::from_str_name(&format!("EXPERIMENT_STATE_{}", s.to_uppercase()))
+                .with_context(|| format!("unknown state `{s}`"))?
+        }
     };
     let c = a.client.connect().await?;
     let mut token = String::new();
@@ -568,13 +603,23 @@ pub fn state_name(s: i32) -> &'static str {
 }
 
 fn finish_line(e: &pb::Experiment) -> anyhow::Result<()> {
-    println!("{} {} after {} env steps", e.id, state_name(e.state), e.env_steps);
+    println!(
+        "{} {} after {} env steps",
+        e.id,
+        state_name(e.state),
+        e.env_steps
+    );
     if e.state == pb::ExperimentState::Succeeded as i32 {
         Ok(())
     } else if e.error.is_empty() {
         bail!("experiment {} ended {}", e.id, state_name(e.state))
     } else {
-        bail!("experiment {} ended {}: {}", e.id, state_name(e.state), e.error)
+        bail!(
+            "experiment {} ended {}: {}",
+            e.id,
+            state_name(e.state),
+            e.error
+        )
     }
 }
 
@@ -593,8 +638,10 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
         .into_inner();
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} env steps  {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} env steps  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let mut last: Option<pb::Experiment> = None;
     let (mut completion, mut ret) = (f64::NAN, f64::NAN);
@@ -621,7 +668,9 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
             }
             Some(Event::Checkpoint(_)) | None => {}
         }
-        bar.set_message(format!("{state}  completion {completion:.2}  return {ret:.1}"));
+        bar.set_message(format!(
+            "{state}  completion {completion:.2}  return {ret:.1}"
+        ));
     }
     bar.finish();
     // The stream ends after the experiment ends; fetch its final form.
@@ -634,11 +683,13 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
 
 /// The quick IADRL spec (`specs/quick.toml`).
 fn quick_spec() -> anyhow::Result<pb::ExperimentSpec> {
-    let cfg = ExperimentConfig::from_toml_str(QUICK_SPEC).map_err(|e| anyhow::anyhow!("specs/quick.toml: {e}"))?;
+    let cfg = ExperimentConfig::from_toml_str(QUICK_SPEC)
+        .map_err(|e| anyhow::anyhow!("specs/quick.toml: {e}"))?;
     Ok(spec_from_config(&cfg, None))
 }
 
-const QUICK_SPEC: &str = "name = \"quick-iadrl\"\nalgorithm = \"iadrl\"\nbudget_env_steps = 20000\n";
+const QUICK_SPEC: &str =
+    "name = \"quick-iadrl\"\nalgorithm = \"iadrl\"\nbudget_env_steps = 20000\n";
 
 async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
     let mut o = a.opts.clone();
@@ -646,7 +697,12 @@ async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
     let (running, _token) = start(&o, true).await?;
     let tenant = match running.store.tenant_by_name("quickstart").await {
         Ok(t) => running.store.create_api_key(&t).await?,
-        Err(_) => running.store.create_tenant("quickstart", Quotas::default()).await?,
+        Err(_) => {
+            running
+                .store
+                .create_tenant("quickstart", Quotas::default())
+                .await?
+        }
     };
     let grpc = format!("http://{}", running.grpc);
     let dashboard = format!("http://{}/", running.http);
@@ -664,7 +720,10 @@ async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
         eprintln!("submitted {} ({}); training…", e.id, e.name);
         let done = watch_progress(&c, &e.id).await?;
         finish_line(&done)?;
-        let out = a.out.clone().unwrap_or_else(|| o.data.join("quickstart-policy.safetensors"));
+        let out = a
+            .out
+            .clone()
+            .unwrap_or_else(|| o.data.join("quickstart-policy.safetensors"));
         let sha = c.download_policy(&e.id, &out).await?;
         println!("policy: {} (sha256 {sha})", out.display());
         anyhow::Ok(e.id)
@@ -673,7 +732,10 @@ async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
     match result {
         Ok(id) => {
             println!("dashboard: {dashboard}experiments/{id}");
-            println!("API key (log in with it on the dashboard; shown once): {}", tenant.key);
+            println!(
+                "API key (log in with it on the dashboard; shown once): {}",
+                tenant.key
+            );
             if !a.exit {
                 eprintln!("the dashboard stays up; press Ctrl-C to stop");
                 shutdown_signal().await;

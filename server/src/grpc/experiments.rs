@@ -29,32 +29,53 @@ impl ExperimentsService {
         Self { state }
     }
 
-    fn timed<T>(&self, route: &str, started: Instant, r: Result<T>) -> std::result::Result<T, Status> {
+    fn timed<T>(
+        &self,
+        route: &str,
+        started: Instant,
+        r: Result<T>,
+    ) -> std::result::Result<T, Status> {
         let r = r.map_err(Status::from);
         let code = match &r {
             Ok(_) => "OK".to_string(),
             Err(s) => format!("{:?}", s.code()),
         };
-        self.state
-            .telemetry
-            .observe("grpc", &format!("Experiments/{route}"), &code, started.elapsed());
+        self.state.telemetry.observe(
+            "grpc",
+            &format!("Experiments/{route}"),
+            &code,
+            started.elapsed(),
+        );
         r
     }
 
-    async fn create(&self, md: &tonic::metadata::MetadataMap, r: pb::CreateExperimentRequest) -> Result<pb::Experiment> {
+    async fn create(
+        &self,
+        md: &tonic::metadata::MetadataMap,
+        r: pb::CreateExperimentRequest,
+    ) -> Result<pb::Experiment> {
         let tenant = auth::tenant(&self.state, md).await?;
         if r.request_id.is_empty() || r.request_id.len() > 128 {
             return Err(Error::invalid("request_id", "must be 1 to 128 characters"));
         }
         if !(-100..=100).contains(&r.priority) {
-            return Err(Error::invalid("priority", format!("must be in [-100, 100] (got {})", r.priority)));
+            return Err(Error::invalid(
+                "priority",
+                format!("must be in [-100, 100] (got {})", r.priority),
+            ));
         }
         if r.tags.len() > 16 {
-            return Err(Error::invalid("tags", format!("at most 16 tags (got {})", r.tags.len())));
+            return Err(Error::invalid(
+                "tags",
+                format!("at most 16 tags (got {})", r.tags.len()),
+            ));
         }
         for (i, t) in r.tags.iter().enumerate() {
             if t.is_empty() || t.len() > 64 {
-                return Err(Error::invalid(format!("tags[{i}]"), "must be 1 to 64 characters"));
+                return Err(Error::invalid(
+                    format!("tags[{i}]"),
+                    "must be 1 to 64 characters",
+                ));
             }
         }
         let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
@@ -83,7 +104,11 @@ impl ExperimentsService {
         convert::experiment(&self.state.store, &e).await
     }
 
-    async fn watch(&self, md: &tonic::metadata::MetadataMap, r: pb::WatchExperimentRequest) -> Result<WatchStream> {
+    async fn watch(
+        &self,
+        md: &tonic::metadata::MetadataMap,
+        r: pb::WatchExperimentRequest,
+    ) -> Result<WatchStream> {
         let tenant = auth::tenant(&self.state, md).await?;
         self.state.store.experiment(&tenant.id, &r.id).await?;
         let (tx, rx) = tokio::sync::mpsc::channel(16);
@@ -96,14 +121,23 @@ impl ExperimentsService {
         Ok(ReceiverStream::new(rx))
     }
 
-    async fn upload(&self, md: &tonic::metadata::MetadataMap, mut s: Streaming<pb::UploadDatasetRequest>) -> Result<pb::Dataset> {
+    async fn upload(
+        &self,
+        md: &tonic::metadata::MetadataMap,
+        mut s: Streaming<pb::UploadDatasetRequest>,
+    ) -> Result<pb::Dataset> {
         use pb::upload_dataset_request::Part;
         let tenant = auth::tenant(&self.state, md).await?;
         let header = match s.message().await.map_err(transfer::interrupted)? {
             Some(pb::UploadDatasetRequest {
                 part: Some(Part::Header(h)),
             }) => h,
-            _ => return Err(Error::invalid("header", "the first message must be the header")),
+            _ => {
+                return Err(Error::invalid(
+                    "header",
+                    "the first message must be the header",
+                ));
+            }
         };
         if header.name.is_empty() || header.name.len() > 128 {
             return Err(Error::invalid("header.name", "must be 1 to 128 characters"));
@@ -122,7 +156,11 @@ impl ExperimentsService {
         }
         let file = up.finish()?;
         crate::datasets::validate(file.path())?;
-        let d = self.state.store.store_dataset(&tenant.id, &header.name, file).await?;
+        let d = self
+            .state
+            .store
+            .store_dataset(&tenant.id, &header.name, file)
+            .await?;
         tracing::info!(dataset_id = %d.id, tenant = %tenant.name, "dataset stored");
         Ok(convert::dataset(&d))
     }
@@ -146,7 +184,12 @@ async fn watch_loop(
     loop {
         changes.borrow_and_update();
         let e = state.store.experiment(tenant_id, &r.id).await?;
-        let from = cursor.values().copied().min().unwrap_or(r.from_step).max(r.from_step);
+        let from = cursor
+            .values()
+            .copied()
+            .min()
+            .unwrap_or(r.from_step)
+            .max(r.from_step);
         let series = state.store.series(&e.id, &r.keys, from, None).await?;
         let mut points: Vec<pb::MetricPoint> = Vec::new();
         for s in &series {
@@ -166,15 +209,25 @@ async fn watch_loop(
         }
         points.sort_by(|a, b| a.step.cmp(&b.step).then_with(|| a.key.cmp(&b.key)));
         for chunk in points.chunks(5000) {
-            let ev = Event::Metrics(pb::MetricBatch { points: chunk.to_vec() });
-            if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+            let ev = Event::Metrics(pb::MetricBatch {
+                points: chunk.to_vec(),
+            });
+            if tx
+                .send(Ok(pb::WatchEvent { event: Some(ev) }))
+                .await
+                .is_err()
+            {
                 return Ok(());
             }
         }
         for c in state.store.checkpoints(&e.id).await? {
             if seen.insert((c.id.clone(), c.sha256.clone())) {
                 let ev = Event::Checkpoint(convert::checkpoint(&c));
-                if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+                if tx
+                    .send(Ok(pb::WatchEvent { event: Some(ev) }))
+                    .await
+                    .is_err()
+                {
                     return Ok(());
                 }
             }
@@ -183,7 +236,11 @@ async fn watch_loop(
         if last.as_ref() != Some(&now) {
             last = Some(now);
             let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
-            if tx.send(Ok(pb::WatchEvent { event: Some(ev) })).await.is_err() {
+            if tx
+                .send(Ok(pb::WatchEvent { event: Some(ev) }))
+                .await
+                .is_err()
+            {
                 return Ok(());
             }
         }
@@ -201,7 +258,10 @@ async fn watch_loop(
 #[tonic::async_trait]
 impl Experiments for ExperimentsService {
     #[tracing::instrument(skip_all)]
-    async fn create_experiment(&self, req: Request<pb::CreateExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+    async fn create_experiment(
+        &self,
+        req: Request<pb::CreateExperimentRequest>,
+    ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let t = Instant::now();
         let (md, _, r) = req.into_parts();
         let out = self.create(&md, r).await;
@@ -209,11 +269,18 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn get_experiment(&self, req: Request<pb::GetExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+    async fn get_experiment(
+        &self,
+        req: Request<pb::GetExperimentRequest>,
+    ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
-            let e = self.state.store.experiment(&tenant.id, &req.get_ref().id).await?;
+            let e = self
+                .state
+                .store
+                .experiment(&tenant.id, &req.get_ref().id)
+                .await?;
             convert::experiment(&self.state.store, &e).await
         }
         .await;
@@ -221,7 +288,10 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all)]
-    async fn list_experiments(&self, req: Request<pb::ListExperimentsRequest>) -> std::result::Result<Response<pb::ListExperimentsResponse>, Status> {
+    async fn list_experiments(
+        &self,
+        req: Request<pb::ListExperimentsRequest>,
+    ) -> std::result::Result<Response<pb::ListExperimentsResponse>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
@@ -246,11 +316,18 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn cancel_experiment(&self, req: Request<pb::CancelExperimentRequest>) -> std::result::Result<Response<pb::Experiment>, Status> {
+    async fn cancel_experiment(
+        &self,
+        req: Request<pb::CancelExperimentRequest>,
+    ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
-            let e = self.state.queue.cancel(&tenant.id, &req.get_ref().id).await?;
+            let e = self
+                .state
+                .queue
+                .cancel(&tenant.id, &req.get_ref().id)
+                .await?;
             tracing::info!(state = %e.state(), "cancel");
             self.state.changed();
             convert::experiment(&self.state.store, &e).await
@@ -262,7 +339,10 @@ impl Experiments for ExperimentsService {
     type WatchExperimentStream = WatchStream;
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn watch_experiment(&self, req: Request<pb::WatchExperimentRequest>) -> std::result::Result<Response<Self::WatchExperimentStream>, Status> {
+    async fn watch_experiment(
+        &self,
+        req: Request<pb::WatchExperimentRequest>,
+    ) -> std::result::Result<Response<Self::WatchExperimentStream>, Status> {
         let t = Instant::now();
         let (md, _, r) = req.into_parts();
         let out = self.watch(&md, r).await;
@@ -270,14 +350,21 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn get_metrics(&self, req: Request<pb::GetMetricsRequest>) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
+    async fn get_metrics(
+        &self,
+        req: Request<pb::GetMetricsRequest>,
+    ) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let e = self.state.store.experiment(&tenant.id, &r.id).await?;
             let to = (r.to_step > 0).then_some(r.to_step);
-            let series = self.state.store.series(&e.id, &r.keys, r.from_step, to).await?;
+            let series = self
+                .state
+                .store
+                .series(&e.id, &r.keys, r.from_step, to)
+                .await?;
             Ok(pb::GetMetricsResponse {
                 series: series
                     .into_iter()
@@ -294,11 +381,18 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn list_checkpoints(&self, req: Request<pb::ListCheckpointsRequest>) -> std::result::Result<Response<pb::ListCheckpointsResponse>, Status> {
+    async fn list_checkpoints(
+        &self,
+        req: Request<pb::ListCheckpointsRequest>,
+    ) -> std::result::Result<Response<pb::ListCheckpointsResponse>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
-            let e = self.state.store.experiment(&tenant.id, &req.get_ref().id).await?;
+            let e = self
+                .state
+                .store
+                .experiment(&tenant.id, &req.get_ref().id)
+                .await?;
             let cs = self.state.store.checkpoints(&e.id).await?;
             Ok(pb::ListCheckpointsResponse {
                 checkpoints: cs.iter().map(convert::checkpoint).collect(),
@@ -311,7 +405,10 @@ impl Experiments for ExperimentsService {
     type DownloadPolicyStream = DownloadStream;
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
-    async fn download_policy(&self, req: Request<pb::DownloadPolicyRequest>) -> std::result::Result<Response<Self::DownloadPolicyStream>, Status> {
+    async fn download_policy(
+        &self,
+        req: Request<pb::DownloadPolicyRequest>,
+    ) -> std::result::Result<Response<Self::DownloadPolicyStream>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
@@ -336,7 +433,10 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all)]
-    async fn upload_dataset(&self, req: Request<Streaming<pb::UploadDatasetRequest>>) -> std::result::Result<Response<pb::Dataset>, Status> {
+    async fn upload_dataset(
+        &self,
+        req: Request<Streaming<pb::UploadDatasetRequest>>,
+    ) -> std::result::Result<Response<pb::Dataset>, Status> {
         let t = Instant::now();
         let (md, _, s) = req.into_parts();
         let out = self.upload(&md, s).await;
@@ -344,7 +444,10 @@ impl Experiments for ExperimentsService {
     }
 
     #[tracing::instrument(skip_all)]
-    async fn list_datasets(&self, req: Request<pb::ListDatasetsRequest>) -> std::result::Result<Response<pb::ListDatasetsResponse>, Status> {
+    async fn list_datasets(
+        &self,
+        req: Request<pb::ListDatasetsRequest>,
+    ) -> std::result::Result<Response<pb::ListDatasetsResponse>, Status> {
         let t = Instant::now();
         let out = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;

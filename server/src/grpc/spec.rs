@@ -181,11 +181,12 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set!(d.gradient_penalty, p.gradient_penalty);
         set_usize!(d.update_epochs, p.update_epochs);
         set_usize!(d.num_minibatches, p.num_minibatches);
-        d.reward_form = match enum_value::<pb::RewardForm>("discriminator.reward_form", p.reward_form)? {
-            pb::RewardForm::Unspecified => d.reward_form,
-            pb::RewardForm::Log1mD => RewardForm::Log1mD,
-            pb::RewardForm::MlAgents => RewardForm::MlAgents,
-        };
+        d.reward_form =
+            match enum_value::<pb::RewardForm>("discriminator.reward_form", p.reward_form)? {
+                pb::RewardForm::Unspecified => d.reward_form,
+                pb::RewardForm::Log1mD => RewardForm::Log1mD,
+                pb::RewardForm::MlAgents => RewardForm::MlAgents,
+            };
     }
     if let Some(b) = &spec.bc {
         set!(c.bc.learning_rate, b.learning_rate);
@@ -246,14 +247,12 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
                 })
                 .collect(),
         }),
-        TargetSelection::Scenario { scenario } => Selection::Scenario(
-            match scenario {
-                Scenario::A => pb::Scenario::A,
-                Scenario::B => pb::Scenario::B,
-                Scenario::C => pb::Scenario::C,
-                Scenario::D => pb::Scenario::D,
-            } as i32,
-        ),
+        TargetSelection::Scenario { scenario } => Selection::Scenario(match scenario {
+            Scenario::A => pb::Scenario::A,
+            Scenario::B => pb::Scenario::B,
+            Scenario::C => pb::Scenario::C,
+            Scenario::D => pb::Scenario::D,
+        } as i32),
         TargetSelection::PathTest => Selection::PathTest(true),
     };
     let r = &e.reward;
@@ -396,7 +395,9 @@ mod tests {
         c.beta = 0.3;
         c.env.layout = Layout::Complex;
         c.env.coalitions = 3;
-        c.env.targets = TargetSelection::Scenario { scenario: Scenario::C };
+        c.env.targets = TargetSelection::Scenario {
+            scenario: Scenario::C,
+        };
         c.env.reward.final_reward = 12.5;
         c.env.uav.half_extents = [0.3, 0.2, 0.1];
         c.networks.policy.units = 64;

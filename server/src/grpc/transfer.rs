@@ -17,9 +17,18 @@ pub const CHUNK: usize = 1 << 20;
 pub type DownloadStream = ReceiverStream<std::result::Result<pb::DownloadChunk, tonic::Status>>;
 
 /// Streams `path` from `offset`: first its size and SHA-256 (from the database), then data.
-pub fn download(path: PathBuf, size: u64, sha256: String, step: u64, offset: u64) -> Result<DownloadStream> {
+pub fn download(
+    path: PathBuf,
+    size: u64,
+    sha256: String,
+    step: u64,
+    offset: u64,
+) -> Result<DownloadStream> {
     if offset > size {
-        return Err(Error::invalid("offset", format!("must be in [0, {size}] (got {offset})")));
+        return Err(Error::invalid(
+            "offset",
+            format!("must be in [0, {size}] (got {offset})"),
+        ));
     }
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     tokio::spawn(async move {
@@ -54,7 +63,9 @@ pub fn download(path: PathBuf, size: u64, sha256: String, step: u64, offset: u64
         .await;
         if let Err(e) = res {
             tracing::error!(path = %path.display(), error = %e, "artifact read failed");
-            let _ = tx.send(Err(tonic::Status::internal("internal error"))).await;
+            let _ = tx
+                .send(Err(tonic::Status::internal("internal error")))
+                .await;
         }
     });
     Ok(ReceiverStream::new(rx))

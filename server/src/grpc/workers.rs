@@ -29,7 +29,12 @@ impl WorkersService {
         Self { state }
     }
 
-    fn timed<T>(&self, route: &str, started: Instant, r: Result<T>) -> std::result::Result<T, Status> {
+    fn timed<T>(
+        &self,
+        route: &str,
+        started: Instant,
+        r: Result<T>,
+    ) -> std::result::Result<T, Status> {
         if let Err(e) = &r {
             tracing::warn!(route, error = %e, "worker call refused");
         }
@@ -38,13 +43,20 @@ impl WorkersService {
             Ok(_) => "OK".to_string(),
             Err(s) => format!("{:?}", s.code()),
         };
-        self.state
-            .telemetry
-            .observe("grpc", &format!("Workers/{route}"), &code, started.elapsed());
+        self.state.telemetry.observe(
+            "grpc",
+            &format!("Workers/{route}"),
+            &code,
+            started.elapsed(),
+        );
         r
     }
 
-    async fn lease(&self, md: &tonic::metadata::MetadataMap, r: pb::LeaseRequest) -> Result<pb::LeaseResponse> {
+    async fn lease(
+        &self,
+        md: &tonic::metadata::MetadataMap,
+        r: pb::LeaseRequest,
+    ) -> Result<pb::LeaseResponse> {
         auth::worker(&self.state, md)?;
         if r.worker_id.is_empty() || r.worker_id.len() > 128 {
             return Err(Error::invalid("worker_id", "must be 1 to 128 characters"));
@@ -76,22 +88,39 @@ impl WorkersService {
         })
     }
 
-    async fn upload(&self, md: &tonic::metadata::MetadataMap, mut s: Streaming<pb::UploadCheckpointRequest>) -> Result<pb::Checkpoint> {
+    async fn upload(
+        &self,
+        md: &tonic::metadata::MetadataMap,
+        mut s: Streaming<pb::UploadCheckpointRequest>,
+    ) -> Result<pb::Checkpoint> {
         use pb::upload_checkpoint_request::Part;
         auth::worker(&self.state, md)?;
         let h = match s.message().await.map_err(transfer::interrupted)? {
             Some(pb::UploadCheckpointRequest {
                 part: Some(Part::Header(h)),
             }) => h,
-            _ => return Err(Error::invalid("header", "the first message must be the header")),
+            _ => {
+                return Err(Error::invalid(
+                    "header",
+                    "the first message must be the header",
+                ));
+            }
         };
         let kind = match pb::ArtifactKind::try_from(h.kind) {
             Ok(pb::ArtifactKind::Checkpoint) => ArtifactKind::Checkpoint,
             Ok(pb::ArtifactKind::Policy) => ArtifactKind::Policy,
-            _ => return Err(Error::invalid("header.kind", "must be CHECKPOINT or POLICY")),
+            _ => {
+                return Err(Error::invalid(
+                    "header.kind",
+                    "must be CHECKPOINT or POLICY",
+                ));
+            }
         };
         // Refuse a stale lease before accepting any bytes.
-        self.state.queue.check_lease(&h.experiment_id, &h.lease_token).await?;
+        self.state
+            .queue
+            .check_lease(&h.experiment_id, &h.lease_token)
+            .await?;
         let mut up = Upload::begin(
             &self.state.store,
             h.size_bytes,
@@ -120,7 +149,10 @@ impl WorkersService {
 #[tonic::async_trait]
 impl Workers for WorkersService {
     #[tracing::instrument(skip_all, fields(worker = %req.get_ref().worker_id))]
-    async fn lease(&self, req: Request<pb::LeaseRequest>) -> std::result::Result<Response<pb::LeaseResponse>, Status> {
+    async fn lease(
+        &self,
+        req: Request<pb::LeaseRequest>,
+    ) -> std::result::Result<Response<pb::LeaseResponse>, Status> {
         let t = Instant::now();
         let (md, _, r) = req.into_parts();
         let out = WorkersService::lease(self, &md, r).await;
@@ -128,12 +160,19 @@ impl Workers for WorkersService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn heartbeat(&self, req: Request<pb::HeartbeatRequest>) -> std::result::Result<Response<pb::HeartbeatResponse>, Status> {
+    async fn heartbeat(
+        &self,
+        req: Request<pb::HeartbeatRequest>,
+    ) -> std::result::Result<Response<pb::HeartbeatResponse>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
-            let cancel = self.state.queue.heartbeat(&r.experiment_id, &r.lease_token, r.env_steps).await?;
+            let cancel = self
+                .state
+                .queue
+                .heartbeat(&r.experiment_id, &r.lease_token, r.env_steps)
+                .await?;
             self.state.changed();
             Ok(pb::HeartbeatResponse {
                 cancel_requested: cancel,
@@ -144,7 +183,10 @@ impl Workers for WorkersService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn report_metrics(&self, req: Request<pb::ReportMetricsRequest>) -> std::result::Result<Response<pb::ReportMetricsResponse>, Status> {
+    async fn report_metrics(
+        &self,
+        req: Request<pb::ReportMetricsRequest>,
+    ) -> std::result::Result<Response<pb::ReportMetricsResponse>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;
@@ -171,7 +213,10 @@ impl Workers for WorkersService {
     }
 
     #[tracing::instrument(skip_all)]
-    async fn upload_checkpoint(&self, req: Request<Streaming<pb::UploadCheckpointRequest>>) -> std::result::Result<Response<pb::Checkpoint>, Status> {
+    async fn upload_checkpoint(
+        &self,
+        req: Request<Streaming<pb::UploadCheckpointRequest>>,
+    ) -> std::result::Result<Response<pb::Checkpoint>, Status> {
         let t = Instant::now();
         let (md, _, s) = req.into_parts();
         let out = self.upload(&md, s).await;
@@ -181,13 +226,23 @@ impl Workers for WorkersService {
     type DownloadCheckpointStream = DownloadStream;
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn download_checkpoint(&self, req: Request<pb::DownloadCheckpointRequest>) -> std::result::Result<Response<Self::DownloadCheckpointStream>, Status> {
+    async fn download_checkpoint(
+        &self,
+        req: Request<pb::DownloadCheckpointRequest>,
+    ) -> std::result::Result<Response<Self::DownloadCheckpointStream>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
-            self.state.queue.check_lease(&r.experiment_id, &r.lease_token).await?;
-            let c = self.state.store.checkpoint(&r.experiment_id, &r.checkpoint_id).await?;
+            self.state
+                .queue
+                .check_lease(&r.experiment_id, &r.lease_token)
+                .await?;
+            let c = self
+                .state
+                .store
+                .checkpoint(&r.experiment_id, &r.checkpoint_id)
+                .await?;
             transfer::download(
                 self.state.store.artifact_path(&c.path),
                 c.size_bytes as u64,
@@ -203,16 +258,27 @@ impl Workers for WorkersService {
     type DownloadDatasetStream = DownloadStream;
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn download_dataset(&self, req: Request<pb::DownloadDatasetRequest>) -> std::result::Result<Response<Self::DownloadDatasetStream>, Status> {
+    async fn download_dataset(
+        &self,
+        req: Request<pb::DownloadDatasetRequest>,
+    ) -> std::result::Result<Response<Self::DownloadDatasetStream>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
-            let e = self.state.queue.check_lease(&r.experiment_id, &r.lease_token).await?;
+            let e = self
+                .state
+                .queue
+                .check_lease(&r.experiment_id, &r.lease_token)
+                .await?;
             if e.dataset_id.as_deref() != Some(r.dataset_id.as_str()) {
                 return Err(Error::NotFound(format!("dataset `{}`", r.dataset_id)));
             }
-            let d = self.state.store.dataset(&e.tenant_id, &r.dataset_id).await?;
+            let d = self
+                .state
+                .store
+                .dataset(&e.tenant_id, &r.dataset_id)
+                .await?;
             transfer::download(
                 self.state.store.artifact_path(&d.path),
                 d.size_bytes as u64,
@@ -226,12 +292,19 @@ impl Workers for WorkersService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn finish(&self, req: Request<pb::FinishRequest>) -> std::result::Result<Response<pb::FinishResponse>, Status> {
+    async fn finish(
+        &self,
+        req: Request<pb::FinishRequest>,
+    ) -> std::result::Result<Response<pb::FinishResponse>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
-            let s = self.state.queue.finish(&r.experiment_id, &r.lease_token, r.env_steps).await?;
+            let s = self
+                .state
+                .queue
+                .finish(&r.experiment_id, &r.lease_token, r.env_steps)
+                .await?;
             tracing::info!(state = %s, "finished");
             self.state.changed();
             Ok(pb::FinishResponse {
@@ -243,7 +316,10 @@ impl Workers for WorkersService {
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
-    async fn fail(&self, req: Request<pb::FailRequest>) -> std::result::Result<Response<pb::FailResponse>, Status> {
+    async fn fail(
+        &self,
+        req: Request<pb::FailRequest>,
+    ) -> std::result::Result<Response<pb::FailResponse>, Status> {
         let t = Instant::now();
         let out = async {
             auth::worker(&self.state, req.metadata())?;

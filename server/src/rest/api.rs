@@ -87,13 +87,24 @@ pub async fn list_experiments(
     Query(q): Query<ListQuery>,
 ) -> ApiResult<Json<serde_json::Value>> {
     let t = auth::tenant(&s, &headers).await?;
-    let state = q.state.as_deref().map(str::parse::<ExperimentState>).transpose()?;
+    let state = q
+        .state
+        .as_deref()
+        .map(str::parse::<ExperimentState>)
+        .transpose()?;
     let page = s
         .store
-        .list_experiments(&t.id, state, q.page_size.unwrap_or(0), q.page_token.as_deref())
+        .list_experiments(
+            &t.id,
+            state,
+            q.page_size.unwrap_or(0),
+            q.page_token.as_deref(),
+        )
         .await?;
     let list: Vec<ExperimentJson> = page.experiments.iter().map(ExperimentJson::from).collect();
-    Ok(Json(serde_json::json!({"experiments": list, "next_page_token": page.next_page_token})))
+    Ok(Json(
+        serde_json::json!({"experiments": list, "next_page_token": page.next_page_token}),
+    ))
 }
 
 /// `GET /api/v1/experiments/{id}`
@@ -136,7 +147,13 @@ pub async fn metrics(
     let keys: Vec<String> = q
         .keys
         .as_deref()
-        .map(|k| k.split(',').map(str::trim).filter(|k| !k.is_empty()).map(String::from).collect())
+        .map(|k| {
+            k.split(',')
+                .map(str::trim)
+                .filter(|k| !k.is_empty())
+                .map(String::from)
+                .collect()
+        })
         .unwrap_or_default();
     let since = q.since_step.unwrap_or(0);
     let series = match q.max_points {
@@ -151,7 +168,9 @@ pub async fn metrics(
             values: s.points.iter().map(|p| p.1).collect(),
         })
         .collect();
-    Ok(Json(serde_json::json!({"experiment_id": e.id, "series": out})))
+    Ok(Json(
+        serde_json::json!({"experiment_id": e.id, "series": out}),
+    ))
 }
 
 /// A checkpoint as JSON.
@@ -191,7 +210,10 @@ pub async fn checkpoints(
 }
 
 /// `GET /api/v1/datasets`
-pub async fn datasets(State(s): State<Arc<AppState>>, headers: HeaderMap) -> ApiResult<Json<serde_json::Value>> {
+pub async fn datasets(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+) -> ApiResult<Json<serde_json::Value>> {
     let t = auth::tenant(&s, &headers).await?;
     let ds: Vec<serde_json::Value> = s
         .store
@@ -256,8 +278,12 @@ pub async fn policy(
         },
     };
     let len = if size == 0 { 0 } else { end - start + 1 };
-    let mut f = tokio::fs::File::open(s.store.artifact_path(&p.path)).await.map_err(Error::from)?;
-    f.seek(std::io::SeekFrom::Start(start)).await.map_err(Error::from)?;
+    let mut f = tokio::fs::File::open(s.store.artifact_path(&p.path))
+        .await
+        .map_err(Error::from)?;
+    f.seek(std::io::SeekFrom::Start(start))
+        .await
+        .map_err(Error::from)?;
     let stream = chunks(f.take(len));
     let mut resp = Response::new(Body::from_stream(stream));
     *resp.status_mut() = status;
@@ -276,9 +302,17 @@ pub async fn policy(
         header::CONTENT_DISPOSITION,
         format!("attachment; filename=\"{}-policy.safetensors\"", e.id),
     );
-    set(h, header::HeaderName::from_static("x-sha256"), p.sha256.clone());
+    set(
+        h,
+        header::HeaderName::from_static("x-sha256"),
+        p.sha256.clone(),
+    );
     if status == StatusCode::PARTIAL_CONTENT {
-        set(h, header::CONTENT_RANGE, format!("bytes {start}-{end}/{size}"));
+        set(
+            h,
+            header::CONTENT_RANGE,
+            format!("bytes {start}-{end}/{size}"),
+        );
     }
     Ok(resp)
 }

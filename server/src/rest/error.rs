@@ -28,12 +28,26 @@ impl ApiError {
             ),
             Error::Unauthenticated(m) => (StatusCode::UNAUTHORIZED, "unauthenticated", m.clone()),
             Error::NotFound(m) => (StatusCode::NOT_FOUND, "not_found", format!("{m} not found")),
-            Error::FailedPrecondition(m) => (StatusCode::CONFLICT, "failed_precondition", m.clone()),
-            Error::ResourceExhausted(m) => (StatusCode::TOO_MANY_REQUESTS, "resource_exhausted", m.clone()),
-            Error::LeaseLost => (StatusCode::CONFLICT, "failed_precondition", Error::LeaseLost.to_string()),
+            Error::FailedPrecondition(m) => {
+                (StatusCode::CONFLICT, "failed_precondition", m.clone())
+            }
+            Error::ResourceExhausted(m) => (
+                StatusCode::TOO_MANY_REQUESTS,
+                "resource_exhausted",
+                m.clone(),
+            ),
+            Error::LeaseLost => (
+                StatusCode::CONFLICT,
+                "failed_precondition",
+                Error::LeaseLost.to_string(),
+            ),
             internal => {
                 tracing::error!(error = %internal, "request failed");
-                (StatusCode::INTERNAL_SERVER_ERROR, "internal", "internal error".into())
+                (
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal",
+                    "internal error".into(),
+                )
             }
         }
     }
@@ -42,7 +56,11 @@ impl ApiError {
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let (status, code, message) = self.parts();
-        (status, Json(serde_json::json!({"error": {"code": code, "message": message}}))).into_response()
+        (
+            status,
+            Json(serde_json::json!({"error": {"code": code, "message": message}})),
+        )
+            .into_response()
     }
 }
 

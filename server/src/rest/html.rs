@@ -43,7 +43,11 @@ fn page(title: &str, refresh: bool, body: &str) -> String {
          .charts{{display:flex;flex-wrap:wrap;gap:12px}}.err{{color:#b00}}</style></head><body>\
          <p><a href=\"/\">Coalition</a> · <form method=\"post\" action=\"/logout\" style=\"display:inline\">\
          <button>log out</button></form></p>{}</body></html>",
-        if refresh { "<meta http-equiv=\"refresh\" content=\"5\">" } else { "" },
+        if refresh {
+            "<meta http-equiv=\"refresh\" content=\"5\">"
+        } else {
+            ""
+        },
         esc(title),
         body
     )
@@ -55,7 +59,9 @@ fn login_form(message: Option<&str>) -> String {
          <body style=\"font-family:sans-serif;margin:2em\"><h1>Coalition</h1>{}\
          <form method=\"post\" action=\"/login\"><label>API key <input type=\"password\" name=\"key\" \
          autocomplete=\"off\" size=\"70\"></label> <button>Log in</button></form></body></html>",
-        message.map(|m| format!("<p class=\"err\">{}</p>", esc(m))).unwrap_or_default()
+        message
+            .map(|m| format!("<p class=\"err\">{}</p>", esc(m)))
+            .unwrap_or_default()
     )
 }
 
@@ -80,9 +86,11 @@ pub async fn login(State(s): State<Arc<AppState>>, Form(f): Form<LoginForm>) -> 
             }
             r
         }
-        Err(Error::Unauthenticated(_)) => {
-            (StatusCode::UNAUTHORIZED, Html(login_form(Some("That key is not valid.")))).into_response()
-        }
+        Err(Error::Unauthenticated(_)) => (
+            StatusCode::UNAUTHORIZED,
+            Html(login_form(Some("That key is not valid."))),
+        )
+            .into_response(),
         Err(e) => ApiError(e).into_response(),
     }
 }
@@ -97,7 +105,10 @@ pub async fn logout() -> Response {
 }
 
 fn bar(p: f64) -> String {
-    format!("<div class=\"bar\"><div style=\"width:{:.0}%\"></div></div>", p * 100.0)
+    format!(
+        "<div class=\"bar\"><div style=\"width:{:.0}%\"></div></div>",
+        p * 100.0
+    )
 }
 
 /// `GET /`: the tenant's experiments (or the login form).
@@ -113,7 +124,9 @@ pub async fn index(State(s): State<Arc<AppState>>, headers: HeaderMap) -> Respon
     };
     let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
     if page_.experiments.is_empty() {
-        body.push_str("<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>");
+        body.push_str(
+            "<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>",
+        );
     }
     body.push_str("<table><tr><th>name</th><th>state</th><th>progress</th><th>attempt</th><th>tags</th><th>id</th></tr>");
     let mut live = false;
@@ -148,7 +161,11 @@ const CURVES: [(&str, &str); 6] = [
 ];
 
 /// `GET /experiments/{id}`: details and learning curves.
-pub async fn experiment(State(s): State<Arc<AppState>>, headers: HeaderMap, Path(id): Path<String>) -> Response {
+pub async fn experiment(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> Response {
     let t = match auth::tenant(&s, &headers).await {
         Ok(t) => t,
         Err(Error::Unauthenticated(_)) => return Redirect::to("/login").into_response(),

@@ -30,7 +30,10 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/api/v1/experiments", get(api::list_experiments))
         .route("/api/v1/experiments/{id}", get(api::get_experiment))
         .route("/api/v1/experiments/{id}/metrics", get(api::metrics))
-        .route("/api/v1/experiments/{id}/checkpoints", get(api::checkpoints))
+        .route(
+            "/api/v1/experiments/{id}/checkpoints",
+            get(api::checkpoints),
+        )
         .route("/api/v1/experiments/{id}/policy", get(api::policy))
         .route("/api/v1/datasets", get(api::datasets))
         .route("/healthz", get(ops::healthz))

@@ -13,7 +13,10 @@ use crate::state::AppState;
 
 /// `GET /healthz`
 pub async fn healthz(State(s): State<Arc<AppState>>) -> impl IntoResponse {
-    match sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(s.store.pool()).await {
+    match sqlx::query_scalar::<_, i64>("SELECT 1")
+        .fetch_one(s.store.pool())
+        .await
+    {
         Ok(_) => (StatusCode::OK, "ok"),
         Err(e) => {
             tracing::error!(error = %e, "health check failed");
@@ -31,13 +34,19 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
     let _ = writeln!(out, "coalition_queue_depth {}", count("queued"));
     out.push_str("# HELP coalition_running_jobs Experiments leased by a worker.\n# TYPE coalition_running_jobs gauge\n");
     let _ = writeln!(out, "coalition_running_jobs {}", count("running"));
-    out.push_str("# HELP coalition_experiments Experiments by state.\n# TYPE coalition_experiments gauge\n");
+    out.push_str(
+        "# HELP coalition_experiments Experiments by state.\n# TYPE coalition_experiments gauge\n",
+    );
     for st in ["queued", "running", "succeeded", "failed", "cancelled"] {
         let _ = writeln!(out, "coalition_experiments{{state=\"{st}\"}} {}", count(st));
     }
     let window = s.queue.config().lease_ttl.max(Duration::from_secs(10));
     out.push_str("# HELP coalition_workers Workers that called in within one lease length.\n# TYPE coalition_workers gauge\n");
-    let _ = writeln!(out, "coalition_workers {}", s.telemetry.live_workers(window));
+    let _ = writeln!(
+        out,
+        "coalition_workers {}",
+        s.telemetry.live_workers(window)
+    );
     s.telemetry.render_requests(&mut out);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
 }

@@ -77,7 +77,13 @@ mod tests {
         let svg = line_chart("<b>&", &[(0, 1.0), (10, f64::NAN), (20, 3.0)], 300, 150);
         assert!(svg.contains("&lt;b&gt;&amp;"));
         assert!(!svg.contains("<b>"));
-        let pts = svg.split("points=\"").nth(1).unwrap().split('"').next().unwrap();
+        let pts = svg
+            .split("points=\"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap();
         assert_eq!(pts.split_whitespace().count(), 2);
     }
 }

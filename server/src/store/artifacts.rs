@@ -128,7 +128,10 @@ impl Upload {
         if sha.len() != 64 || !sha.bytes().all(|b| b.is_ascii_hexdigit()) {
             return Err(Error::invalid("sha256", "must be 64 hex digits"));
         }
-        let tmp = store.data_dir().join("tmp").join(format!("upload-{}", random_hex(8)));
+        let tmp = store
+            .data_dir()
+            .join("tmp")
+            .join(format!("upload-{}", random_hex(8)));
         let file = std::fs::File::create(&tmp)?;
         Ok(Self {
             tmp,
@@ -161,12 +164,18 @@ impl Upload {
         if self.written != self.expected_size {
             return Err(Error::invalid(
                 "data",
-                format!("upload ended after {} of {} bytes", self.written, self.expected_size),
+                format!(
+                    "upload ended after {} of {} bytes",
+                    self.written, self.expected_size
+                ),
             ));
         }
         let sha = hex::encode(std::mem::take(&mut self.hasher).finalize());
         if sha != self.expected_sha {
-            return Err(Error::invalid("sha256", "does not match the bytes received"));
+            return Err(Error::invalid(
+                "sha256",
+                "does not match the bytes received",
+            ));
         }
         if let Some(f) = self.file.take() {
             f.sync_all()?;
@@ -195,20 +204,23 @@ pub fn check_safetensors(path: &Path) -> Result<()> {
     let mut f = std::fs::File::open(path)?;
     let len = f.metadata()?.len();
     let mut n = [0u8; 8];
-    f.read_exact(&mut n).map_err(|_| bad("shorter than its header length"))?;
+    f.read_exact(&mut n)
+        .map_err(|_| bad("shorter than its header length"))?;
     let n = u64::from_le_bytes(n);
     if n == 0 || n > 100 << 20 || 8 + n > len {
         return Err(bad("header length out of range"));
     }
     let mut header = vec![0u8; n as usize];
-    f.read_exact(&mut header).map_err(|_| bad("truncated header"))?;
+    f.read_exact(&mut header)
+        .map_err(|_| bad("truncated header"))?;
     match serde_json::from_slice::<serde_json::Value>(&header) {
         Ok(serde_json::Value::Object(_)) => Ok(()),
         _ => Err(bad("header is not a JSON object")),
     }
 }
 
-const CHECKPOINT_COLUMNS: &str = "id, experiment_id, kind, step, path, size_bytes, sha256, created_at";
+const CHECKPOINT_COLUMNS: &str =
+    "id, experiment_id, kind, step, path, size_bytes, sha256, created_at";
 
 impl Store {
     /// Moves a verified upload into place as the experiment's `kind` artifact at `step` and
@@ -222,7 +234,10 @@ impl Store {
         file: Verified,
     ) -> Result<Checkpoint> {
         let id = new_id("ckpt");
-        let rel = format!("artifacts/{experiment_id}/{kind}-{step:012}-{}.safetensors", &id[5..]);
+        let rel = format!(
+            "artifacts/{experiment_id}/{kind}-{step:012}-{}.safetensors",
+            &id[5..]
+        );
         let abs = self.data_dir().join(&rel);
         if let Some(dir) = abs.parent() {
             std::fs::create_dir_all(dir)?;
@@ -300,7 +315,11 @@ impl Store {
     }
 
     /// The latest artifact of `kind`, if any.
-    pub async fn latest_checkpoint(&self, experiment_id: &str, kind: ArtifactKind) -> Result<Option<Checkpoint>> {
+    pub async fn latest_checkpoint(
+        &self,
+        experiment_id: &str,
+        kind: ArtifactKind,
+    ) -> Result<Option<Checkpoint>> {
         Ok(sqlx::query_as::<_, Checkpoint>(sqlx::AssertSqlSafe(format!(
             "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = ? AND kind = ?
              ORDER BY step DESC LIMIT 1"
@@ -324,7 +343,12 @@ impl Store {
     }
 
     /// Moves a verified dataset upload into place and records it for the tenant.
-    pub async fn store_dataset(&self, tenant_id: &str, name: &str, file: Verified) -> Result<Dataset> {
+    pub async fn store_dataset(
+        &self,
+        tenant_id: &str,
+        name: &str,
+        file: Verified,
+    ) -> Result<Dataset> {
         if name.is_empty() || name.len() > 128 {
             return Err(Error::invalid("name", "must be 1 to 128 characters"));
         }

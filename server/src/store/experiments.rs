@@ -69,7 +69,9 @@ impl FromStr for ExperimentState {
             .ok_or_else(|| {
                 Error::invalid(
                     "state",
-                    format!("must be one of queued, running, succeeded, failed, cancelled (got `{s}`)"),
+                    format!(
+                        "must be one of queued, running, succeeded, failed, cancelled (got `{s}`)"
+                    ),
                 )
             })
     }
@@ -194,8 +196,15 @@ impl Store {
     /// Queues a new experiment, or returns the one created earlier with the same
     /// `request_id` (idempotency: a repeat returns the first result, whatever its spec).
     /// `ResourceExhausted` when the tenant already has `max_queued` experiments waiting.
-    pub async fn create_experiment(&self, tenant_id: &str, new: NewExperiment) -> Result<Experiment> {
-        if let Some(e) = self.experiment_by_request(tenant_id, &new.request_id).await? {
+    pub async fn create_experiment(
+        &self,
+        tenant_id: &str,
+        new: NewExperiment,
+    ) -> Result<Experiment> {
+        if let Some(e) = self
+            .experiment_by_request(tenant_id, &new.request_id)
+            .await?
+        {
             return Ok(e);
         }
         let now = self.now_ms();
@@ -249,7 +258,11 @@ impl Store {
         self.experiment(tenant_id, &id).await
     }
 
-    async fn experiment_by_request(&self, tenant_id: &str, request_id: &str) -> Result<Option<Experiment>> {
+    async fn experiment_by_request(
+        &self,
+        tenant_id: &str,
+        request_id: &str,
+    ) -> Result<Option<Experiment>> {
         Ok(sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
             "SELECT {COLUMNS} FROM experiments WHERE tenant_id = ? AND request_id = ?"
         )))
@@ -293,7 +306,12 @@ impl Store {
         let size = match page_size {
             0 => 20,
             1..=100 => page_size,
-            _ => return Err(Error::invalid("page_size", format!("must be in [0, 100] (got {page_size})"))),
+            _ => {
+                return Err(Error::invalid(
+                    "page_size",
+                    format!("must be in [0, 100] (got {page_size})"),
+                ));
+            }
         };
         let (after_ts, after_row) = match page_token.filter(|t| !t.is_empty()) {
             Some(t) => decode_token(t)?,
@@ -315,7 +333,8 @@ impl Store {
         .await?;
         let next_page_token = if rows.len() > size as usize {
             rows.truncate(size as usize);
-            rows.last().map(|r| encode_token(r.experiment.created_at, r.seq))
+            rows.last()
+                .map(|r| encode_token(r.experiment.created_at, r.seq))
         } else {
             None
         };
@@ -327,8 +346,10 @@ impl Store {
 
     /// Experiments per state, over all tenants (the Prometheus gauges).
     pub async fn count_by_state(&self) -> Result<Vec<(String, i64)>> {
-        Ok(sqlx::query_as("SELECT state, COUNT(*) FROM experiments GROUP BY state")
-            .fetch_all(&self.pool)
-            .await?)
+        Ok(
+            sqlx::query_as("SELECT state, COUNT(*) FROM experiments GROUP BY state")
+                .fetch_all(&self.pool)
+                .await?,
+        )
     }
 }

@@ -68,19 +68,31 @@ impl Store {
         if points.len() > MAX_POINTS_PER_BATCH {
             return Err(Error::invalid(
                 "points",
-                format!("at most {MAX_POINTS_PER_BATCH} points per call (got {})", points.len()),
+                format!(
+                    "at most {MAX_POINTS_PER_BATCH} points per call (got {})",
+                    points.len()
+                ),
             ));
         }
         for (i, p) in points.iter().enumerate() {
             if p.key.is_empty() || p.key.len() > MAX_KEY_LEN {
-                return Err(Error::invalid(format!("points[{i}].key"), format!("must be 1 to {MAX_KEY_LEN} bytes")));
+                return Err(Error::invalid(
+                    format!("points[{i}].key"),
+                    format!("must be 1 to {MAX_KEY_LEN} bytes"),
+                ));
             }
             // SQLite stores NaN as NULL; the trainer stops on divergence, so NaN is a bug.
             if p.value.is_nan() {
-                return Err(Error::invalid(format!("points[{i}].value"), "must not be NaN"));
+                return Err(Error::invalid(
+                    format!("points[{i}].value"),
+                    "must not be NaN",
+                ));
             }
             if p.step > i64::MAX as u64 {
-                return Err(Error::invalid(format!("points[{i}].step"), "must fit in 63 bits"));
+                return Err(Error::invalid(
+                    format!("points[{i}].step"),
+                    "must fit in 63 bits",
+                ));
             }
         }
         let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
@@ -102,7 +114,11 @@ impl Store {
             };
             let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
             for p in chunk {
-                q = q.bind(experiment_id).bind(&p.key).bind(p.step as i64).bind(p.value);
+                q = q
+                    .bind(experiment_id)
+                    .bind(&p.key)
+                    .bind(p.step as i64)
+                    .bind(p.value);
             }
             q.execute(&mut *tx).await?;
         }
@@ -113,9 +129,9 @@ impl Store {
     /// The metric keys an experiment has, sorted.
     pub async fn metric_keys(&self, experiment_id: &str) -> Result<Vec<String>> {
         Ok(sqlx::query_scalar(KEYS_SQL)
-        .bind(experiment_id)
-        .fetch_all(&self.pool)
-        .await?)
+            .bind(experiment_id)
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     /// Full history of `keys` (all keys when empty) over `[from_step, to_step]`, read in one
@@ -168,7 +184,10 @@ impl Store {
         max_points: usize,
     ) -> Result<Vec<Series>> {
         if max_points < 2 {
-            return Err(Error::invalid("max_points", format!("must be at least 2 (got {max_points})")));
+            return Err(Error::invalid(
+                "max_points",
+                format!("must be at least 2 (got {max_points})"),
+            ));
         }
         let keys = self.resolve_keys(experiment_id, keys).await?;
         let mut out = Vec::with_capacity(keys.len());

@@ -75,13 +75,15 @@ impl Store {
         }
         res?;
         let key = format!("coal_{}", random_hex(32));
-        sqlx::query("INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)")
-            .bind(sha256_hex(key.as_bytes()))
-            .bind(&id)
-            .bind(&key[..13])
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
+        sqlx::query(
+            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
+        )
+        .bind(sha256_hex(key.as_bytes()))
+        .bind(&id)
+        .bind(&key[..13])
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
         tx.commit().await?;
         let tenant = Tenant {
             id,
@@ -96,13 +98,15 @@ impl Store {
     /// A further API key for an existing tenant (shown once, stored hashed).
     pub async fn create_api_key(&self, tenant: &Tenant) -> Result<ApiKey> {
         let key = format!("coal_{}", random_hex(32));
-        sqlx::query("INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)")
-            .bind(sha256_hex(key.as_bytes()))
-            .bind(&tenant.id)
-            .bind(&key[..13])
-            .bind(self.now_ms())
-            .execute(&self.pool)
-            .await?;
+        sqlx::query(
+            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
+        )
+        .bind(sha256_hex(key.as_bytes()))
+        .bind(&tenant.id)
+        .bind(&key[..13])
+        .bind(self.now_ms())
+        .execute(&self.pool)
+        .await?;
         Ok(ApiKey {
             tenant: tenant.clone(),
             key,

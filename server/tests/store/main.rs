@@ -70,7 +70,11 @@ pub fn new_exp(request_id: &str, priority: i64) -> NewExperiment {
 }
 
 pub async fn submit(t: &TestStore, tenant: &str, request_id: &str, priority: i64) -> String {
-    let e = t.store().create_experiment(tenant, new_exp(request_id, priority)).await.unwrap();
+    let e = t
+        .store()
+        .create_experiment(tenant, new_exp(request_id, priority))
+        .await
+        .unwrap();
     t.clock.advance(1);
     e.id
 }

@@ -6,7 +6,11 @@ use coalition_server::store::{MetricPoint, sha256_hex};
 
 use super::*;
 
-fn pts(key: &str, steps: impl IntoIterator<Item = u64>, f: impl Fn(u64) -> f64) -> Vec<MetricPoint> {
+fn pts(
+    key: &str,
+    steps: impl IntoIterator<Item = u64>,
+    f: impl Fn(u64) -> f64,
+) -> Vec<MetricPoint> {
     steps
         .into_iter()
         .map(|s| MetricPoint {
@@ -23,8 +27,14 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them() {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
-    t.store().report_metrics(&id, &l.token, &pts("r", 1..=10, |s| s as f64)).await.unwrap();
-    t.store().report_metrics(&id, &l.token, &pts("r", 6..=12, |s| -(s as f64))).await.unwrap();
+    t.store()
+        .report_metrics(&id, &l.token, &pts("r", 1..=10, |s| s as f64))
+        .await
+        .unwrap();
+    t.store()
+        .report_metrics(&id, &l.token, &pts("r", 6..=12, |s| -(s as f64)))
+        .await
+        .unwrap();
     let s = t.store().series(&id, &["r".into()], 0, None).await.unwrap();
     let steps: Vec<u64> = s[0].points.iter().map(|p| p.0).collect();
     assert_eq!(steps, (1..=12).collect::<Vec<_>>());
@@ -32,9 +42,17 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them() {
     assert_eq!(s[0].points[4], (5, 5.0));
     let ranged = t.store().series(&id, &[], 3, Some(4)).await.unwrap();
     assert_eq!(ranged[0].points, vec![(3, 3.0), (4, 4.0)]);
-    assert_eq!(t.store().metric_keys(&id).await.unwrap(), vec!["r".to_string()]);
-    let nan = t.store().report_metrics(&id, &l.token, &pts("r", [1], |_| f64::NAN)).await;
-    assert!(matches!(nan, Err(Error::InvalidArgument { ref field, .. }) if field == "points[0].value"));
+    assert_eq!(
+        t.store().metric_keys(&id).await.unwrap(),
+        vec!["r".to_string()]
+    );
+    let nan = t
+        .store()
+        .report_metrics(&id, &l.token, &pts("r", [1], |_| f64::NAN))
+        .await;
+    assert!(
+        matches!(nan, Err(Error::InvalidArgument { ref field, .. }) if field == "points[0].value")
+    );
 }
 
 #[tokio::test]
@@ -49,13 +67,21 @@ async fn downsampling_keeps_the_extremes_and_the_point_budget() {
     for c in p.chunks(5_000) {
         t.store().report_metrics(&id, &l.token, c).await.unwrap();
     }
-    let s = t.store().series_downsampled(&id, &["r".into()], 0, 200).await.unwrap();
+    let s = t
+        .store()
+        .series_downsampled(&id, &["r".into()], 0, 200)
+        .await
+        .unwrap();
     let pts = &s[0].points;
     assert!(pts.len() <= 200 && pts.len() >= 150, "{}", pts.len());
     assert!(pts.contains(&(12_345, 1e6)));
     assert!(pts.contains(&(777, -1e6)));
     assert!(pts.windows(2).all(|w| w[0].0 < w[1].0), "ascending steps");
-    let short = t.store().series_downsampled(&id, &["r".into()], 19_990, 200).await.unwrap();
+    let short = t
+        .store()
+        .series_downsampled(&id, &["r".into()], 19_990, 200)
+        .await
+        .unwrap();
     assert_eq!(short[0].points.len(), 10, "short series are returned whole");
 }
 
@@ -80,16 +106,28 @@ async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
     // Wrong hash.
     let mut up = Upload::begin(t.store(), data.len() as u64, &sha256_hex(b"x"), 1024).unwrap();
     up.write(&data).unwrap();
-    assert!(matches!(up.finish(), Err(Error::InvalidArgument { ref field, .. }) if field == "sha256"));
+    assert!(
+        matches!(up.finish(), Err(Error::InvalidArgument { ref field, .. }) if field == "sha256")
+    );
     assert_eq!(count(), 0);
     // Oversized.
-    assert!(matches!(Upload::begin(t.store(), 4096, &sha, 1024), Err(Error::ResourceExhausted(_))));
+    assert!(matches!(
+        Upload::begin(t.store(), 4096, &sha, 1024),
+        Err(Error::ResourceExhausted(_))
+    ));
     // Good, and stored as a dataset.
     let a = tenant(&t, "a", 1, 10).await;
     let mut up = Upload::begin(t.store(), data.len() as u64, &sha, 1024).unwrap();
     up.write(&data).unwrap();
-    let d = t.store().store_dataset(&a, "demo", up.finish().unwrap()).await.unwrap();
+    let d = t
+        .store()
+        .store_dataset(&a, "demo", up.finish().unwrap())
+        .await
+        .unwrap();
     assert_eq!(count(), 0);
-    assert_eq!(std::fs::read(t.store().artifact_path(&d.path)).unwrap(), data);
+    assert_eq!(
+        std::fs::read(t.store().artifact_path(&d.path)).unwrap(),
+        data
+    );
     assert_eq!(d.sha256, sha);
 }

@@ -37,9 +37,15 @@ async fn claim_respects_the_running_quota_and_create_the_queued_quota() {
         other => panic!("expected ResourceExhausted, got {other:?}"),
     }
     assert!(t.queue.claim("w").await.unwrap().is_some());
-    assert!(t.queue.claim("w").await.unwrap().is_none(), "running quota of 1 is full");
+    assert!(
+        t.queue.claim("w").await.unwrap().is_none(),
+        "running quota of 1 is full"
+    );
     // One slot in the queue freed by the claim.
-    t.store().create_experiment(&a, new_exp("3", 0)).await.unwrap();
+    t.store()
+        .create_experiment(&a, new_exp("3", 0))
+        .await
+        .unwrap();
 }
 
 #[tokio::test]
@@ -47,14 +53,22 @@ async fn create_is_idempotent_per_request_id_even_when_the_queue_is_full() {
     let t = spawn_store().await;
     let a = tenant(&t, "a", 1, 1).await;
     let b = tenant(&t, "b", 1, 1).await;
-    let first = t.store().create_experiment(&a, new_exp("same", 0)).await.unwrap();
+    let first = t
+        .store()
+        .create_experiment(&a, new_exp("same", 0))
+        .await
+        .unwrap();
     let mut again = new_exp("same", 9);
     again.name = "different".into();
     let second = t.store().create_experiment(&a, again).await.unwrap();
     assert_eq!(first.id, second.id);
     assert_eq!(second.name, first.name);
     // Another tenant's identical request id is its own experiment.
-    let other = t.store().create_experiment(&b, new_exp("same", 0)).await.unwrap();
+    let other = t
+        .store()
+        .create_experiment(&b, new_exp("same", 0))
+        .await
+        .unwrap();
     assert_ne!(other.id, first.id);
 }
 
@@ -72,7 +86,11 @@ async fn listing_pages_through_every_experiment_once_newest_first() {
     let mut token: Option<String> = None;
     let mut pages = 0;
     loop {
-        let p = t.store().list_experiments(&a, None, 20, token.as_deref()).await.unwrap();
+        let p = t
+            .store()
+            .list_experiments(&a, None, 20, token.as_deref())
+            .await
+            .unwrap();
         pages += 1;
         seen.extend(p.experiments.into_iter().map(|e| e.id));
         match p.next_page_token {
@@ -85,7 +103,11 @@ async fn listing_pages_through_every_experiment_once_newest_first() {
     assert_eq!(seen, ids);
     let bad = t.store().list_experiments(&a, None, 20, Some("zz")).await;
     assert!(matches!(bad, Err(Error::InvalidArgument { ref field, .. }) if field == "page_token"));
-    let queued = t.store().list_experiments(&a, Some(ExperimentState::Running), 20, None).await.unwrap();
+    let queued = t
+        .store()
+        .list_experiments(&a, Some(ExperimentState::Running), 20, None)
+        .await
+        .unwrap();
     assert!(queued.experiments.is_empty());
 }
 
@@ -119,7 +141,11 @@ async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempt
         } else {
             assert_eq!(r.failed, 1);
             assert_eq!(e.state(), ExperimentState::Failed);
-            assert!(e.error.as_deref().unwrap().contains("no attempts left"), "{:?}", e.error);
+            assert!(
+                e.error.as_deref().unwrap().contains("no attempts left"),
+                "{:?}",
+                e.error
+            );
         }
         assert_lease_lost(t.queue.heartbeat(&id, &l.token, 10).await);
     }
@@ -158,12 +184,21 @@ async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused() {
     let l = t.queue.claim("w").await.unwrap().unwrap();
     assert_eq!(l.experiment.id, r);
     // Another tenant cannot cancel it: NOT_FOUND.
-    assert!(matches!(t.queue.cancel(&b, &r).await, Err(Error::NotFound(_))));
+    assert!(matches!(
+        t.queue.cancel(&b, &r).await,
+        Err(Error::NotFound(_))
+    ));
     let e = t.queue.cancel(&a, &r).await.unwrap();
     assert_eq!(e.state(), ExperimentState::Running);
     assert!(e.cancel_requested);
-    assert!(t.queue.heartbeat(&r, &l.token, 5).await.unwrap(), "heartbeat answers the cancel");
-    assert_eq!(t.queue.finish(&r, &l.token, 5).await.unwrap(), ExperimentState::Cancelled);
+    assert!(
+        t.queue.heartbeat(&r, &l.token, 5).await.unwrap(),
+        "heartbeat answers the cancel"
+    );
+    assert_eq!(
+        t.queue.finish(&r, &l.token, 5).await.unwrap(),
+        ExperimentState::Cancelled
+    );
     match t.queue.cancel(&a, &r).await {
         Err(Error::FailedPrecondition(m)) => assert!(m.contains("already ended"), "{m}"),
         other => panic!("expected FailedPrecondition, got {other:?}"),
@@ -176,11 +211,23 @@ async fn finish_needs_the_policy_and_fail_retries_only_when_retryable() {
     let a = tenant(&t, "a", 2, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
-    assert!(matches!(t.queue.finish(&id, &l.token, 1).await, Err(Error::FailedPrecondition(_))));
-    assert_eq!(t.queue.fail(&id, &l.token, "flaky", true).await.unwrap(), ExperimentState::Queued);
+    assert!(matches!(
+        t.queue.finish(&id, &l.token, 1).await,
+        Err(Error::FailedPrecondition(_))
+    ));
+    assert_eq!(
+        t.queue.fail(&id, &l.token, "flaky", true).await.unwrap(),
+        ExperimentState::Queued
+    );
     t.clock.advance(2_000);
     let l = t.queue.claim("w").await.unwrap().unwrap();
-    assert_eq!(t.queue.fail(&id, &l.token, "diverged", false).await.unwrap(), ExperimentState::Failed);
+    assert_eq!(
+        t.queue
+            .fail(&id, &l.token, "diverged", false)
+            .await
+            .unwrap(),
+        ExperimentState::Failed
+    );
     let e = t.store().experiment(&a, &id).await.unwrap();
     assert_eq!(e.error.as_deref(), Some("diverged"));
     assert!(e.finished_at.is_some());
@@ -216,9 +263,19 @@ async fn concurrent_claimers_never_get_the_same_job() {
 #[tokio::test]
 async fn api_keys_are_stored_only_as_hashes() {
     let t = spawn_store().await;
-    let k = t.store().create_tenant("acme", Default::default()).await.unwrap();
-    assert_eq!(t.store().authenticate(&k.key).await.unwrap().id, k.tenant.id);
-    assert!(matches!(t.store().authenticate("coal_nope").await, Err(Error::Unauthenticated(_))));
+    let k = t
+        .store()
+        .create_tenant("acme", Default::default())
+        .await
+        .unwrap();
+    assert_eq!(
+        t.store().authenticate(&k.key).await.unwrap().id,
+        k.tenant.id
+    );
+    assert!(matches!(
+        t.store().authenticate("coal_nope").await,
+        Err(Error::Unauthenticated(_))
+    ));
     let stored: Vec<String> = sqlx::query_scalar("SELECT key_hash FROM api_keys")
         .fetch_all(t.store().pool())
         .await
@@ -228,7 +285,10 @@ async fn api_keys_are_stored_only_as_hashes() {
     let wal = std::fs::read(t.store().data_dir().join("coalition.db-wal")).unwrap_or_default();
     let needle = k.key.as_bytes();
     for bytes in [db, wal] {
-        assert!(!bytes.windows(needle.len()).any(|w| w == needle), "the key itself is on disk");
+        assert!(
+            !bytes.windows(needle.len()).any(|w| w == needle),
+            "the key itself is on disk"
+        );
     }
     assert!(new_id("x").starts_with("x_"));
 }

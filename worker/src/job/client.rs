@@ -79,7 +79,12 @@ impl WorkerClient {
     }
 
     /// Sends metric points in batches.
-    pub async fn report_metrics(&self, id: &str, token: &str, points: Vec<pb::MetricPoint>) -> Result<(), JobError> {
+    pub async fn report_metrics(
+        &self,
+        id: &str,
+        token: &str,
+        points: Vec<pb::MetricPoint>,
+    ) -> Result<(), JobError> {
         for chunk in points.chunks(BATCH) {
             self.inner
                 .clone()
@@ -115,9 +120,13 @@ impl WorkerClient {
         let mut msgs = vec![pb::UploadCheckpointRequest {
             part: Some(pb::upload_checkpoint_request::Part::Header(header)),
         }];
-        msgs.extend(bytes.chunks(transfer::CHUNK).map(|c| pb::UploadCheckpointRequest {
-            part: Some(pb::upload_checkpoint_request::Part::Data(c.to_vec())),
-        }));
+        msgs.extend(
+            bytes
+                .chunks(transfer::CHUNK)
+                .map(|c| pb::UploadCheckpointRequest {
+                    part: Some(pb::upload_checkpoint_request::Part::Data(c.to_vec())),
+                }),
+        );
         let r = self
             .inner
             .clone()
@@ -128,7 +137,13 @@ impl WorkerClient {
     }
 
     /// Downloads a checkpoint of the leased job to `out`, checking size and SHA-256.
-    pub async fn download_checkpoint(&self, id: &str, token: &str, checkpoint_id: &str, out: &Path) -> Result<(), JobError> {
+    pub async fn download_checkpoint(
+        &self,
+        id: &str,
+        token: &str,
+        checkpoint_id: &str,
+        out: &Path,
+    ) -> Result<(), JobError> {
         let s = self
             .inner
             .clone()
@@ -143,7 +158,13 @@ impl WorkerClient {
     }
 
     /// Downloads the job's dataset to `out`, checking size and SHA-256.
-    pub async fn download_dataset(&self, id: &str, token: &str, dataset_id: &str, out: &Path) -> Result<(), JobError> {
+    pub async fn download_dataset(
+        &self,
+        id: &str,
+        token: &str,
+        dataset_id: &str,
+        out: &Path,
+    ) -> Result<(), JobError> {
         let s = self
             .inner
             .clone()
@@ -158,7 +179,12 @@ impl WorkerClient {
     }
 
     /// Ends the job.
-    pub async fn finish(&self, id: &str, token: &str, env_steps: u64) -> Result<pb::ExperimentState, JobError> {
+    pub async fn finish(
+        &self,
+        id: &str,
+        token: &str,
+        env_steps: u64,
+    ) -> Result<pb::ExperimentState, JobError> {
         let r = self
             .inner
             .clone()
@@ -173,7 +199,13 @@ impl WorkerClient {
     }
 
     /// Ends the attempt with an error.
-    pub async fn fail(&self, id: &str, token: &str, error: &str, retryable: bool) -> Result<pb::ExperimentState, JobError> {
+    pub async fn fail(
+        &self,
+        id: &str,
+        token: &str,
+        error: &str,
+        retryable: bool,
+    ) -> Result<pb::ExperimentState, JobError> {
         let r = self
             .inner
             .clone()

@@ -51,7 +51,8 @@ pub enum JobError {
 
 impl JobError {
     fn rpc(call: &'static str, status: tonic::Status) -> Self {
-        if status.code() == tonic::Code::FailedPrecondition && status.message().starts_with("lease") {
+        if status.code() == tonic::Code::FailedPrecondition && status.message().starts_with("lease")
+        {
             JobError::LeaseLost
         } else {
             JobError::Rpc { call, status }
@@ -156,7 +157,10 @@ async fn run_job(client: &WorkerClient, cfg: &WorkerConfig, job: pb::Job) -> Res
         Err(Failure::Lost) => Err(JobError::LeaseLost),
         Err(Failure::Job { error, retryable }) => {
             tracing::error!(%error, retryable, "attempt failed");
-            client.fail(&id, &token, &error, retryable).await.map(|_| ())
+            client
+                .fail(&id, &token, &error, retryable)
+                .await
+                .map(|_| ())
         }
         Err(Failure::Transport(e)) => Err(e),
     }
@@ -193,13 +197,19 @@ impl From<JobError> for Failure {
     }
 }
 
-async fn run_job_in(client: &WorkerClient, job: &pb::Job, dir: &std::path::Path) -> Result<(), Failure> {
+async fn run_job_in(
+    client: &WorkerClient,
+    job: &pb::Job,
+    dir: &std::path::Path,
+) -> Result<(), Failure> {
     let id = job.experiment_id.as_str();
     let token = job.lease_token.as_str();
     let mut cfg = coalition_worker_config(&job.spec_toml)?;
     if !job.dataset_id.is_empty() {
         let path = dir.join("dataset.bin");
-        client.download_dataset(id, token, &job.dataset_id, &path).await?;
+        client
+            .download_dataset(id, token, &job.dataset_id, &path)
+            .await?;
         cfg.dataset.path = Some(path);
     }
     let resume = match &job.checkpoint {
@@ -252,7 +262,9 @@ async fn run_job_in(client: &WorkerClient, job: &pb::Job, dir: &std::path::Path)
                         Ok(Some(Err(Failure::Lost)))
                     }
                 }
-                Event::Failed { error, retryable } => Ok(Some(Err(Failure::Job { error, retryable }))),
+                Event::Failed { error, retryable } => {
+                    Ok(Some(Err(Failure::Job { error, retryable })))
+                }
             }
         }
         .await;
@@ -281,7 +293,13 @@ fn coalition_worker_config(spec_toml: &str) -> Result<crate::rl::ExperimentConfi
     crate::rl::ExperimentConfig::from_toml_str(spec_toml).map_err(|e| JobError::Spec(e.to_string()))
 }
 
-async fn heartbeat_loop(client: WorkerClient, id: String, token: String, every: Duration, control: Arc<Control>) {
+async fn heartbeat_loop(
+    client: WorkerClient,
+    id: String,
+    token: String,
+    every: Duration,
+    control: Arc<Control>,
+) {
     loop {
         tokio::time::sleep(every).await;
         let steps = control.env_steps.load(Ordering::SeqCst);

@@ -109,7 +109,9 @@ fn train(
         }
         let mut sink = Collect(Vec::new());
         trainer.run_iteration(&mut sink)?;
-        control.env_steps.store(trainer.env_steps(), Ordering::SeqCst);
+        control
+            .env_steps
+            .store(trainer.env_steps(), Ordering::SeqCst);
         if !send(Event::Metrics(sink.0)) {
             return Ok(Event::Stopped);
         }

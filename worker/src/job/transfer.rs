@@ -18,9 +18,17 @@ pub fn sha256_hex(b: &[u8]) -> String {
 }
 
 /// Writes a whole download (offset 0) to `out`, via a temporary name.
-pub async fn receive(what: &str, mut s: tonic::Streaming<pb::DownloadChunk>, out: &Path) -> Result<(), JobError> {
+pub async fn receive(
+    what: &str,
+    mut s: tonic::Streaming<pb::DownloadChunk>,
+    out: &Path,
+) -> Result<(), JobError> {
     use pb::download_chunk::Chunk;
-    let info = match s.message().await.map_err(|e| JobError::rpc("download", e))? {
+    let info = match s
+        .message()
+        .await
+        .map_err(|e| JobError::rpc("download", e))?
+    {
         Some(pb::DownloadChunk {
             chunk: Some(Chunk::Info(i)),
         }) => i,
@@ -30,7 +38,11 @@ pub async fn receive(what: &str, mut s: tonic::Streaming<pb::DownloadChunk>, out
     let mut f = std::fs::File::create(&tmp)?;
     let mut h = sha2::Sha256::new();
     let mut n = 0u64;
-    while let Some(m) = s.message().await.map_err(|e| JobError::rpc("download", e))? {
+    while let Some(m) = s
+        .message()
+        .await
+        .map_err(|e| JobError::rpc("download", e))?
+    {
         if let Some(Chunk::Data(d)) = m.chunk {
             f.write_all(&d)?;
             h.update(&d);
