@@ -6,7 +6,8 @@ use clap::{Args, Subcommand};
 use coalition_worker::demo::{self, RecordConfig};
 use coalition_worker::sim::render::render_svg;
 use coalition_worker::sim::{
-    EpisodeInfo, Layout, SimConfig, TargetSelection, Trajectory, Warehouse, bench as sim_bench,
+    EpisodeInfo, Layout, Scenario, SimConfig, TargetSelection, Trajectory, Warehouse,
+    bench as sim_bench,
 };
 use std::path::PathBuf;
 
