@@ -30,6 +30,9 @@ CREATE TABLE datasets (
     path        TEXT NOT NULL,
     size_bytes  INTEGER NOT NULL,
     sha256      TEXT NOT NULL,
+    -- The observation layout it was recorded for (`ObsLayout::describe()`), checked against
+    -- the spec of every experiment that names it.
+    obs_layout  TEXT NOT NULL,
     created_at  INTEGER NOT NULL
 );
 CREATE INDEX datasets_tenant ON datasets(tenant_id, created_at);

@@ -3,6 +3,7 @@
 //! would.
 
 mod cancel;
+mod datasets;
 mod helpers;
 mod lifecycle;
 mod resilience;

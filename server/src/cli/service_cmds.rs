@@ -681,15 +681,15 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
     Ok(e)
 }
 
-/// The quick IADRL spec (`specs/quick.toml`).
+/// The quick IADRL spec, `specs/quick.toml`, built into the binary.
+const QUICK_SPEC: &str = include_str!("../../../specs/quick.toml");
+
+/// The quick IADRL spec as a protobuf spec.
 fn quick_spec() -> anyhow::Result<pb::ExperimentSpec> {
     let cfg = ExperimentConfig::from_toml_str(QUICK_SPEC)
         .map_err(|e| anyhow::anyhow!("specs/quick.toml: {e}"))?;
     Ok(spec_from_config(&cfg, None))
 }
-
-const QUICK_SPEC: &str =
-    "name = \"quick-iadrl\"\nalgorithm = \"iadrl\"\nbudget_env_steps = 20000\n";
 
 async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
     let mut o = a.opts.clone();

@@ -79,13 +79,28 @@ impl ExperimentsService {
             }
         }
         let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
-        if let Some(ds) = &parsed.dataset_id
-            && self.state.store.dataset(&tenant.id, ds).await.is_err()
-        {
-            return Err(Error::invalid(
-                "dataset.dataset_id",
-                format!("must name one of your datasets (no dataset `{ds}`)"),
-            ));
+        if let Some(ds) = &parsed.dataset_id {
+            let d = self
+                .state
+                .store
+                .dataset(&tenant.id, ds)
+                .await
+                .map_err(|_| {
+                    Error::invalid(
+                        "dataset.dataset_id",
+                        format!("must name one of your datasets (no dataset `{ds}`)"),
+                    )
+                })?;
+            let want = coalition_worker::sim::ObsLayout::from_config(&parsed.config.env).describe();
+            if d.obs_layout != want {
+                return Err(Error::invalid(
+                    "dataset.dataset_id",
+                    format!(
+                        "must be recorded for this spec's observation layout ({want}); `{ds}` was recorded for {}",
+                        d.obs_layout
+                    ),
+                ));
+            }
         }
         let cfg = &parsed.config;
         let new = NewExperiment {
@@ -155,11 +170,14 @@ impl ExperimentsService {
             }
         }
         let file = up.finish()?;
-        crate::datasets::validate(file.path())?;
+        let path = file.path().to_path_buf();
+        let layout = tokio::task::spawn_blocking(move || crate::datasets::validate(&path))
+            .await
+            .map_err(|e| Error::Internal(format!("dataset check panicked: {e}")))??;
         let d = self
             .state
             .store
-            .store_dataset(&tenant.id, &header.name, file)
+            .store_dataset(&tenant.id, &header.name, &layout, file)
             .await?;
         tracing::info!(dataset_id = %d.id, tenant = %tenant.name, "dataset stored");
         Ok(convert::dataset(&d))

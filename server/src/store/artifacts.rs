@@ -74,6 +74,8 @@ pub struct Dataset {
     pub size_bytes: i64,
     /// SHA-256, hex.
     pub sha256: String,
+    /// Observation layout it was recorded for.
+    pub obs_layout: String,
     /// Created, ms.
     pub created_at: i64,
 }
@@ -347,6 +349,7 @@ impl Store {
         &self,
         tenant_id: &str,
         name: &str,
+        obs_layout: &str,
         file: Verified,
     ) -> Result<Dataset> {
         if name.is_empty() || name.len() > 128 {
@@ -358,8 +361,8 @@ impl Store {
         std::fs::rename(&file.tmp, &abs)?;
         let now = self.now_ms();
         let res = sqlx::query(
-            "INSERT INTO datasets (id, tenant_id, name, path, size_bytes, sha256, created_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?)",
+            "INSERT INTO datasets (id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(&id)
         .bind(tenant_id)
@@ -367,6 +370,7 @@ impl Store {
         .bind(&rel)
         .bind(file.size as i64)
         .bind(&file.sha256)
+        .bind(obs_layout)
         .bind(now)
         .execute(&self.pool)
         .await;
@@ -381,6 +385,7 @@ impl Store {
             path: rel,
             size_bytes: file.size as i64,
             sha256: file.sha256.clone(),
+            obs_layout: obs_layout.to_string(),
             created_at: now,
         })
     }
@@ -388,7 +393,7 @@ impl Store {
     /// One of the tenant's datasets; `NotFound` also for another tenant's.
     pub async fn dataset(&self, tenant_id: &str, id: &str) -> Result<Dataset> {
         sqlx::query_as::<_, Dataset>(
-            "SELECT id, tenant_id, name, path, size_bytes, sha256, created_at FROM datasets
+            "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
              WHERE id = ? AND tenant_id = ?",
         )
         .bind(id)
@@ -401,7 +406,7 @@ impl Store {
     /// The tenant's datasets, newest first.
     pub async fn datasets(&self, tenant_id: &str) -> Result<Vec<Dataset>> {
         Ok(sqlx::query_as::<_, Dataset>(
-            "SELECT id, tenant_id, name, path, size_bytes, sha256, created_at FROM datasets
+            "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
              WHERE tenant_id = ? ORDER BY created_at DESC, id DESC",
         )
         .bind(tenant_id)

@@ -121,7 +121,7 @@ async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
     up.write(&data).unwrap();
     let d = t
         .store()
-        .store_dataset(&a, "demo", up.finish().unwrap())
+        .store_dataset(&a, "demo", "layout", up.finish().unwrap())
         .await
         .unwrap();
     assert_eq!(count(), 0);

@@ -74,22 +74,13 @@ pub fn spawn(
     })
 }
 
-/// Builds the trainer for `cfg`, resumed from `checkpoint` when given.
+/// Builds the trainer for `cfg` (τ_E from `dataset.path` or recorded in-process), resumed
+/// from `checkpoint` when given.
 fn build(cfg: ExperimentConfig, checkpoint: Option<&Path>) -> Result<Trainer, TrainError> {
-    use crate::rl::sim_env::SimEnv;
-    let env = SimEnv::new(cfg.env.clone(), cfg.num_worlds).map_err(TrainError::Env)?;
-    let eval_env = SimEnv::new(cfg.env.clone(), 1).map_err(TrainError::Env)?;
-    if cfg.algorithm.needs_dataset() {
-        return Err(TrainError::Dataset(format!(
-            "algorithm `{}` needs demonstrations, which this worker cannot load yet",
-            cfg.algorithm.name()
-        )));
+    match checkpoint {
+        Some(path) => Trainer::resume(cfg, path),
+        None => Trainer::new(cfg, None),
     }
-    let mut t = Trainer::with_env(cfg, Box::new(env), Box::new(eval_env), None)?;
-    if let Some(p) = checkpoint {
-        t.load_checkpoint(p)?;
-    }
-    Ok(t)
 }
 
 fn train(
@@ -99,7 +90,6 @@ fn train(
     control: &Control,
     tx: &mpsc::Sender<Event>,
 ) -> Result<Event, TrainError> {
-    let interval = cfg.checkpoint_interval;
     let mut trainer = build(cfg, resume)?;
     let send = |ev: Event| tx.blocking_send(ev).is_ok();
     let mut saved_at = trainer.iteration();
@@ -108,14 +98,16 @@ fn train(
             return Ok(Event::Stopped);
         }
         let mut sink = Collect(Vec::new());
-        trainer.run_iteration(&mut sink)?;
+        let summary = trainer.run_iteration(&mut sink)?;
         control
             .env_steps
             .store(trainer.env_steps(), Ordering::SeqCst);
         if !send(Event::Metrics(sink.0)) {
             return Ok(Event::Stopped);
         }
-        if interval > 0 && trainer.iteration() % interval == 0 && !trainer.is_done() {
+        // The trainer re-seeds at its checkpoint boundaries; saving exactly there lets a
+        // resumed run continue the same curve.
+        if summary.checkpoint_due && !trainer.is_done() {
             let path = dir.join(format!("ckpt-{}.safetensors", trainer.iteration()));
             trainer.save_checkpoint(&path)?;
             saved_at = trainer.iteration();

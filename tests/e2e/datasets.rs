@@ -1,0 +1,120 @@
+//! Demonstrations through the service: recorded with `coalition demos record`, uploaded with
+//! `coalition datasets upload`, used by an IADRL experiment (the worker downloads it over
+//! gRPC), and refused for a spec whose observation layout it does not fit.
+
+use std::process::Command;
+
+use coalition_proto::v1 as pb;
+
+use crate::helpers::*;
+
+#[tokio::test]
+async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is_refused() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        ..Default::default()
+    })
+    .await;
+    let key = s.tenant("demos", 1, 10);
+    let dir = s.dir.path().join("demos");
+    let rec = Command::new(BIN)
+        .args([
+            "demos",
+            "record",
+            "--episodes-per-scenario",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+    let file = dir.join("tau_e.coaldemo");
+    let up = Command::new(BIN)
+        .args([
+            "datasets", "upload", "--server", &s.grpc, "--key", &key, "--name", "tau-e",
+        ])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        up.status.success(),
+        "{}",
+        String::from_utf8_lossy(&up.stderr)
+    );
+    let out = String::from_utf8(up.stdout).unwrap();
+    let id = out.split_whitespace().next().unwrap().to_string();
+    assert!(id.starts_with("ds_"), "{out}");
+    let c = s.client(&key).await;
+    let listed = c
+        .raw
+        .clone()
+        .list_datasets(pb::ListDatasetsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(listed.datasets.len(), 1);
+    assert_eq!(
+        listed.datasets[0].sha256,
+        sha256_hex(&std::fs::read(&file).unwrap())
+    );
+
+    let mut spec = tiny_spec("iadrl", 3, 64, 0);
+    spec.algorithm = pb::Algorithm::Iadrl as i32;
+    spec.dataset = Some(pb::DatasetSpec {
+        dataset_id: Some(id.clone()),
+        ..Default::default()
+    });
+    // Another observation layout (more target slots) does not fit the recorded data.
+    let mut wrong = spec.clone();
+    wrong.env.as_mut().unwrap().max_targets = Some(6);
+    let st = client_code(c.create(create_req("wrong", wrong)).await);
+    assert_eq!(st.code(), tonic::Code::InvalidArgument);
+    assert!(
+        st.message().contains("`dataset.dataset_id`") && st.message().contains("layout"),
+        "{}",
+        st.message()
+    );
+
+    let e = c.create(create_req("iadrl", spec)).await.unwrap();
+    let done = wait_for(&c, &e.id, 120, |e| {
+        e.state >= pb::ExperimentState::Succeeded as i32
+    })
+    .await;
+    assert_eq!(
+        done.state,
+        pb::ExperimentState::Succeeded as i32,
+        "{}",
+        done.error
+    );
+    let keys: Vec<String> = c
+        .metrics(&e.id, &[])
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|s| s.key)
+        .collect();
+    assert!(
+        keys.iter().any(|k| k == "losses/discriminator_loss"),
+        "{keys:?}"
+    );
+    // A corrupted copy of the same file is refused whole.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xff;
+    let bad = s.dir.path().join("bad.coaldemo");
+    std::fs::write(&bad, &bytes).unwrap();
+    let st = client_code(c.upload_dataset("bad", &bad).await);
+    assert_eq!(st.code(), tonic::Code::InvalidArgument);
+    assert!(
+        st.message().contains("checksum") || st.message().contains("corrupt"),
+        "{}",
+        st.message()
+    );
+}
