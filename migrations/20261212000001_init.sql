@@ -8,6 +8,9 @@ CREATE TABLE tenants (
     max_running INTEGER NOT NULL DEFAULT 2 CHECK (max_running >= 0),
     -- Quota: experiments of this tenant waiting in the queue (create answers RESOURCE_EXHAUSTED).
     max_queued  INTEGER NOT NULL DEFAULT 20 CHECK (max_queued >= 0),
+    -- Experiments of this tenant in state 'running', kept by the triggers below so that the
+    -- fair-share claim reads one row per tenant instead of counting.
+    running     INTEGER NOT NULL DEFAULT 0,
     created_at  INTEGER NOT NULL
 );
 
@@ -101,3 +104,16 @@ CREATE TABLE checkpoints (
     UNIQUE (experiment_id, kind, step)
 );
 CREATE INDEX checkpoints_experiment ON checkpoints(experiment_id, kind, step);
+
+-- tenants.running follows every change into or out of 'running'.
+CREATE TRIGGER experiments_running_update AFTER UPDATE OF state ON experiments
+WHEN (OLD.state = 'running') <> (NEW.state = 'running')
+BEGIN
+    UPDATE tenants SET running = running + (CASE WHEN NEW.state = 'running' THEN 1 ELSE -1 END)
+    WHERE id = NEW.tenant_id;
+END;
+CREATE TRIGGER experiments_running_delete AFTER DELETE ON experiments
+WHEN OLD.state = 'running'
+BEGIN
+    UPDATE tenants SET running = running - 1 WHERE id = OLD.tenant_id;
+END;

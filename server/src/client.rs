@@ -47,6 +47,16 @@ pub enum ClientError {
 #[derive(Debug, Clone)]
 pub struct Bearer(Option<MetadataValue<Ascii>>);
 
+impl Bearer {
+    /// Credentials `Bearer <token>`.
+    pub fn new(token: &str) -> Result<Self, ClientError> {
+        let v = format!("Bearer {token}")
+            .parse()
+            .map_err(|_| ClientError::Config("token is not ASCII".into()))?;
+        Ok(Self(Some(v)))
+    }
+}
+
 impl Interceptor for Bearer {
     fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
         if let Some(v) = &self.0 {

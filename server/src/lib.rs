@@ -6,6 +6,7 @@
 //! [`rest`].
 
 pub mod app;
+pub mod bench;
 pub mod cli;
 pub mod client;
 pub mod datasets;

@@ -113,9 +113,7 @@ impl Queue {
                  updated_at = ?2
              WHERE state = 'queued' AND id = (
                  SELECT c.jid FROM (
-                     SELECT t.max_running AS maxrun,
-                         (SELECT COUNT(*) FROM experiments r
-                            WHERE r.tenant_id = t.id AND r.state = 'running') AS nrun,
+                     SELECT t.max_running AS maxrun, t.running AS nrun,
                          (SELECT e.id FROM experiments e
                             WHERE e.tenant_id = t.id AND e.state = 'queued' AND e.scheduled_at <= ?2
                             ORDER BY e.priority DESC, e.created_at, e.id LIMIT 1) AS jid

@@ -35,6 +35,8 @@ pub enum BenchCommand {
     Sim(sim_cmds::BenchSimArgs),
     /// Trainer: PPO update time vs PyTorch, training throughput, time to completion.
     Train(train_cmds::BenchTrainArgs),
+    /// Service: queue claims/s, metric ingest points/s, REST series latency, download MB/s.
+    Service(service_cmds::BenchServiceArgs),
 }
 
 /// Runs one parsed command line.
@@ -45,5 +47,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Service(c) => service_cmds::run(c),
         Command::Bench(BenchCommand::Sim(a)) => sim_cmds::bench(a),
         Command::Bench(BenchCommand::Train(a)) => train_cmds::bench(a),
+        Command::Bench(BenchCommand::Service(a)) => service_cmds::bench(a),
     }
 }

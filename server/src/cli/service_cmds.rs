@@ -748,3 +748,35 @@ async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
         }
     }
 }
+
+/// `coalition bench service`
+#[derive(Args, Debug)]
+pub struct BenchServiceArgs {
+    /// Print one JSON object per figure.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `coalition bench service`.
+pub fn bench(a: BenchServiceArgs) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let figs = rt.block_on(crate::bench::run())?;
+    for f in figs {
+        if a.json {
+            println!("{}", serde_json::to_string(&f)?);
+        } else {
+            let target = f
+                .target
+                .map(|t| format!(" (target {t} {})", f.unit))
+                .unwrap_or_default();
+            println!(
+                "{:<32} {:>12.1} {}{target}  — {}",
+                f.name, f.value, f.unit, f.detail
+            );
+        }
+    }
+    Ok(())
+}

@@ -54,6 +54,20 @@ const KEYS_SQL: &str = "WITH RECURSIVE k(key) AS (
         FROM k WHERE k.key IS NOT NULL)
     SELECT key FROM k WHERE key IS NOT NULL";
 
+/// Each bucket `[lo + i·w, lo + (i+1)·w)` keeps the step of its minimum and of its maximum
+/// (SQLite's bare column of a lone `MIN`/`MAX` aggregate is taken from that row); the points
+/// are then read back by primary key. Binds: experiment, key, lo, w, hi.
+const DOWNSAMPLE_SQL: &str = "WITH RECURSIVE b(lo) AS (
+        SELECT ?3 UNION ALL SELECT lo + ?4 FROM b WHERE lo + ?4 <= ?5),
+    ext(s) AS (
+        SELECT (SELECT step FROM (SELECT step, MIN(value) FROM metric_points
+                WHERE experiment_id = ?1 AND key = ?2 AND step >= b.lo AND step < b.lo + ?4)) FROM b
+        UNION
+        SELECT (SELECT step FROM (SELECT step, MAX(value) FROM metric_points
+                WHERE experiment_id = ?1 AND key = ?2 AND step >= b.lo AND step < b.lo + ?4)) FROM b)
+    SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
+    WHERE m.experiment_id = ?1 AND m.key = ?2 AND m.step = ext.s ORDER BY m.step";
+
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
 impl Store {
@@ -205,20 +219,16 @@ impl Store {
                 (Some(lo), Some(hi)) if n as usize > max_points => {
                     let buckets = (max_points / 2).max(1) as i64;
                     let width = ((hi - lo) / buckets + 1).max(1);
-                    sqlx::query_as(
-                        "SELECT step, MIN(value) FROM metric_points
-                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 GROUP BY (step - ?3) / ?4
-                         UNION
-                         SELECT step, MAX(value) FROM metric_points
-                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 GROUP BY (step - ?3) / ?4
-                         ORDER BY 1",
-                    )
-                    .bind(experiment_id)
-                    .bind(&key)
-                    .bind(lo)
-                    .bind(width)
-                    .fetch_all(&self.pool)
-                    .await?
+                    // One range scan per bucket and extreme, in step order (a GROUP BY on the
+                    // bucket expression would sort every point in a temporary B-tree first).
+                    sqlx::query_as(DOWNSAMPLE_SQL)
+                        .bind(experiment_id)
+                        .bind(&key)
+                        .bind(lo)
+                        .bind(width)
+                        .bind(hi)
+                        .fetch_all(&self.pool)
+                        .await?
                 }
                 _ => {
                     sqlx::query_as(

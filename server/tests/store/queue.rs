@@ -203,6 +203,54 @@ async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused() {
         Err(Error::FailedPrecondition(m)) => assert!(m.contains("already ended"), "{m}"),
         other => panic!("expected FailedPrecondition, got {other:?}"),
     }
+    assert_running_counts_agree(&t).await;
+}
+
+/// The `tenants.running` counter the claim reads equals the real number of running jobs.
+async fn assert_running_counts_agree(t: &TestStore) {
+    let rows: Vec<(String, i64, i64)> = sqlx::query_as(
+        "SELECT t.id, t.running, (SELECT COUNT(*) FROM experiments e
+                                  WHERE e.tenant_id = t.id AND e.state = 'running')
+         FROM tenants t",
+    )
+    .fetch_all(t.store().pool())
+    .await
+    .unwrap();
+    for (id, counter, real) in rows {
+        assert_eq!(counter, real, "tenant {id}");
+    }
+}
+
+#[tokio::test]
+async fn the_running_counter_follows_claims_finishes_failures_and_the_rescuer() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 10, 10).await;
+    let ids: Vec<String> = submit_many(&t, &a, 4).await;
+    let l1 = t.queue.claim("w").await.unwrap().unwrap();
+    let l2 = t.queue.claim("w").await.unwrap().unwrap();
+    let _l3 = t.queue.claim("w").await.unwrap().unwrap();
+    assert_running_counts_agree(&t).await;
+    t.queue
+        .fail(&l1.experiment.id, &l1.token, "x", true)
+        .await
+        .unwrap();
+    t.queue
+        .fail(&l2.experiment.id, &l2.token, "x", false)
+        .await
+        .unwrap();
+    assert_running_counts_agree(&t).await;
+    t.clock.advance(20_000);
+    t.queue.rescue().await.unwrap();
+    assert_running_counts_agree(&t).await;
+    assert_eq!(ids.len(), 4);
+}
+
+async fn submit_many(t: &TestStore, tenant_id: &str, n: usize) -> Vec<String> {
+    let mut v = vec![];
+    for i in 0..n {
+        v.push(submit(t, tenant_id, &format!("c{i}"), 0).await);
+    }
+    v
 }
 
 #[tokio::test]
@@ -258,6 +306,7 @@ async fn concurrent_claimers_never_get_the_same_job() {
     let unique: HashSet<_> = all.iter().collect();
     assert_eq!(all.len(), 200);
     assert_eq!(unique.len(), 200);
+    assert_running_counts_agree(&t).await;
 }
 
 #[tokio::test]
