@@ -4,8 +4,7 @@
 //! Main design choice: `sim` and `rl` are plain synchronous libraries with no knowledge of the
 //! service; only `job` speaks gRPC, so everything else can be tested and benchmarked alone.
 
-pub mod sim;
 pub mod demo;
-pub mod rl;
-
 pub mod job;
+pub mod rl;
+pub mod sim;
