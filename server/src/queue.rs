@@ -129,7 +129,7 @@ impl Queue {
             .bind(now)
             .bind(self.ttl_ms())
             .bind(worker_id)
-            .fetch_optional(self.store.pool())
+            .fetch_optional(self.store.writer())
             .await?;
         Ok(row.map(|experiment| Lease { experiment, token }))
     }
@@ -147,7 +147,7 @@ impl Queue {
         .bind(env_steps.min(i64::MAX as u64) as i64)
         .bind(id)
         .bind(token)
-        .fetch_optional(self.store.pool())
+        .fetch_optional(self.store.writer())
         .await?;
         cancel.ok_or(Error::LeaseLost)
     }
@@ -183,7 +183,7 @@ impl Queue {
         .bind(now)
         .bind(id)
         .bind(token)
-        .fetch_optional(self.store.pool())
+        .fetch_optional(self.store.writer())
         .await?;
         match state {
             Some(s) => s.parse(),
@@ -227,7 +227,7 @@ impl Queue {
         .bind(&error)
         .bind(id)
         .bind(token)
-        .fetch_optional(self.store.pool())
+        .fetch_optional(self.store.writer())
         .await?;
         state.ok_or(Error::LeaseLost)?.parse()
     }
@@ -243,7 +243,7 @@ impl Queue {
         .bind(now)
         .bind(id)
         .bind(tenant_id)
-        .execute(self.store.pool())
+        .execute(self.store.writer())
         .await?
         .rows_affected();
         if done == 0 {
@@ -254,7 +254,7 @@ impl Queue {
             .bind(now)
             .bind(id)
             .bind(tenant_id)
-            .execute(self.store.pool())
+            .execute(self.store.writer())
             .await?
             .rows_affected();
             if asked == 0 {
@@ -272,7 +272,7 @@ impl Queue {
     /// (attempts used up) or re-queued with backoff, in one transaction.
     pub async fn rescue(&self) -> Result<Rescued> {
         let now = self.store.now_ms();
-        let mut tx = self.store.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.store.writer().begin_with("BEGIN IMMEDIATE").await?;
         let cancelled = sqlx::query(
             "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'

@@ -245,7 +245,7 @@ impl Store {
             std::fs::create_dir_all(dir)?;
         }
         let now = self.now_ms();
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
         let held: Option<i64> = sqlx::query_scalar(
             "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
         )
@@ -372,7 +372,7 @@ impl Store {
         .bind(&file.sha256)
         .bind(obs_layout)
         .bind(now)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await;
         if let Err(e) = res {
             let _ = std::fs::remove_file(&abs);

@@ -209,7 +209,7 @@ impl Store {
         }
         let now = self.now_ms();
         // IMMEDIATE: the quota count and the insert see the same queue.
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
         let (queued, max_queued): (i64, i64) = sqlx::query_as(
             "SELECT (SELECT COUNT(*) FROM experiments WHERE tenant_id = ?1 AND state = 'queued'),
                     (SELECT max_queued FROM tenants WHERE id = ?1)",

@@ -109,7 +109,7 @@ impl Store {
                 ));
             }
         }
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
         let held: Option<i64> = sqlx::query_scalar(
             "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
         )
@@ -206,13 +206,19 @@ impl Store {
         let keys = self.resolve_keys(experiment_id, keys).await?;
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
+            // MIN/MAX are index seeks; the count stops at max_points + 1.
             let (n, lo, hi): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
-                "SELECT COUNT(*), MIN(step), MAX(step) FROM metric_points
-                 WHERE experiment_id = ? AND key = ? AND step >= ?",
+                "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_points
+                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 LIMIT ?4)),
+                        (SELECT MIN(step) FROM metric_points
+                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3),
+                        (SELECT MAX(step) FROM metric_points
+                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3)",
             )
             .bind(experiment_id)
             .bind(&key)
             .bind(clamp(since_step))
+            .bind(max_points as i64 + 1)
             .fetch_one(&self.pool)
             .await?;
             let points: Vec<(i64, f64)> = match (lo, hi) {

@@ -89,7 +89,11 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// The database and the artifact directory.
 #[derive(Debug, Clone)]
 pub struct Store {
+    /// Readers (several connections; WAL lets them read while one writes).
     pool: SqlitePool,
+    /// The one writer connection: writes queue here (async) instead of spinning in SQLite's
+    /// busy handler against each other.
+    writer: SqlitePool,
     data_dir: PathBuf,
     clock: Arc<dyn Clock>,
 }
@@ -116,21 +120,31 @@ impl Store {
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true);
+        let writer = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(opts.clone())
+            .await?;
+        sqlx::migrate!("../migrations").run(&writer).await?;
         let pool = SqlitePoolOptions::new()
             .max_connections(8)
             .connect_with(opts)
             .await?;
-        sqlx::migrate!("../migrations").run(&pool).await?;
         Ok(Self {
             pool,
+            writer,
             data_dir: data_dir.to_path_buf(),
             clock,
         })
     }
 
-    /// The connection pool.
+    /// The reader pool.
     pub fn pool(&self) -> &SqlitePool {
         &self.pool
+    }
+
+    /// The single-connection writer pool (every INSERT/UPDATE goes here).
+    pub fn writer(&self) -> &SqlitePool {
+        &self.writer
     }
 
     /// The data directory.
@@ -143,8 +157,9 @@ impl Store {
         self.clock.now_ms()
     }
 
-    /// Closes the pool (checkpointing the WAL).
+    /// Closes both pools (checkpointing the WAL).
     pub async fn close(&self) {
         self.pool.close().await;
+        self.writer.close().await;
     }
 }

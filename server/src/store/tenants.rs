@@ -55,7 +55,7 @@ impl Store {
         }
         let now = self.now_ms();
         let id = new_id("ten");
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let res = sqlx::query(
             "INSERT INTO tenants (id, name, max_running, max_queued, created_at) VALUES (?, ?, ?, ?, ?)",
         )
@@ -105,7 +105,7 @@ impl Store {
         .bind(&tenant.id)
         .bind(&key[..13])
         .bind(self.now_ms())
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(ApiKey {
             tenant: tenant.clone(),
