@@ -419,12 +419,11 @@ fn toml_key_at(doc: &str, pos: usize) -> String {
     } else {
         line.split('=').next().unwrap_or("").trim()
     };
-    match (table.is_empty(), key.is_empty()) {
-        (_, true) if !table.is_empty() => table.to_string(),
-        (true, true) => "config".to_string(),
-        (true, false) => key.to_string(),
-        (false, false) => format!("{table}.{key}"),
-        _ => "config".to_string(),
+    let path: Vec<&str> = [table, key].into_iter().filter(|p| !p.is_empty()).collect();
+    if path.is_empty() {
+        "config".to_string()
+    } else {
+        path.join(".")
     }
 }
 

@@ -76,6 +76,10 @@ fn unknown_layout_and_unknown_fields_are_refused_by_name() {
     assert_eq!(e.field(), "layout", "{e}");
     let e = SimConfig::from_toml_str("coalitons = 3\n").unwrap_err();
     assert!(e.to_string().contains("coalitons"), "{e}");
+    let e = SimConfig::from_toml_str("[reward]\nugv_step = \"cheap\"\n").unwrap_err();
+    assert_eq!(e.field(), "reward.ugv_step", "{e}");
+    let e = SimConfig::from_toml_str("[reward]\nugv_step = -1e9\n").unwrap_err();
+    assert_eq!(e.field(), "reward.ugv_step", "{e}");
     let e = "maze".parse::<Layout>().unwrap_err();
     assert_eq!(e.field(), "layout");
     let ok = SimConfig::from_toml_str(

@@ -7,6 +7,7 @@ mod determinism;
 mod geometry;
 mod physics;
 mod render;
+mod reset;
 mod rewards;
 mod sensors;
 
