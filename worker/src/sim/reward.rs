@@ -14,11 +14,13 @@ pub enum RewardEvent {
     UavStep,
     /// The UGV reached a low target.
     UgvTarget,
-    /// The UAV entered the radius of a low (bad) target.
+    /// An airborne UAV entered the radius of a low (bad) target (a docked UAV does not scan;
+    /// the target stays the UGV's to reach).
     UavBadTarget,
     /// The UAV reached a high (good) target.
     UavGoodTarget,
-    /// Contact start between the UAV and a wall, rack, pillar, pallet or the ceiling.
+    /// Contact start between the UAV and a wall, rack, pillar, pallet or the ceiling
+    /// (touching the floor is landing, not a collision).
     UavObstacleCollision,
     /// Contact start between the UAV and another coalition's agent.
     UavAgentCollision,
