@@ -31,3 +31,21 @@ fn demonstrator_completes_scenarios_a_to_d() {
     // Actions are valid.
     assert!(ds.actions().iter().all(|a| (-1.0..=1.0).contains(a)));
 }
+
+#[test]
+fn demonstrator_also_completes_the_complex_layout() {
+    let ds = record(&RecordConfig {
+        episodes_per_scenario: 3,
+        seed: 7,
+        sim: coalition_worker::sim::SimConfig {
+            layout: coalition_worker::sim::Layout::Complex,
+            ..Default::default()
+        },
+        ..RecordConfig::default()
+    })
+    .expect("recorded");
+    for s in ds.summary() {
+        assert_eq!((s.successes, s.attempts), (3, 3), "{s:?}");
+    }
+    assert!(ds.episodes().iter().all(|e| e.collisions == 0));
+}
