@@ -90,11 +90,11 @@ CREATE TABLE metric_points (
     PRIMARY KEY (experiment_id, key, step)
 ) WITHOUT ROWID;
 
--- Checkpoints (complete training state) and the exported policy.
+-- Checkpoints (complete training state), the exported policy and evaluation path plots.
 CREATE TABLE checkpoints (
     id            TEXT PRIMARY KEY NOT NULL,
     experiment_id TEXT NOT NULL REFERENCES experiments(id) ON DELETE CASCADE,
-    kind          TEXT NOT NULL CHECK (kind IN ('checkpoint', 'policy')),
+    kind          TEXT NOT NULL CHECK (kind IN ('checkpoint', 'policy', 'eval_plot')),
     step          INTEGER NOT NULL,
     -- Path relative to the data directory.
     path          TEXT NOT NULL,

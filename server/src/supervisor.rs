@@ -21,6 +21,8 @@ pub struct SupervisorConfig {
     pub token: String,
     /// Parent of the workers' scratch directories.
     pub work_dir: PathBuf,
+    /// `RUST_LOG` for the workers when `RUST_LOG` is not already set (None: inherit).
+    pub log_filter: Option<String>,
 }
 
 /// Runs the workers until `stop` turns true; then kills them and returns.
@@ -41,7 +43,13 @@ async fn slot(cfg: SupervisorConfig, i: usize, mut stop: watch::Receiver<bool>) 
             return;
         }
         let started = Instant::now();
-        let child = Command::new(&cfg.exe)
+        let mut cmd = Command::new(&cfg.exe);
+        if let Some(f) = &cfg.log_filter
+            && std::env::var_os("RUST_LOG").is_none()
+        {
+            cmd.env("RUST_LOG", f);
+        }
+        let child = cmd
             .arg("worker")
             .arg("--server")
             .arg(&cfg.server_url)

@@ -141,6 +141,11 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
             .iter()
             .any(|c| c.kind == pb::ArtifactKind::Checkpoint as i32 && c.step == 192)
     );
+    assert!(
+        listed
+            .iter()
+            .any(|c| c.kind == pb::ArtifactKind::EvalPlot as i32 && c.step == 512)
+    );
     let out = s.dir.path().join("policy.safetensors");
     let sha = c.download_policy(&e.id, &out).await.unwrap();
     let bytes = std::fs::read(&out).unwrap();
@@ -210,6 +215,16 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert!(html.contains("&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt; &amp; co"));
     assert!(!html.contains("<script>"));
     assert!(html.contains("<svg"), "learning curves");
+    assert!(html.contains("eval.svg"), "the latest evaluation path plot");
+    let plot = s
+        .get(
+            &format!("/experiments/{}/eval.svg", e.id),
+            &[("Cookie", &cookie)],
+        )
+        .await;
+    assert_eq!(plot.status, 200);
+    assert_eq!(plot.header("content-type"), Some("image/svg+xml"));
+    assert!(plot.text().trim_start().starts_with("<svg") || plot.text().starts_with("<?xml"));
     let index = s.get("/", &[("Cookie", &cookie)]).await;
     assert!(index.text().contains(&e.id));
     // Without the cookie: the login form, and a key in the URL is not accepted.

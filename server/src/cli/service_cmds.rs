@@ -259,7 +259,9 @@ pub struct QuickstartArgs {
 
 /// Runs a service command.
 pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
-    init_tracing();
+    // quickstart draws a progress bar on the terminal: only warnings in between.
+    let quiet = matches!(cmd, ServiceCommand::Quickstart(_));
+    init_tracing(if quiet { QUIET_LOG } else { DEFAULT_LOG });
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -323,10 +325,14 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
     })
 }
 
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,sqlx=warn,h2=warn,tower=warn")
-    });
+/// Log filter unless `RUST_LOG` says otherwise.
+const DEFAULT_LOG: &str = "info,sqlx=warn,h2=warn,tower=warn";
+/// Log filter of `quickstart` (and of its workers): its progress bar owns the terminal.
+const QUIET_LOG: &str = "warn";
+
+fn init_tracing(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -371,6 +377,7 @@ impl Running {
 async fn start(
     o: &ServiceOpts,
     fall_back_to_free_ports: bool,
+    worker_log: Option<&str>,
 ) -> anyhow::Result<(Running, String)> {
     let token = o
         .worker_token
@@ -400,6 +407,7 @@ async fn start(
         server_url: format!("http://{grpc}"),
         token: token.clone(),
         work_dir: o.data.join("work"),
+        log_filter: worker_log.map(str::to_string),
     };
     let workers = tokio::spawn(supervise(sup, stop_rx));
     Ok((
@@ -432,7 +440,7 @@ async fn shutdown_signal() {
 
 async fn serve(o: ServiceOpts) -> anyhow::Result<()> {
     let generated = o.worker_token.is_none();
-    let (running, token) = start(&o, false).await?;
+    let (running, token) = start(&o, false, None).await?;
     // One JSON line on stdout for scripts (and the end-to-end tests) to read the bound ports.
     println!(
         "{}",
@@ -694,7 +702,7 @@ fn quick_spec() -> anyhow::Result<pb::ExperimentSpec> {
 async fn quickstart(a: QuickstartArgs) -> anyhow::Result<()> {
     let mut o = a.opts.clone();
     o.workers = o.workers.max(1);
-    let (running, _token) = start(&o, true).await?;
+    let (running, _token) = start(&o, true, Some(QUIET_LOG)).await?;
     let tenant = match running.store.tenant_by_name("quickstart").await {
         Ok(t) => running.store.create_api_key(&t).await?,
         Err(_) => {

@@ -72,10 +72,10 @@ pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Expe
 pub fn checkpoint(c: &store::Checkpoint) -> pb::Checkpoint {
     pb::Checkpoint {
         id: c.id.clone(),
-        kind: if c.kind == ArtifactKind::Policy.as_str() {
-            pb::ArtifactKind::Policy
-        } else {
-            pb::ArtifactKind::Checkpoint
+        kind: match c.kind.as_str() {
+            k if k == ArtifactKind::Policy.as_str() => pb::ArtifactKind::Policy,
+            k if k == ArtifactKind::EvalPlot.as_str() => pb::ArtifactKind::EvalPlot,
+            _ => pb::ArtifactKind::Checkpoint,
         } as i32,
         step: c.step as u64,
         size_bytes: c.size_bytes as u64,

@@ -14,7 +14,7 @@ use super::transfer::{self, DownloadStream};
 use super::{auth, convert};
 use crate::error::{Error, Result};
 use crate::state::AppState;
-use crate::store::artifacts::{Upload, check_safetensors};
+use crate::store::artifacts::{Upload, check_safetensors, check_svg};
 use crate::store::{ArtifactKind, ExperimentState};
 
 /// The `Workers` implementation.
@@ -109,10 +109,11 @@ impl WorkersService {
         let kind = match pb::ArtifactKind::try_from(h.kind) {
             Ok(pb::ArtifactKind::Checkpoint) => ArtifactKind::Checkpoint,
             Ok(pb::ArtifactKind::Policy) => ArtifactKind::Policy,
+            Ok(pb::ArtifactKind::EvalPlot) => ArtifactKind::EvalPlot,
             _ => {
                 return Err(Error::invalid(
                     "header.kind",
-                    "must be CHECKPOINT or POLICY",
+                    "must be CHECKPOINT, POLICY or EVAL_PLOT",
                 ));
             }
         };
@@ -134,7 +135,10 @@ impl WorkersService {
             }
         }
         let file = up.finish()?;
-        check_safetensors(file.path())?;
+        match kind {
+            ArtifactKind::EvalPlot => check_svg(file.path())?,
+            _ => check_safetensors(file.path())?,
+        }
         let c = self
             .state
             .store

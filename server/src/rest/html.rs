@@ -17,6 +17,7 @@ use super::error::ApiError;
 use super::svg::line_chart;
 use crate::error::Error;
 use crate::state::AppState;
+use crate::store::ArtifactKind;
 
 /// Escapes `s` for HTML text and attribute values.
 pub fn esc(s: &str) -> String {
@@ -201,6 +202,17 @@ pub async fn experiment(
         body.push_str(&line_chart(title, &s.points, 520, 220));
     }
     body.push_str("</div>");
+    if let Ok(Some(_)) = s
+        .store
+        .latest_checkpoint(&e.id, ArtifactKind::EvalPlot)
+        .await
+    {
+        let _ = write!(
+            body,
+            "<h2>Latest evaluation path</h2><img src=\"/experiments/{}/eval.svg\" alt=\"evaluation path\" width=\"600\">",
+            esc(&e.id)
+        );
+    }
     let _ = write!(
         body,
         "<p><a href=\"/api/v1/experiments/{id}/policy\">download policy</a> · \
@@ -211,4 +223,38 @@ pub async fn experiment(
         spec = esc(&e.spec_toml)
     );
     Html(page(&e.name, !e.state().is_terminal(), &body)).into_response()
+}
+
+/// `GET /experiments/{id}/eval.svg`: the latest evaluation path plot. Served as an image with
+/// a content security policy that forbids scripts.
+pub async fn eval_plot(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path(id): Path<String>,
+) -> Response {
+    let out = async {
+        let t = auth::tenant(&s, &headers).await?;
+        let e = s.store.experiment(&t.id, &id).await?;
+        let p = s
+            .store
+            .latest_checkpoint(&e.id, ArtifactKind::EvalPlot)
+            .await?
+            .ok_or_else(|| Error::NotFound(format!("evaluation plot of `{}`", e.id)))?;
+        Ok::<_, Error>(tokio::fs::read(s.store.artifact_path(&p.path)).await?)
+    }
+    .await;
+    match out {
+        Ok(svg) => (
+            [
+                (header::CONTENT_TYPE, "image/svg+xml"),
+                (
+                    header::CONTENT_SECURITY_POLICY,
+                    "default-src 'none'; style-src 'unsafe-inline'",
+                ),
+            ],
+            svg,
+        )
+            .into_response(),
+        Err(e) => ApiError(e).into_response(),
+    }
 }

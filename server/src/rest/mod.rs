@@ -27,6 +27,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/login", get(html::login_page).post(html::login))
         .route("/logout", post(html::logout))
         .route("/experiments/{id}", get(html::experiment))
+        .route("/experiments/{id}/eval.svg", get(html::eval_plot))
         .route("/api/v1/experiments", get(api::list_experiments))
         .route("/api/v1/experiments/{id}", get(api::get_experiment))
         .route("/api/v1/experiments/{id}/metrics", get(api::metrics))

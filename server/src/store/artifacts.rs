@@ -20,6 +20,8 @@ pub enum ArtifactKind {
     Checkpoint,
     /// The exported policy.
     Policy,
+    /// An evaluation episode's path plot (SVG).
+    EvalPlot,
 }
 
 impl ArtifactKind {
@@ -28,6 +30,7 @@ impl ArtifactKind {
         match self {
             ArtifactKind::Checkpoint => "checkpoint",
             ArtifactKind::Policy => "policy",
+            ArtifactKind::EvalPlot => "eval_plot",
         }
     }
 }
@@ -218,6 +221,25 @@ pub fn check_safetensors(path: &Path) -> Result<()> {
     match serde_json::from_slice::<serde_json::Value>(&header) {
         Ok(serde_json::Value::Object(_)) => Ok(()),
         _ => Err(bad("header is not a JSON object")),
+    }
+}
+
+/// Checks that a file is a standalone SVG document (UTF-8, `<svg` first, `</svg>` last).
+pub fn check_svg(path: &Path) -> Result<()> {
+    let bad = |why: &str| Error::invalid("data", format!("not an SVG document: {why}"));
+    let text = String::from_utf8(std::fs::read(path)?).map_err(|_| bad("not UTF-8"))?;
+    let t = text.trim();
+    let body = match t.strip_prefix("<?xml") {
+        Some(rest) => rest
+            .split_once("?>")
+            .map(|x| x.1.trim_start())
+            .unwrap_or(""),
+        None => t,
+    };
+    if body.starts_with("<svg") && t.ends_with("</svg>") {
+        Ok(())
+    } else {
+        Err(bad("it must start with <svg and end with </svg>"))
     }
 }
 

@@ -10,6 +10,7 @@ use coalition_proto::v1 as pb;
 use tokio::sync::mpsc;
 
 use super::Control;
+use crate::rl::plot::{PathTrial, path_plot};
 use crate::rl::{ExperimentConfig, MetricSink, TrainError, Trainer};
 
 /// What the trainer thread tells the job loop.
@@ -83,6 +84,30 @@ fn build(cfg: ExperimentConfig, checkpoint: Option<&Path>) -> Result<Trainer, Tr
     }
 }
 
+/// One recorded deterministic episode on the evaluation world, drawn top-down (the
+/// dashboard's "latest evaluation path" plot). Seeded from the spec, so a resumed run draws
+/// the same picture; it touches neither the training world nor the normaliser.
+fn eval_plot(trainer: &mut Trainer) -> Result<String, TrainError> {
+    let seed = trainer.config().seed ^ 0x5eed_e7a1;
+    let rep = trainer.evaluate(1, seed, true)?;
+    let trials: Vec<PathTrial> = rep
+        .episodes
+        .iter()
+        .map(|e| PathTrial {
+            points: e.trajectory.clone().unwrap_or_default(),
+            targets: e.targets.clone(),
+            success: e.success,
+        })
+        .collect();
+    let ok = trials.iter().filter(|t| t.success).count();
+    let title = format!(
+        "evaluation at {} env steps: {ok}/{} reached all targets",
+        trainer.env_steps(),
+        trials.len()
+    );
+    Ok(path_plot(&title, &trials))
+}
+
 fn train(
     cfg: ExperimentConfig,
     resume: Option<&Path>,
@@ -104,6 +129,21 @@ fn train(
             .store(trainer.env_steps(), Ordering::SeqCst);
         if !send(Event::Metrics(sink.0)) {
             return Ok(Event::Stopped);
+        }
+        if summary.eval.is_some() {
+            let path = dir.join(format!("eval-{}.svg", trainer.iteration()));
+            std::fs::write(&path, eval_plot(&mut trainer)?).map_err(|source| TrainError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+            let step = trainer.env_steps();
+            if !send(Event::Artifact {
+                kind: pb::ArtifactKind::EvalPlot,
+                path,
+                step,
+            }) {
+                return Ok(Event::Stopped);
+            }
         }
         // The trainer re-seeds at its checkpoint boundaries; saving exactly there lets a
         // resumed run continue the same curve.
