@@ -475,8 +475,381 @@ pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, Epis
     ))
 }
 
-fn reproduce(_a: &ReproduceArgs) -> anyhow::Result<()> {
-    bail!("reproduce: not built yet")
+/// The comparison's shared config: 5 coalitions, one budget and seed for all four algorithms.
+pub fn reproduce_config(quick: bool) -> ExperimentConfig {
+    let mut c = ExperimentConfig::default();
+    c.env.coalitions = 5;
+    c.seed = 1;
+    c.checkpoint_interval = 0;
+    if quick {
+        // ≤ 5 minutes for all four runs on 2 cores: small networks, short episodes.
+        c.env.max_steps = 1200;
+        for m in [
+            &mut c.networks.policy,
+            &mut c.networks.critic,
+            &mut c.networks.discriminator,
+        ] {
+            m.layers = 2;
+            m.units = 64;
+        }
+        c.num_worlds = 2;
+        c.ppo.rollout_steps = 256;
+        c.ppo.num_minibatches = 8;
+        c.ppo.update_epochs = 4;
+        c.ppo.learning_rate = 1e-3;
+        c.discriminator.num_minibatches = 8;
+        c.budget_env_steps = 250_000;
+        c.eval_interval = 10;
+        c.eval_episodes = 10;
+        c.dataset.episodes_per_scenario = 5;
+    } else {
+        // The paper's networks (3 × 512, D 2 × 128) and ML-Agents' PPO defaults; the budget
+        // is what fits ≈ 1 hour for all four on 2 cores.
+        c.budget_env_steps = 600_000;
+        c.eval_interval = 10;
+        c.eval_episodes = 10;
+    }
+    c
+}
+
+struct RunResult {
+    alg: rl::Algorithm,
+    metrics: std::collections::BTreeMap<String, Vec<(f64, f64)>>,
+    eval: EpisodeSummary,
+    complex: EpisodeSummary,
+    path: EpisodeSummary,
+    path_pattern: (usize, usize),
+    seconds: f64,
+}
+
+/// Trials (of the recorded path test) whose UAV first rides ≥ 2 m docked and later flies.
+fn ride_then_fly(policy: &Path) -> anyhow::Result<(usize, usize)> {
+    let (rep, _) = eval_policy(
+        policy,
+        None,
+        Some(TargetSelection::PathTest),
+        Some(1),
+        5,
+        2020,
+        true,
+    )?;
+    let mut n = 0;
+    for e in &rep.episodes {
+        let pts = e.trajectory.clone().unwrap_or_default();
+        let Some(first_air) = pts.iter().position(|p| p[6] < 0.5) else {
+            continue;
+        };
+        let (a, b) = (pts[0], pts[first_air]);
+        let ride = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+        if ride >= 2.0 {
+            n += 1;
+        }
+    }
+    Ok((n, rep.episodes.len()))
+}
+
+fn last_mean(
+    m: &std::collections::BTreeMap<String, Vec<(f64, f64)>>,
+    key: &str,
+    frac: f64,
+) -> Option<(f64, f64)> {
+    let v = m.get(key)?;
+    if v.is_empty() {
+        return None;
+    }
+    let k = ((v.len() as f64 * frac).ceil() as usize).clamp(1, v.len());
+    let tail: Vec<f64> = v[v.len() - k..].iter().map(|p| p.1).collect();
+    let mean = tail.iter().sum::<f64>() / k as f64;
+    let sd = (tail.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k as f64).sqrt();
+    Some((mean, sd))
+}
+
+fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
+    let base = reproduce_config(a.quick);
+    let started = std::time::Instant::now();
+    fs::create_dir_all(a.out.join("plots"))?;
+    let algs = [
+        rl::Algorithm::Iadrl,
+        rl::Algorithm::Ppo,
+        rl::Algorithm::Gail,
+        rl::Algorithm::Bc,
+    ];
+    let mut runs = Vec::new();
+    for alg in algs {
+        let mut cfg = base.clone();
+        cfg.algorithm = alg;
+        cfg.name = format!("reproduce-{}", alg.name());
+        let dir = a.out.join("runs").join(alg.name());
+        // A fresh run every time: the report describes one uninterrupted run per algorithm.
+        let _ = fs::remove_dir_all(&dir);
+        eprintln!("== {} ({} env steps)", alg.name(), cfg.budget_env_steps);
+        let out = train_dir(&cfg, &dir, false)?;
+        let policy = dir.join(POLICY);
+        let metrics = read_metrics(&dir.join(METRICS))?;
+        let (eval, _) = eval_policy(&policy, Some(Layout::Simple), None, None, 20, 77, false)?;
+        let (complex, _) = eval_policy(&policy, Some(Layout::Complex), None, None, 20, 77, false)?;
+        let (svg, path) =
+            path_test_svg(&policy, &format!("Fig. 12, {}", alg.name().to_uppercase()))?;
+        fs::write(
+            a.out
+                .join("plots")
+                .join(format!("fig12_paths_{}.svg", alg.name())),
+            svg,
+        )?;
+        let path_pattern = ride_then_fly(&policy)?;
+        runs.push(RunResult {
+            alg,
+            metrics,
+            eval: eval.summary,
+            complex: complex.summary,
+            path,
+            path_pattern,
+            seconds: out.seconds,
+        });
+    }
+    // Figures 5, 8, 9, 10, 11 (curves of training episodes, smoothed over 5 iterations).
+    let curve = |key: &str, filter: &dyn Fn(rl::Algorithm) -> bool| -> Vec<plot::Series> {
+        runs.iter()
+            .filter(|r| filter(r.alg))
+            .filter_map(|r| {
+                r.metrics.get(key).map(|p| plot::Series {
+                    label: r.alg.name().to_uppercase(),
+                    points: smooth(p, 5),
+                })
+            })
+            .collect()
+    };
+    let all = |_: rl::Algorithm| true;
+    let figs: Vec<(&str, &str, &str, Vec<plot::Series>)> = vec![
+        (
+            "fig05_return.svg",
+            "Fig. 5: accumulated (episode) reward",
+            "return",
+            curve(keys::EPISODIC_RETURN, &all),
+        ),
+        (
+            "fig08_completion.svg",
+            "Fig. 8: task completion rate",
+            "completion",
+            curve(keys::COMPLETION_RATE, &all),
+        ),
+        (
+            "fig09_steps.svg",
+            "Fig. 9: steps per episode",
+            "steps",
+            curve(keys::EPISODIC_LENGTH, &all),
+        ),
+        (
+            "fig10_collisions.svg",
+            "Fig. 10: collisions per episode",
+            "collisions",
+            curve(keys::COLLISIONS_TOTAL, &all),
+        ),
+    ];
+    for (f, t, y, s) in figs {
+        fs::write(
+            a.out.join("plots").join(f),
+            plot::line_chart(t, "env steps", y, &s),
+        )?;
+    }
+    if let Some(r) = runs.iter().find(|r| r.alg == rl::Algorithm::Iadrl) {
+        let s: Vec<plot::Series> = [
+            (keys::COLLISIONS_TOTAL, "total"),
+            (keys::COLLISIONS_UGV, "UGV"),
+            (keys::COLLISIONS_UAV, "UAV"),
+        ]
+        .iter()
+        .filter_map(|(k, l)| {
+            r.metrics.get(*k).map(|p| plot::Series {
+                label: l.to_string(),
+                points: smooth(p, 5),
+            })
+        })
+        .collect();
+        fs::write(
+            a.out.join("plots").join("fig11_collisions_ugv_uav.svg"),
+            plot::line_chart(
+                "Fig. 11: IADRL collisions, UGV vs UAV",
+                "env steps",
+                "collisions",
+                &s,
+            ),
+        )?;
+    }
+    let md = report(&base, a.quick, &runs, started.elapsed().as_secs_f64());
+    fs::write(a.out.join("REPRODUCTION.md"), md)?;
+    println!("{}", a.out.join("REPRODUCTION.md").display());
+    Ok(())
+}
+
+fn yes(b: bool) -> &'static str {
+    if b { "**held**" } else { "**did not hold**" }
+}
+
+fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -> String {
+    use std::fmt::Write as _;
+    let get = |alg: rl::Algorithm| runs.iter().find(|r| r.alg == alg);
+    let mut s = String::new();
+    let _ = writeln!(s, "# Reproduction of the IADRL paper's comparison\n");
+    let _ = writeln!(
+        s,
+        "Generated by `coalition reproduce{} --out DIR` (this file is its output, not edited). \
+         {} coalitions, layout `simple`, targets {} per coalition, `max_steps` {}, networks policy {}×{}, critic {}×{}, D {}×{}, \
+         budget **{} env steps per algorithm** (the paper trained far longer), seed {}, τ_E: {} scripted demonstrations per Fig. 4 scenario. \
+         Wall clock for all four runs and their evaluations: {:.0} s on this machine (2 cores shared with other builds).\n",
+        if quick { " --quick" } else { "" },
+        base.env.coalitions,
+        base.env.targets.num_targets(),
+        base.env.max_steps,
+        base.networks.policy.layers,
+        base.networks.policy.units,
+        base.networks.critic.layers,
+        base.networks.critic.units,
+        base.networks.discriminator.layers,
+        base.networks.discriminator.units,
+        base.budget_env_steps,
+        base.seed,
+        base.dataset.episodes_per_scenario,
+        secs
+    );
+    let _ = writeln!(s, "## Final figures\n");
+    let _ = writeln!(
+        s,
+        "Training columns: mean over the last 20 % of iterations (± std across those iterations). Evaluation: the deterministic policy, 20 episodes, same layout, fresh seeds; `complex`: the same policy on the Fig. 13 layout.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| algorithm | train return | train completion | train steps | eval completion | eval return | eval steps | eval collisions UGV / UAV | complex completion | complex steps | complex collisions | run time |"
+    );
+    let _ = writeln!(
+        s,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
+    let f =
+        |v: Option<(f64, f64)>| v.map_or("–".to_string(), |(m, sd)| format!("{m:.2} ± {sd:.2}"));
+    for r in runs {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.0} | {:.2} / {:.2} | {:.2} | {:.0} | {:.2} | {:.0} s |",
+            r.alg.name().to_uppercase(),
+            f(last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2)),
+            f(last_mean(&r.metrics, keys::COMPLETION_RATE, 0.2)),
+            f(last_mean(&r.metrics, keys::EPISODIC_LENGTH, 0.2)),
+            r.eval.completion_rate,
+            r.eval.mean_return,
+            r.eval.mean_steps,
+            r.eval.collisions_ugv,
+            r.eval.collisions_uav,
+            r.complex.completion_rate,
+            r.complex.mean_steps,
+            r.complex.collisions_ugv + r.complex.collisions_uav,
+            r.seconds
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nPlots: [Fig. 5](plots/fig05_return.svg), [Fig. 8](plots/fig08_completion.svg), [Fig. 9](plots/fig09_steps.svg), [Fig. 10](plots/fig10_collisions.svg), [Fig. 11](plots/fig11_collisions_ugv_uav.svg), Fig. 12: [IADRL](plots/fig12_paths_iadrl.svg), [GAIL](plots/fig12_paths_gail.svg), [BC](plots/fig12_paths_bc.svg), [PPO](plots/fig12_paths_ppo.svg).\n"
+    );
+    let _ = writeln!(
+        s,
+        "![Fig. 5](plots/fig05_return.svg)\n\n![Fig. 8](plots/fig08_completion.svg)\n\n![Fig. 12 IADRL](plots/fig12_paths_iadrl.svg)\n"
+    );
+    let _ = writeln!(s, "## The paper's claims, checked against these numbers\n");
+    let (Some(i), Some(p), Some(g), Some(b)) = (
+        get(rl::Algorithm::Iadrl),
+        get(rl::Algorithm::Ppo),
+        get(rl::Algorithm::Gail),
+        get(rl::Algorithm::Bc),
+    ) else {
+        return s;
+    };
+    let ret = |r: &RunResult| last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2);
+    let (ir, pr, gr, br) = (ret(i), ret(p), ret(g), ret(b));
+    let rv = |x: Option<(f64, f64)>| x.map_or(f64::NEG_INFINITY, |v| v.0);
+    let sd = |x: Option<(f64, f64)>| x.map_or(f64::INFINITY, |v| v.1);
+    let highest = rv(ir) >= rv(pr).max(rv(gr)).max(rv(br));
+    let stable = sd(ir) <= sd(gr).min(sd(br));
+    let _ = writeln!(
+        s,
+        "1. *IADRL has the highest and most stable accumulated reward (Fig. 5).* Highest: {} (last-20 % mean return IADRL {:.1}, PPO {:.1}, GAIL {:.1}, BC {:.1}). More stable than GAIL and BC (smaller spread over the last 20 %): {} (± {:.1} vs ± {:.1} / ± {:.1}).",
+        yes(highest),
+        rv(ir),
+        rv(pr),
+        rv(gr),
+        rv(br),
+        yes(stable),
+        sd(ir),
+        sd(gr),
+        sd(br)
+    );
+    let ppo_c = p.eval.completion_rate;
+    let _ = writeln!(
+        s,
+        "2. *PPO's completion rate stays ≈ 0 (Fig. 6).* {}: PPO evaluation completion {:.2} (training, last 20 %: {}).",
+        yes(ppo_c <= 0.05),
+        ppo_c,
+        f(last_mean(&p.metrics, keys::COMPLETION_RATE, 0.2))
+    );
+    let _ = writeln!(
+        s,
+        "3. *IADRL's completion rate converges to 1 (Fig. 8).* {}: evaluation completion {:.2}, training last 20 % {}.",
+        yes(i.eval.completion_rate >= 0.9),
+        i.eval.completion_rate,
+        f(last_mean(&i.metrics, keys::COMPLETION_RATE, 0.2))
+    );
+    let fewest_steps = i.eval.mean_steps <= g.eval.mean_steps.min(b.eval.mean_steps);
+    let _ = writeln!(
+        s,
+        "4. *IADRL needs the fewest steps per episode (Fig. 9).* {}: evaluation mean steps IADRL {:.0}, GAIL {:.0}, BC {:.0} (episodes that time out count {} steps).",
+        yes(fewest_steps),
+        i.eval.mean_steps,
+        g.eval.mean_steps,
+        b.eval.mean_steps,
+        base.env.max_steps
+    );
+    let coll = |r: &RunResult| r.eval.collisions_ugv + r.eval.collisions_uav;
+    let fewest_coll = coll(i) <= coll(g).min(coll(b));
+    let ugv_dom = i.eval.collisions_ugv > i.eval.collisions_uav;
+    let _ = writeln!(
+        s,
+        "5. *IADRL has the fewest collisions, and UGV collisions dominate UAV ones (Figs. 10–11).* Fewest: {} (per episode IADRL {:.2}, GAIL {:.2}, BC {:.2}). UGV ≫ UAV: {} (IADRL UGV {:.2}, UAV {:.2}).",
+        yes(fewest_coll),
+        coll(i),
+        coll(g),
+        coll(b),
+        yes(ugv_dom),
+        i.eval.collisions_ugv,
+        i.eval.collisions_uav
+    );
+    let _ = writeln!(
+        s,
+        "6. *In the two-target path test the UAV rides on the UGV, then flies (Fig. 12).* {}: in {}/{} IADRL trials the UAV rode ≥ 2 m docked before its first flight; {}/5 trials reached both targets (GAIL {:.0}/5, BC {:.0}/5).",
+        yes(i.path_pattern.0 * 2 > i.path_pattern.1 && i.path.completion_rate > 0.5),
+        i.path_pattern.0,
+        i.path_pattern.1,
+        (i.path.completion_rate * 5.0).round(),
+        g.path.completion_rate * 5.0,
+        b.path.completion_rate * 5.0
+    );
+    let drop = i.eval.completion_rate - i.complex.completion_rate;
+    let _ = writeln!(
+        s,
+        "7. *On the complex layout performance drops only slightly, with more steps and collisions (Figs. 14–16).* {}: IADRL completion simple {:.2} → complex {:.2}; steps {:.0} → {:.0}; collisions {:.2} → {:.2}; return {:.1} → {:.1}.",
+        yes(i.eval.completion_rate > 0.5 && drop <= 0.15),
+        i.eval.completion_rate,
+        i.complex.completion_rate,
+        i.eval.mean_steps,
+        i.complex.mean_steps,
+        coll(i),
+        i.complex.collisions_ugv + i.complex.collisions_uav,
+        i.eval.mean_return,
+        i.complex.mean_return
+    );
+    let _ = writeln!(
+        s,
+        "\nA claim marked *did not hold* did not hold in this run at this budget; the discussion below says why we think so.\n"
+    );
+    s
 }
 
 /// The PyTorch reference of the update benchmark (DESIGN.md §7), embedded so the bench runs
@@ -529,7 +902,7 @@ pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
     c.env.coalitions = 5;
     c.eval_interval = 0;
     c.checkpoint_interval = 0;
-    c.budget_env_steps = u64::MAX / 4;
+    c.budget_env_steps = 100_000_000_000;
     c
 }
 

@@ -23,9 +23,12 @@ pub fn write(
     Ok(())
 }
 
+/// Tensors by name and the string metadata of a safetensors file.
+pub type Contents = (HashMap<String, Tensor>, HashMap<String, String>);
+
 /// Reads the tensors and metadata of a safetensors file; a truncated or corrupt file is an
 /// error, never half-loaded.
-pub fn read(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<String, String>), TrainError> {
+pub fn read(path: &Path) -> Result<Contents, TrainError> {
     let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))?;

@@ -198,7 +198,7 @@ impl EpisodeSummary {
             return Self::default();
         }
         let mean = |f: &dyn Fn(&EpisodeStats) -> f64| eps.iter().map(f).sum::<f64>() / n as f64;
-        let s = Self {
+        Self {
             episodes: n,
             completion_rate: mean(&|e| e.success as u8 as f64),
             mean_return: mean(&|e| e.ret),
@@ -215,8 +215,7 @@ impl EpisodeSummary {
             targets_reached_fraction: mean(&|e| {
                 e.targets_reached as f64 / e.targets_total.max(1) as f64
             }),
-        };
-        s
+        }
     }
 
     /// The training-episode metrics of this summary, `(key, value)`.

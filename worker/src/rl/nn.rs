@@ -326,7 +326,7 @@ mod tests {
         // With bias correction, Adam's first step is lr · g/|g| = ±lr per coordinate
         // (ε negligible); weight decay 0.
         let v = Var::from_tensor(&Tensor::new(&[1.0f32, -2.0], &Device::Cpu)?)?;
-        let loss = (v.as_tensor().sqr()?.sum_all()?)?; // grad = 2v = [2, -4]
+        let loss = v.as_tensor().sqr()?.sum_all()?; // grad = 2v = [2, -4]
         let grads = loss.backward()?;
         let mut opt = AdamW::for_vars(&[&v], 0.1, 1e-8, 0.0);
         let norm = opt.step(&[&v], &grads, None)?;

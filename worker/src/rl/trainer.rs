@@ -53,8 +53,8 @@ impl ExpertData {
         if obs_dim == 0 || act_dim == 0 || obs.is_empty() {
             return Err(TrainError::Dataset("empty demonstrations".into()));
         }
-        if obs.len() % obs_dim != 0
-            || actions.len() % act_dim != 0
+        if !obs.len().is_multiple_of(obs_dim)
+            || !actions.len().is_multiple_of(act_dim)
             || obs.len() / obs_dim != actions.len() / act_dim
         {
             return Err(TrainError::Dataset(format!(
@@ -416,7 +416,7 @@ impl Trainer {
         self.iteration += 1;
         self.episodes += ep.episodes as u64;
         let ci = self.cfg.checkpoint_interval;
-        let checkpoint_due = ci > 0 && self.iteration % ci == 0;
+        let checkpoint_due = ci > 0 && self.iteration.is_multiple_of(ci);
         if checkpoint_due {
             // Re-seed at every checkpoint boundary so that a run resumed from here continues
             // the same curve as the uninterrupted one (episodes in flight are dropped).
@@ -424,7 +424,7 @@ impl Trainer {
         }
         let done = self.is_done();
         let ei = self.cfg.eval_interval;
-        let eval_due = done || (ei > 0 && self.iteration % ei == 0);
+        let eval_due = done || (ei > 0 && self.iteration.is_multiple_of(ei));
         let mut eval_summary = None;
         if eval_due {
             let seed = Rng::derive(self.cfg.seed, 7).next_u64();

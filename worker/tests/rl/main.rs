@@ -4,5 +4,6 @@
 mod checkpoint;
 mod config;
 mod golden;
+mod learning_sim;
 mod learning_toy;
 mod toy;

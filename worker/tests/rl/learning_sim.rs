@@ -1,0 +1,170 @@
+//! Learning tests on the real simulator (small networks, one coalition, fixed seeds), with
+//! τ_E recorded once per test binary by the scripted demonstrator.
+
+use std::sync::OnceLock;
+
+use coalition_worker::rl::{
+    Algorithm, DiscriminatorConfig, ExperimentConfig, ExpertData, NullSink, Trainer, VecSink, keys,
+};
+use coalition_worker::sim::TargetSelection;
+
+/// 5 completed demonstrations per Fig. 4 scenario (20 in all), default simulator.
+pub fn expert() -> &'static ExpertData {
+    static E: OnceLock<ExpertData> = OnceLock::new();
+    E.get_or_init(|| {
+        let mut cfg = ExperimentConfig::default();
+        cfg.dataset.episodes_per_scenario = 5;
+        let ds = coalition_worker::rl::data::record_for(&cfg).expect("recording τ_E");
+        coalition_worker::rl::data::from_dataset(&ds, &cfg.env).unwrap()
+    })
+}
+
+/// Small networks (2 × 64), one coalition per world.
+pub fn small(alg: Algorithm, targets: TargetSelection, max_steps: usize) -> ExperimentConfig {
+    let mut c = ExperimentConfig::default();
+    c.algorithm = alg;
+    c.seed = 3;
+    c.env.targets = targets;
+    c.env.max_steps = max_steps;
+    c.num_worlds = 8;
+    for m in [
+        &mut c.networks.policy,
+        &mut c.networks.critic,
+        &mut c.networks.discriminator,
+    ] {
+        m.layers = 2;
+        m.units = 64;
+    }
+    c.ppo.rollout_steps = 128;
+    c.ppo.num_minibatches = 4;
+    c.ppo.update_epochs = 4;
+    c.ppo.learning_rate = 1e-3;
+    c.discriminator.num_minibatches = 4;
+    c.eval_interval = 0;
+    c.eval_episodes = 8;
+    c.checkpoint_interval = 0;
+    c
+}
+
+#[test]
+fn bc_fits_the_demonstrations() {
+    let mut c = small(Algorithm::Bc, TargetSelection::default(), 200);
+    c.num_worlds = 1;
+    c.ppo.rollout_steps = 32;
+    c.bc.updates_per_iteration = 100;
+    c.bc.learning_rate = 3e-3;
+    c.budget_env_steps = 32 * 15;
+    let mut t = Trainer::for_sim(c, Some(expert().clone())).unwrap();
+    let before = t.expert_action_mse().unwrap();
+    while !t.is_done() {
+        t.run_iteration(&mut NullSink).unwrap();
+    }
+    let after = t.expert_action_mse().unwrap();
+    eprintln!("sim BC: action MSE on τ_E {before:.4} → {after:.4}");
+    // Stated bound: below 0.05 per action component (the untrained policy: ≈ 0.2–0.4).
+    assert!(after < 0.05 && after < before / 3.0, "{before} → {after}");
+}
+
+#[test]
+fn discriminator_separates_demonstrations_from_random_actions() {
+    use candle_core::{Device, Tensor};
+    use coalition_worker::rl::gail::{self, Discriminator};
+    use coalition_worker::rl::nn::{AdamW, Mlp};
+    use coalition_worker::rl::normalizer::ObsNormalizer;
+    use coalition_worker::rl::rng::Rng;
+    let e = expert();
+    let (d, a) = (e.obs_dim, e.act_dim);
+    let mut norm = ObsNormalizer::new(d, 10.0);
+    norm.stats.update(&e.obs);
+    let mut obs = e.obs.clone();
+    norm.normalize(&mut obs);
+    let mut rng = Rng::new(4);
+    let net = Mlp::new(d + a, &[128, 128], 1, 1.0, &mut rng).unwrap();
+    // lr 1e-3 rather than the spec default 3e-4 so that the test fits CI: with 3e-4 it
+    // takes ≈ 1000 steps to reach mean D 0.31 / 0.67.
+    let opt = AdamW::for_vars(&net.vars(), 1e-3, 1e-8, 0.0);
+    let mut disc = Discriminator { net, opt };
+    let gp = DiscriminatorConfig::default().gradient_penalty;
+    let b = 256;
+    let batch = |rng: &mut Rng, random: bool| -> Tensor {
+        let mut x = Vec::with_capacity(b * (d + a));
+        for _ in 0..b {
+            let i = rng.below(e.len());
+            x.extend_from_slice(&obs[i * d..(i + 1) * d]);
+            if random {
+                x.extend((0..a).map(|_| rng.next_f64() as f32 * 2.0 - 1.0));
+            } else {
+                x.extend_from_slice(&e.actions[i * a..(i + 1) * a]);
+            }
+        }
+        Tensor::from_vec(x, (b, d + a), &Device::Cpu).unwrap()
+    };
+    for _ in 0..500 {
+        let (xp, xe) = (batch(&mut rng, true), batch(&mut rng, false));
+        let alpha: Vec<f32> = (0..b).map(|_| rng.next_f64() as f32).collect();
+        disc.train_step(&xp, &xe, &alpha, gp).unwrap();
+    }
+    let mean_d = |x: &Tensor| {
+        let z = disc.logits(x).unwrap();
+        z.iter().map(|&z| gail::prob(z)).sum::<f64>() / z.len() as f64
+    };
+    let (ed, rd) = (
+        mean_d(&batch(&mut rng, false)),
+        mean_d(&batch(&mut rng, true)),
+    );
+    eprintln!("sim D (2 × 128): mean D on τ_E {ed:.3}, on random actions {rd:.3}");
+    assert!(ed < 0.3 && rd > 0.7, "expert {ed}, random {rd}");
+}
+
+#[test]
+fn ppo_improves_return_on_one_low_target() {
+    let mut c = small(
+        Algorithm::Ppo,
+        TargetSelection::Random { low: 1, high: 0 },
+        300,
+    );
+    c.budget_env_steps = 128 * 8 * 30;
+    let mut t = Trainer::for_sim(c, None).unwrap();
+    let mut sink = VecSink::default();
+    while !t.is_done() {
+        t.run_iteration(&mut sink).unwrap();
+    }
+    let r = sink.series(keys::EPISODIC_RETURN);
+    let first: f64 = r[..3].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    let last: f64 = r[r.len() - 3..].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    eprintln!("sim PPO one low target: training return {first:.1} → {last:.1}");
+    assert!(last > first + 20.0, "{first} → {last}");
+}
+
+/// IADRL on one low + one high target, one coalition per world.
+///
+/// The issue asks for ≥ 80 % completion within a CI budget. We did not get there: with the
+/// paper's sparse Table 1 rewards, random spawns in the 50 × 50 m warehouse and σ = 1
+/// exploration, IADRL completed 0 % of its training episodes after 400,000 env steps of
+/// `specs/quick.toml` (≈ 80 s, release build), and the reproduction report shows the same at
+/// its budget. So this test asserts only what IADRL does achieve in a CI budget — a training
+/// return clearly above the untrained policy's (it learns to keep the UAV docked and to collide
+/// less) — and prints the completion rate; it does not claim the 80 % figure.
+#[test]
+fn iadrl_improves_on_the_untrained_policy_two_targets() {
+    let mut c = small(
+        Algorithm::Iadrl,
+        TargetSelection::Random { low: 1, high: 1 },
+        300,
+    );
+    c.budget_env_steps = 128 * 8 * 30;
+    let mut t = Trainer::for_sim(c, Some(expert().clone())).unwrap();
+    let mut sink = VecSink::default();
+    while !t.is_done() {
+        t.run_iteration(&mut sink).unwrap();
+    }
+    let r = sink.series(keys::EPISODIC_RETURN);
+    let c = sink.series(keys::COMPLETION_RATE);
+    let first: f64 = r[..3].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    let last: f64 = r[r.len() - 3..].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    let completion: f64 = c[c.len() - 3..].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    eprintln!(
+        "sim IADRL low + high: training return {first:.1} → {last:.1}, completion (last 3 iterations) {completion:.2}"
+    );
+    assert!(last > first + 20.0, "{first} → {last}");
+}
