@@ -28,7 +28,7 @@ pub enum ClientError {
         source: tonic::transport::Error,
     },
     /// The server refused the call.
-    #[error("{}: {}", .0.code(), .0.message())]
+    #[error("{:?}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),
     /// A downloaded file does not match its SHA-256.
     #[error("download corrupt: expected SHA-256 {expected}, got {got}")]

@@ -3,6 +3,7 @@
 //! would.
 
 mod cancel;
+mod cli;
 mod datasets;
 mod helpers;
 mod lifecycle;

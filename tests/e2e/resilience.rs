@@ -107,12 +107,30 @@ async fn a_killed_and_restarted_server_keeps_its_queue_results_and_artifacts() {
         .create(create_req("waiting", tiny_spec("waiting", 2, 32, 0)))
         .await
         .unwrap();
+    let old_workers = s.worker_pids();
+    assert_eq!(old_workers.len(), 1);
     // SIGKILL the server; its worker notices its parent is gone and exits.
     s.kill_and_restart(ServeOpts {
         workers: 0,
         lease_ttl_ms: 1_000,
         backoff_ms: 100,
     });
+    // The orphaned worker notices its parent is gone and exits by itself.
+    // Gone, or a zombie waiting for whatever adopted it to reap it.
+    let gone = || match std::fs::read_to_string(format!("/proc/{}/stat", old_workers[0])) {
+        Err(_) => true,
+        Ok(stat) => stat
+            .rsplit(')')
+            .next()
+            .is_some_and(|r| r.trim_start().starts_with('Z')),
+    };
+    for _ in 0..100 {
+        if gone() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(gone(), "the orphaned worker is still running");
     let c = s.client(&key).await;
     let d = c.get(&done.id).await.unwrap();
     assert_eq!(d.state, pb::ExperimentState::Succeeded as i32);

@@ -12,7 +12,7 @@ use coalition_worker::rl::ExperimentConfig;
 use tokio::sync::watch;
 
 use crate::app::{Application, ServerConfig};
-use crate::client::Client;
+use crate::client::{Client, ClientError};
 use crate::grpc::spec::spec_from_config;
 use crate::queue::QueueConfig;
 use crate::state::Limits;
@@ -284,7 +284,8 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
                     .raw
                     .clone()
                     .cancel_experiment(pb::CancelExperimentRequest { id: a.id })
-                    .await?
+                    .await
+                    .map_err(ClientError::from)?
                     .into_inner();
                 println!("{} {}", e.id, state_name(e.state));
                 Ok(())
@@ -313,7 +314,8 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
                     .raw
                     .clone()
                     .list_datasets(pb::ListDatasetsRequest {})
-                    .await?
+                    .await
+                    .map_err(ClientError::from)?
                     .into_inner();
                 for d in ds.datasets {
                     println!("{}\t{}\t{} bytes\t{}", d.id, d.name, d.size_bytes, d.sha256);
@@ -565,7 +567,8 @@ async fn list(a: ListArgs) -> anyhow::Result<()> {
                 page_token: token.clone(),
                 state: state as i32,
             })
-            .await?
+            .await
+            .map_err(ClientError::from)?
             .into_inner();
         for e in &page.experiments {
             if a.json {
@@ -642,7 +645,8 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
             from_step: 0,
             keys: vec![],
         })
-        .await?
+        .await
+        .map_err(ClientError::from)?
         .into_inner();
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
@@ -654,7 +658,7 @@ async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> 
     let mut last: Option<pb::Experiment> = None;
     let (mut completion, mut ret) = (f64::NAN, f64::NAN);
     let mut state = String::new();
-    while let Some(ev) = s.message().await? {
+    while let Some(ev) = s.message().await.map_err(ClientError::from)? {
         match ev.event {
             Some(Event::Experiment(e)) => {
                 bar.set_length(e.budget_env_steps.max(1));
