@@ -71,7 +71,8 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert!(e.has_policy);
     assert_eq!(e.attempt, 1);
 
-    // gRPC history == watch stream == REST series.
+    // gRPC history == watch stream == REST series. (Regression: the watch once kept one step
+    // cursor for all keys and dropped points of keys read before a concurrent commit.)
     let history = c.metrics(&e.id, &[]).await.unwrap();
     assert!(history.len() > 5, "several metric keys");
     let mut grpc = BTreeMap::new();
