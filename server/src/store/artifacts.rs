@@ -258,8 +258,12 @@ impl Store {
         file: Verified,
     ) -> Result<Checkpoint> {
         let id = new_id("ckpt");
+        let ext = match kind {
+            ArtifactKind::EvalPlot => "svg",
+            ArtifactKind::Checkpoint | ArtifactKind::Policy => "safetensors",
+        };
         let rel = format!(
-            "artifacts/{experiment_id}/{kind}-{step:012}-{}.safetensors",
+            "artifacts/{experiment_id}/{kind}-{step:012}-{}.{ext}",
             &id[5..]
         );
         let abs = self.data_dir().join(&rel);
