@@ -76,9 +76,10 @@ fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
         .spawn()
         .expect("start coalition serve");
     let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .expect("read the listening line");
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    out.read_line(&mut line).expect("read the listening line");
+    // Keep draining stdout so that a later line can never hit a closed pipe.
+    std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
     let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| {
         panic!(
             "serve did not print its ports ({e}): {line:?}; see {}",
