@@ -84,7 +84,7 @@ async fn the_cli_submits_watches_lists_downloads_and_cancels() {
         String::from_utf8_lossy(&bad.stderr)
     );
     // A wrong key is refused by the server.
-    let denied = cli(&s, &"coal_wrong".to_string(), &["list"]);
+    let denied = cli(&s, "coal_wrong", &["list"]);
     assert!(!denied.status.success());
     assert!(
         String::from_utf8_lossy(&denied.stderr)

@@ -389,10 +389,13 @@ mod tests {
 
     #[test]
     fn a_full_spec_round_trips_through_the_config() {
-        let mut c = ExperimentConfig::default();
-        c.name = "rt".into();
-        c.algorithm = Algorithm::Gail;
-        c.beta = 0.3;
+        let mut c = ExperimentConfig {
+            name: "rt".into(),
+            algorithm: Algorithm::Gail,
+            beta: 0.3,
+            checkpoint_interval: 3,
+            ..Default::default()
+        };
         c.env.layout = Layout::Complex;
         c.env.coalitions = 3;
         c.env.targets = TargetSelection::Scenario {
@@ -404,7 +407,6 @@ mod tests {
         c.ppo.gamma = 0.9;
         c.discriminator.reward_form = RewardForm::MlAgents;
         c.dataset.seed = 7;
-        c.checkpoint_interval = 3;
         let spec = spec_from_config(&c, Some("ds_1"));
         let back = config_from_spec(&spec).unwrap();
         assert_eq!(back.config, c);
