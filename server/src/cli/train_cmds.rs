@@ -83,6 +83,9 @@ pub struct BenchTrainArgs {
     /// Print one JSON object per figure.
     #[arg(long)]
     pub json: bool,
+    /// Only the PPO update figure (skip the throughput runs).
+    #[arg(long)]
+    pub update_only: bool,
 }
 
 pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
@@ -719,18 +722,18 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
     );
     let _ = writeln!(
         s,
-        "| algorithm | train return | train completion | train steps | eval completion | eval return | eval steps | eval collisions UGV / UAV | complex completion | complex steps | complex collisions | run time |"
+        "| algorithm | train return | train completion | train steps | eval completion | eval return | eval steps | eval collisions UGV / UAV | eval UAV airborne steps | complex completion | complex steps | complex collisions | run time |"
     );
     let _ = writeln!(
         s,
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     );
     let f =
         |v: Option<(f64, f64)>| v.map_or("–".to_string(), |(m, sd)| format!("{m:.2} ± {sd:.2}"));
     for r in runs {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.0} | {:.2} / {:.2} | {:.2} | {:.0} | {:.2} | {:.0} s |",
+            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.0} | {:.2} / {:.2} | {:.0} | {:.2} | {:.0} | {:.2} | {:.0} s |",
             r.alg.name().to_uppercase(),
             f(last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2)),
             f(last_mean(&r.metrics, keys::COMPLETION_RATE, 0.2)),
@@ -740,6 +743,7 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
             r.eval.mean_steps,
             r.eval.collisions_ugv,
             r.eval.collisions_uav,
+            r.eval.airborne_steps,
             r.complex.completion_rate,
             r.complex.mean_steps,
             r.complex.collisions_ugv + r.complex.collisions_uav,
@@ -797,11 +801,17 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
         i.eval.completion_rate,
         f(last_mean(&i.metrics, keys::COMPLETION_RATE, 0.2))
     );
+    let ms = base.env.max_steps as f64;
+    let all_timed_out = [i, g, b].iter().all(|r| r.eval.mean_steps >= ms);
     let fewest_steps = i.eval.mean_steps <= g.eval.mean_steps.min(b.eval.mean_steps);
     let _ = writeln!(
         s,
         "4. *IADRL needs the fewest steps per episode (Fig. 9).* {}: evaluation mean steps IADRL {:.0}, GAIL {:.0}, BC {:.0} (episodes that time out count {} steps).",
-        yes(fewest_steps),
+        if all_timed_out {
+            "**could not be tested** (every evaluation episode of all three timed out)"
+        } else {
+            yes(fewest_steps)
+        },
         i.eval.mean_steps,
         g.eval.mean_steps,
         b.eval.mean_steps,
@@ -845,9 +855,36 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
         i.eval.mean_return,
         i.complex.mean_return
     );
+    let _ = writeln!(s, "\n## Discussion\n");
+    let none_complete = runs.iter().all(|r| r.eval.completion_rate == 0.0)
+        && runs
+            .iter()
+            .all(|r| last_mean(&r.metrics, keys::COMPLETION_RATE, 0.2).is_none_or(|v| v.0 == 0.0));
+    if none_complete {
+        let _ = writeln!(
+            s,
+            "No algorithm completed a single task at this budget, so every claim about completion, steps to completion and the Fig. 12 route (3, 4, 6, 7) is untested rather than refuted, and claim 2 (PPO ≈ 0) holds only trivially. \
+             Why we think so: the budget is {} env steps per algorithm (about {:.0} episodes of {} steps per coalition), orders of magnitude less than the paper's training; the rewards are the paper's sparse Table 1 values (a target is worth +60, but a random policy in the 50 × 50 m warehouse with four walled sub-zones almost never reaches one); exploration starts at σ = 1 while the demonstrator's accelerations are small (mean square ≈ 0.04), so the discriminator separates policy from expert almost perfectly (D ≈ 0.9 vs 0.1) and `r_im` stays near its floor instead of shaping the route. \
+             What the runs do show: the differences in return come from collisions and UAV flight time (the *eval collisions* and *eval UAV airborne* columns), not from targets, which is why the return ordering (claim 1) and the collision claims (5) can hold while completion is zero. The deterministic evaluation policy moves little, hence its higher returns than the stochastic training episodes.\n",
+            base.budget_env_steps,
+            base.budget_env_steps as f64
+                / base.env.max_steps as f64
+                / base.num_worlds.max(1) as f64
+                / base.env.coalitions.max(1) as f64,
+            base.env.max_steps
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "Claims marked *did not hold* did not hold in this run at this budget; the per-algorithm figures above are the evidence. The budget ({} env steps per algorithm) is far below the paper's, so late-training claims are the least reliable.\n",
+            base.budget_env_steps
+        );
+    }
     let _ = writeln!(
         s,
-        "\nA claim marked *did not hold* did not hold in this run at this budget; the discussion below says why we think so.\n"
+        "Runs behind this file: one seed ({}) per algorithm, the `{}` configuration. Not done: several seeds, the full run (`coalition reproduce` without `--quick`, the paper's network sizes, ≈ 1 hour), and any tuning towards the paper's numbers.\n",
+        base.seed,
+        if quick { "--quick" } else { "full" }
     );
     s
 }
@@ -929,6 +966,9 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         }
     }
     emit(&args, &fig);
+    if args.update_only {
+        return Ok(());
+    }
 
     let mut algos = vec![rl::Algorithm::Ppo];
     if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
