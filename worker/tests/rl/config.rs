@@ -43,8 +43,10 @@ fn bad_values_name_their_field() {
         "{msg}"
     );
 
-    let mut c = ExperimentConfig::default();
-    c.beta = 1.5;
+    let c = ExperimentConfig {
+        beta: 1.5,
+        ..Default::default()
+    };
     assert_eq!(field_of(&c), "beta");
 
     let mut c = ExperimentConfig::default();
@@ -59,8 +61,10 @@ fn bad_values_name_their_field() {
     c.discriminator.gradient_penalty = -1.0;
     assert_eq!(field_of(&c), "discriminator.gradient_penalty");
 
-    let mut c = ExperimentConfig::default();
-    c.num_worlds = 0;
+    let c = ExperimentConfig {
+        num_worlds: 0,
+        ..Default::default()
+    };
     assert_eq!(field_of(&c), "num_worlds");
 
     let mut c = ExperimentConfig::default();
@@ -78,8 +82,10 @@ fn bad_values_name_their_field() {
 
 #[test]
 fn toml_specs_round_trip_and_refuse_unknown_fields() {
-    let mut c = ExperimentConfig::default();
-    c.algorithm = Algorithm::Gail;
+    let mut c = ExperimentConfig {
+        algorithm: Algorithm::Gail,
+        ..Default::default()
+    };
     c.ppo.rollout_steps = 64;
     c.env.coalitions = 5;
     let s = c.to_toml_string();

@@ -205,12 +205,12 @@ fn imitation_reward_eq_6_and_ml_agents_form() {
     // logit 0 ⇒ D = 0.5: ln(1 − 0.5) = −0.693147; −ln(0.5) = +0.693147.
     assert!(close(
         gail::imitation_reward(0.0, gail::RewardForm::Log1mD) as f64,
-        -0.693147,
+        -std::f64::consts::LN_2,
         1e-5
     ));
     assert!(close(
         gail::imitation_reward(0.0, gail::RewardForm::MlAgents) as f64,
-        0.693147,
+        std::f64::consts::LN_2,
         1e-5
     ));
     // Expert-looking (D → 0, logit −10) earns more than policy-looking (logit +10), both forms.

@@ -21,12 +21,14 @@ pub fn expert() -> &'static ExpertData {
 
 /// Small networks (2 × 64), one coalition per world.
 pub fn small(alg: Algorithm, targets: TargetSelection, max_steps: usize) -> ExperimentConfig {
-    let mut c = ExperimentConfig::default();
-    c.algorithm = alg;
-    c.seed = 3;
+    let mut c = ExperimentConfig {
+        algorithm: alg,
+        seed: 3,
+        num_worlds: 8,
+        ..Default::default()
+    };
     c.env.targets = targets;
     c.env.max_steps = max_steps;
-    c.num_worlds = 8;
     for m in [
         &mut c.networks.policy,
         &mut c.networks.critic,

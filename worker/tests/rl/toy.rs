@@ -143,10 +143,12 @@ pub fn toy_config(
     alg: coalition_worker::rl::Algorithm,
     agents: usize,
 ) -> coalition_worker::rl::ExperimentConfig {
-    let mut c = coalition_worker::rl::ExperimentConfig::default();
-    c.algorithm = alg;
+    let mut c = coalition_worker::rl::ExperimentConfig {
+        algorithm: alg,
+        num_worlds: 1,
+        ..Default::default()
+    };
     c.env.coalitions = agents;
-    c.num_worlds = 1;
     for m in [
         &mut c.networks.policy,
         &mut c.networks.critic,
