@@ -105,3 +105,21 @@ fn toml_specs_round_trip_and_refuse_unknown_fields() {
     let e = ExperimentConfig::from_toml_str("[ppo]\nclip_coef = 2.0\n").unwrap_err();
     assert_eq!(e.field(), "ppo.clip_coef");
 }
+
+#[test]
+fn shipped_specs_parse_and_validate() {
+    for (name, text) in [
+        ("quick", include_str!("../../../specs/quick.toml")),
+        ("paper", include_str!("../../../specs/paper.toml")),
+    ] {
+        let c = ExperimentConfig::from_toml_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(c.name, name);
+        assert_eq!(c.algorithm, Algorithm::Iadrl);
+    }
+    let paper = ExperimentConfig::from_toml_str(include_str!("../../../specs/paper.toml")).unwrap();
+    assert_eq!(paper.env.coalitions, 5);
+    assert_eq!(
+        (paper.networks.policy.layers, paper.networks.policy.units),
+        (3, 512)
+    );
+}
