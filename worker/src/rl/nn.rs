@@ -5,7 +5,9 @@
 //! Weights are stored `[in, out]` so that a layer is `x · W + b` with no transpose; the policy
 //! export transposes them to PyTorch's `[out, in]`.
 
-use candle_core::{DType, Device, Tensor, Var, backprop::GradStore};
+use candle_core::{
+    CpuStorage, CustomOp1, DType, Device, Layout, Shape, Tensor, Var, backprop::GradStore,
+};
 
 use super::rng::Rng;
 
@@ -58,6 +60,71 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32
         }
     }
     out
+}
+
+/// tanh as one vectorisable pass (Eigen's `generic_fast_tanh_float` rational approximation,
+/// within a few ulp of `f32::tanh`); candle's own CPU `tanh` is a scalar libm call per
+/// element, ≈ 19 % of a 3 × 512 PPO update in `perf` (see BENCHMARKS.md). Backward:
+/// `grad · (1 − tanh²)`.
+#[derive(Debug, Clone, Copy)]
+pub struct FastTanh;
+
+/// The rational approximation of [`FastTanh`] for one value.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    const A: [f32; 7] = [
+        4.893_524_6e-3,
+        6.372_619_3e-4,
+        1.485_722_4e-5,
+        5.122_297e-8,
+        -8.604_671_5e-11,
+        2.000_188e-13,
+        -2.760_768_5e-16,
+    ];
+    const B: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347_1e-4, 1.198_258_4e-6];
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let mut p = x2 * A[6] + A[5];
+    p = x2 * p + A[4];
+    p = x2 * p + A[3];
+    p = x2 * p + A[2];
+    p = x2 * p + A[1];
+    p = x2 * p + A[0];
+    p *= x;
+    let mut q = x2 * B[3] + B[2];
+    q = x2 * q + B[1];
+    q = x2 * q + B[0];
+    p / q
+}
+
+impl CustomOp1 for FastTanh {
+    fn name(&self) -> &'static str {
+        "fast-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &CpuStorage,
+        layout: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let CpuStorage::F32(data) = storage else {
+            candle_core::bail!("fast-tanh: f32 only");
+        };
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("fast-tanh: contiguous input only");
+        };
+        let out: Vec<f32> = data[start..end].iter().map(|&x| fast_tanh(x)).collect();
+        Ok((CpuStorage::F32(out), layout.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some((grad_res * res.sqr()?.affine(-1.0, 1.0)?)?))
+    }
 }
 
 impl Mlp {
@@ -128,7 +195,7 @@ impl Mlp {
             if i == last {
                 return Ok((z, hs));
             }
-            h = z.tanh()?;
+            h = z.apply_op1(FastTanh)?;
             hs.push(h.clone());
         }
         unreachable!("an Mlp always has an output layer")
@@ -280,6 +347,16 @@ impl AdamW {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_tanh_matches_libm() {
+        let mut worst = 0f32;
+        for i in -20_000..=20_000 {
+            let x = i as f32 * 1e-3;
+            worst = worst.max((fast_tanh(x) - x.tanh()).abs());
+        }
+        assert!(worst < 2e-6, "max error {worst}");
+    }
 
     #[test]
     fn orthogonal_rows_are_orthonormal() {
