@@ -35,18 +35,7 @@ impl ExperimentsService {
         started: Instant,
         r: Result<T>,
     ) -> std::result::Result<T, Status> {
-        let r = r.map_err(Status::from);
-        let code = match &r {
-            Ok(_) => "OK".to_string(),
-            Err(s) => format!("{:?}", s.code()),
-        };
-        self.state.telemetry.observe(
-            "grpc",
-            &format!("Experiments/{route}"),
-            &code,
-            started.elapsed(),
-        );
-        r
+        super::observe(&self.state, &format!("Experiments/{route}"), started, r)
     }
 
     async fn create(

@@ -20,6 +20,25 @@ use tonic::transport::server::TcpIncoming;
 
 use crate::state::AppState;
 
+/// Maps a handler's result to its gRPC status once, and records the call (route, code,
+/// latency) for `/metrics`; both services end every rpc here.
+fn observe<T>(
+    state: &AppState,
+    route: &str,
+    started: std::time::Instant,
+    r: crate::error::Result<T>,
+) -> Result<T, tonic::Status> {
+    let r = r.map_err(tonic::Status::from);
+    let code = match &r {
+        Ok(_) => "OK".to_string(),
+        Err(s) => format!("{:?}", s.code()),
+    };
+    state
+        .telemetry
+        .observe("grpc", route, &code, started.elapsed());
+    r
+}
+
 /// Largest gRPC message accepted (metric batches; file chunks are 1 MiB).
 const MAX_MESSAGE: usize = 16 << 20;
 

@@ -38,18 +38,7 @@ impl WorkersService {
         if let Err(e) = &r {
             tracing::warn!(route, error = %e, "worker call refused");
         }
-        let r = r.map_err(Status::from);
-        let code = match &r {
-            Ok(_) => "OK".to_string(),
-            Err(s) => format!("{:?}", s.code()),
-        };
-        self.state.telemetry.observe(
-            "grpc",
-            &format!("Workers/{route}"),
-            &code,
-            started.elapsed(),
-        );
-        r
+        super::observe(&self.state, &format!("Workers/{route}"), started, r)
     }
 
     async fn lease(

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::gail::RewardForm;
 use super::iadrl::Algorithm;
 use crate::sim::SimConfig;
+use crate::sim::config::parse_toml;
 
 /// A whole experiment: algorithm, environment, networks, hyper-parameters, data, budget.
 /// "Env steps" count coalition-steps: one step of one coalition (CleanRL's `global_step`).
@@ -261,33 +262,7 @@ impl Default for DatasetConfig {
     }
 }
 
-/// An invalid experiment config: the dotted path of the field and what is allowed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("`{field}` {message}")]
-pub struct ConfigError {
-    field: String,
-    message: String,
-}
-
-impl ConfigError {
-    /// An error for `field` (dotted path, e.g. `ppo.clip_coef`).
-    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self {
-            field: field.into(),
-            message: message.into(),
-        }
-    }
-
-    /// Dotted path of the offending field, e.g. `"ppo.clip_coef"`, `"env.reward.ugv_step"`.
-    pub fn field(&self) -> &str {
-        &self.field
-    }
-
-    /// The allowed range and the value given.
-    pub fn message(&self) -> &str {
-        &self.message
-    }
-}
+pub use crate::sim::ConfigError;
 
 fn real(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= lo && v <= hi {
@@ -327,37 +302,10 @@ fn mlp(field: &str, m: &MlpConfig) -> Result<(), ConfigError> {
     int(&format!("{field}.units"), m.units as u64, 1, 8192)
 }
 
-/// The dotted key of the TOML line holding byte `pos`: `[table]` headers above it, then the
-/// key before `=` (best effort; `"spec"` when there is none).
-fn toml_key_at(s: &str, pos: usize) -> String {
-    let pos = pos.min(s.len());
-    let line_start = s[..pos].rfind('\n').map_or(0, |i| i + 1);
-    let line = s[line_start..].lines().next().unwrap_or("");
-    let key = line.split('=').next().unwrap_or("").trim();
-    let table = s[..line_start]
-        .lines()
-        .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('[') && l.ends_with(']'))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
-    let key = key.trim_matches(|c| c == '[' || c == ']').trim();
-    match (table, key.is_empty()) {
-        (_, true) => "spec".to_string(),
-        (Some(t), false) if !line.trim_start().starts_with('[') => format!("{t}.{key}"),
-        _ => key.to_string(),
-    }
-}
-
 impl ExperimentConfig {
     /// Parses a TOML spec (unknown fields refused) and validates it.
     pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
-        let cfg: Self = toml::from_str(s).map_err(|e| {
-            let field = e
-                .span()
-                .map(|sp| toml_key_at(s, sp.start))
-                .unwrap_or_else(|| "spec".to_string());
-            ConfigError::new(field, e.message().to_string())
-        })?;
+        let cfg: Self = parse_toml(s, "spec")?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -398,9 +346,7 @@ impl ExperimentConfig {
             ));
         }
         real("beta", self.beta, 0.0, 1.0)?;
-        self.env
-            .validate()
-            .map_err(|e| ConfigError::new(format!("env.{}", e.field()), e.message().to_string()))?;
+        self.env.validate().map_err(|e| e.within("env"))?;
         mlp("networks.policy", &self.networks.policy)?;
         mlp("networks.critic", &self.networks.critic)?;
         mlp("networks.discriminator", &self.networks.discriminator)?;

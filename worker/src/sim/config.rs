@@ -372,9 +372,10 @@ impl Default for SimConfig {
     }
 }
 
-/// An invalid configuration: which field, and what is allowed.
+/// An invalid configuration: which field (a dotted path), and what is allowed. The trainer's
+/// experiment spec reuses this type, so every config error of the project reads the same.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("invalid simulator config `{field}`: {message}")]
+#[error("`{field}` {message}")]
 pub struct ConfigError {
     field: String,
     message: String,
@@ -398,32 +399,50 @@ impl ConfigError {
     pub fn message(&self) -> &str {
         &self.message
     }
+
+    /// The same error for a config nested under `prefix` (e.g. `env` ⇒ `env.reward.ugv_step`).
+    #[must_use]
+    pub fn within(self, prefix: &str) -> Self {
+        Self {
+            field: format!("{prefix}.{}", self.field),
+            message: self.message,
+        }
+    }
 }
 
-/// The dotted key of the TOML line holding byte `pos` (`[table]` headers prefix it), so a
-/// parse error names its field like `validate()` does.
+/// Parses a TOML document into `T` (unknown fields refused by `T`'s serde attributes), naming
+/// the field of a parse error by its dotted key, or `fallback` when the error has no position.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    doc: &str,
+    fallback: &str,
+) -> Result<T, ConfigError> {
+    toml::from_str(doc).map_err(|e| {
+        let field = e
+            .span()
+            .map(|sp| toml_key_at(doc, sp.start))
+            .filter(|f| !f.is_empty())
+            .unwrap_or_else(|| fallback.to_string());
+        ConfigError::new(field, e.message().to_string())
+    })
+}
+
+/// The dotted key of the TOML line holding byte `pos`: the `[table]` header above it, then
+/// the key before `=`; a header line names its own table; empty when there is no key.
 fn toml_key_at(doc: &str, pos: usize) -> String {
     let pos = pos.min(doc.len());
     let line_start = doc[..pos].rfind('\n').map_or(0, |i| i + 1);
     let line = doc[line_start..].lines().next().unwrap_or("");
+    let key = line.split('=').next().unwrap_or("").trim();
+    let key = key.trim_matches(['[', ']']).trim();
     let table = doc[..line_start]
         .lines()
         .rev()
-        .find_map(|l| {
-            let l = l.trim();
-            (l.starts_with('[') && l.ends_with(']')).then(|| l.trim_matches(['[', ']']).trim())
-        })
-        .unwrap_or("");
-    let key = if line.trim_start().starts_with('[') {
-        ""
-    } else {
-        line.split('=').next().unwrap_or("").trim()
-    };
-    let path: Vec<&str> = [table, key].into_iter().filter(|p| !p.is_empty()).collect();
-    if path.is_empty() {
-        "config".to_string()
-    } else {
-        path.join(".")
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && l.ends_with(']'))
+        .map(|l| l.trim_matches(['[', ']']).trim());
+    match table {
+        Some(t) if !key.is_empty() && !line.trim_start().starts_with('[') => format!("{t}.{key}"),
+        _ => key.to_string(),
     }
 }
 
@@ -453,13 +472,7 @@ fn count(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError>
 impl SimConfig {
     /// Parses a TOML document (unknown fields and layouts are refused) and validates it.
     pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
-        let cfg: SimConfig = toml::from_str(s).map_err(|e| {
-            let field = e
-                .span()
-                .map(|sp| toml_key_at(s, sp.start))
-                .unwrap_or_else(|| "config".to_string());
-            ConfigError::new(field, e.message().to_string())
-        })?;
+        let cfg: SimConfig = parse_toml(s, "config")?;
         cfg.validate()?;
         Ok(cfg)
     }
