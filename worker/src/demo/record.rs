@@ -12,9 +12,10 @@ pub struct RecordConfig {
     pub episodes_per_scenario: usize,
     /// Master seed; episode seeds derive from it. Default 0.
     pub seed: u64,
-    /// Scenarios to record. Default all four, a–d.
+    /// Scenarios to record. Default all four, a–d. Empty: record `episodes_per_scenario`
+    /// episodes of `sim.targets` itself (demonstrations of the experiment's own task).
     pub scenarios: Vec<Scenario>,
-    /// Simulator config (its `targets` is replaced by each scenario). Default: the
+    /// Simulator config (its `targets` is replaced by each scenario, if any). Default: the
     /// simulator defaults, simple layout, one coalition.
     pub sim: SimConfig,
     /// Attempts allowed per wanted episode before giving up on a scenario. Default 3.
@@ -107,9 +108,18 @@ pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
     let mut episodes = Vec::new();
     let mut summary = Vec::new();
     let (mut obs, mut act) = (Vec::new(), Vec::new());
-    for (si, &scenario) in rc.scenarios.iter().enumerate() {
+    // (label in the dataset, target selection): the Fig. 4 scenarios, or the task as given.
+    let passes: Vec<(Option<Scenario>, TargetSelection)> = if rc.scenarios.is_empty() {
+        vec![(None, rc.sim.targets.clone())]
+    } else {
+        rc.scenarios
+            .iter()
+            .map(|&scenario| (Some(scenario), TargetSelection::Scenario { scenario }))
+            .collect()
+    };
+    for (si, (scenario, targets)) in passes.into_iter().enumerate() {
         let cfg = SimConfig {
-            targets: TargetSelection::Scenario { scenario },
+            targets,
             record_trajectory: false,
             ..rc.sim.clone()
         };
@@ -125,7 +135,7 @@ pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
             ok += 1;
             let len = ep.info.steps as u64;
             episodes.push(EpisodeMeta {
-                scenario: Some(scenario.name().to_string()),
+                scenario: scenario.map(|s| s.name().to_string()),
                 seed,
                 start: (obs.len() / cfg_dim(&cfg)) as u64,
                 len,
@@ -141,7 +151,7 @@ pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
             act.extend_from_slice(&ep.act);
         }
         summary.push(ScenarioSummary {
-            scenario: scenario.name().to_string(),
+            scenario: scenario.map_or("task", Scenario::name).to_string(),
             attempts,
             successes: ok,
             steps,

@@ -239,6 +239,16 @@ impl Default for BcConfig {
     }
 }
 
+/// What the scripted demonstrator records for an experiment without a dataset file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoSource {
+    /// The four Fig. 4 scenarios a–d (paper §IV-A-3).
+    Fig4,
+    /// The experiment's own task: `env.targets` and `env.spawn`.
+    Task,
+}
+
 /// Which demonstrations τ_E to use.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -248,6 +258,10 @@ pub struct DatasetConfig {
     pub path: Option<PathBuf>,
     /// Episodes per Fig. 4 scenario when recording. Default 10 (paper §IV-A-3: 40 in all).
     pub episodes_per_scenario: usize,
+    /// What the demonstrator records when no `path` is given: `fig4` (scenarios a–d, the
+    /// paper's τ_E) or `task` (`episodes_per_scenario` episodes of `env`'s own targets and
+    /// spawn). Default `fig4`.
+    pub record: DemoSource,
     /// Recording seed. Default 0.
     pub seed: u64,
 }
@@ -257,6 +271,7 @@ impl Default for DatasetConfig {
         Self {
             path: None,
             episodes_per_scenario: 10,
+            record: DemoSource::Fig4,
             seed: 0,
         }
     }

@@ -1,11 +1,11 @@
 //! Where τ_E comes from: the dataset file named in the spec, or the default τ_E recorded
 //! in-process with the scripted demonstrator — converted to the trainer's [`ExpertData`].
 
-use super::config::ExperimentConfig;
+use super::config::{DemoSource, ExperimentConfig};
 use super::error::TrainError;
 use super::trainer::ExpertData;
 use crate::demo::{Dataset, RecordConfig};
-use crate::sim::{ObsLayout, SimConfig};
+use crate::sim::{ObsLayout, Scenario, SimConfig};
 
 /// The simulator config τ_E is recorded with for an experiment on `env`: the same layout,
 /// sensors, agents and rewards, one coalition (the demonstrator drives one), and at least the
@@ -24,6 +24,10 @@ pub fn record_for(cfg: &ExperimentConfig) -> Result<Dataset, TrainError> {
     crate::demo::record(&RecordConfig {
         episodes_per_scenario: cfg.dataset.episodes_per_scenario,
         seed: cfg.dataset.seed,
+        scenarios: match cfg.dataset.record {
+            DemoSource::Fig4 => Scenario::ALL.to_vec(),
+            DemoSource::Task => Vec::new(),
+        },
         sim: recording_config(&cfg.env),
         ..RecordConfig::default()
     })

@@ -29,8 +29,8 @@ pub mod sim_env;
 pub mod trainer;
 
 pub use config::{
-    BcConfig, ConfigError, DatasetConfig, DiscriminatorConfig, ExperimentConfig, MlpConfig,
-    NetworkConfig, PpoConfig,
+    BcConfig, ConfigError, DatasetConfig, DemoSource, DiscriminatorConfig, ExperimentConfig,
+    MlpConfig, NetworkConfig, PpoConfig,
 };
 pub use env::{EpisodeStats, VecEnv};
 pub use error::TrainError;

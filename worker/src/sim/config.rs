@@ -145,6 +145,24 @@ impl TargetSelection {
     }
 }
 
+/// Where each coalition's UGV (its UAV docked on top) starts an episode.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SpawnSelection {
+    /// A random spawn slot on an aisle centre line, anywhere in the warehouse (paper §IV-A-1:
+    /// "their initial positions ... were randomly generated").
+    #[default]
+    Random,
+    /// This floor point (m), jittered by up to ±0.3 m in x and y: a fixed task such as the
+    /// Fig. 12 path test, where the start should not change between trials. One coalition only.
+    Fixed {
+        /// x, m.
+        x: f32,
+        /// y, m.
+        y: f32,
+    },
+}
+
 impl Default for TargetSelection {
     fn default() -> Self {
         TargetSelection::Random { low: 1, high: 1 }
@@ -331,6 +349,8 @@ pub struct SimConfig {
     pub max_targets: usize,
     /// How targets are chosen. Default random, 1 low + 1 high per coalition.
     pub targets: TargetSelection,
+    /// Where episodes start. Default random.
+    pub spawn: SpawnSelection,
     /// Episode truncation, control steps. Default 3000 (150 s; the demonstrator's longest
     /// scenario (d) episodes take ≈ 2000).
     pub max_steps: usize,
@@ -359,6 +379,7 @@ impl Default for SimConfig {
             coalitions: 1,
             max_targets: 4,
             targets: TargetSelection::default(),
+            spawn: SpawnSelection::Random,
             max_steps: 3000,
             dt: 0.05,
             substeps: 1,
@@ -510,6 +531,31 @@ impl SimConfig {
                 }
             }
             TargetSelection::Scenario { .. } | TargetSelection::PathTest => {}
+        }
+        if let SpawnSelection::Fixed { x, y } = self.spawn {
+            range("spawn.x", x, -24.0, 24.0)?;
+            range("spawn.y", y, -24.0, 24.0)?;
+            if self.coalitions > 1 {
+                return Err(ConfigError::new(
+                    "spawn.kind",
+                    format!(
+                        "`fixed` starts every coalition at one point, so it needs coalitions = 1 \
+                         (got {})",
+                        self.coalitions
+                    ),
+                ));
+            }
+            let margin = self.ugv.half_extents[0].max(self.ugv.half_extents[1]) + 0.4;
+            if !crate::sim::warehouse::Warehouse::new(self.layout).is_free(x, y, margin) {
+                return Err(ConfigError::new(
+                    "spawn.x",
+                    format!(
+                        "({x}, {y}) is inside or within {margin} m of a wall, rack or obstacle \
+                         of the `{}` layout",
+                        self.layout.name()
+                    ),
+                ));
+            }
         }
         if n > self.max_targets {
             return Err(ConfigError::new(

@@ -40,7 +40,7 @@ pub mod world;
 
 pub use config::{
     BatteryParams, ConfigError, Layout, RewardTable, Scenario, SensorParams, SimConfig,
-    TargetSelection, UavParams, UgvParams,
+    SpawnSelection, TargetSelection, UavParams, UgvParams,
 };
 pub use episode::{Collisions, EpisodeInfo, Target, Trajectory, TrajectoryPoint};
 pub use obs::{ACT_DIM, ObsLayout};

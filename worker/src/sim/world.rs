@@ -14,7 +14,7 @@
 //! from the world's [`Rng`] in a fixed order.
 
 use super::agents::{self, AgentBodies};
-use super::config::{Scenario, SimConfig, TargetSelection};
+use super::config::{Scenario, SimConfig, SpawnSelection, TargetSelection};
 use super::episode::{Collisions, EpisodeInfo, Target, Trajectory, TrajectoryPoint};
 use super::obs::{ACT_DIM, ObsLayout, RAY_FEATURES, TARGET_FEATURES};
 use super::reward::RewardEvent;
@@ -355,16 +355,23 @@ impl World {
             })
             .collect();
         let spawns = self.warehouse.spawns();
-        let mut slot = spawns[self.rng.below(spawns.len())];
-        for _ in 0..64 {
-            let free = others.iter().all(|p| {
-                (p.x - slot[0]).powi(2) + (p.y - slot[1]).powi(2) >= SPAWN_CLEARANCE.powi(2)
-            });
-            if free {
-                break;
+        let slot = match cfg.spawn {
+            SpawnSelection::Random => {
+                let mut slot = spawns[self.rng.below(spawns.len())];
+                for _ in 0..64 {
+                    let free = others.iter().all(|p| {
+                        (p.x - slot[0]).powi(2) + (p.y - slot[1]).powi(2) >= SPAWN_CLEARANCE.powi(2)
+                    });
+                    if free {
+                        break;
+                    }
+                    slot = spawns[self.rng.below(spawns.len())];
+                }
+                slot
             }
-            slot = spawns[self.rng.below(spawns.len())];
-        }
+            // One coalition only (validated), so there is no other agent to keep clear of.
+            SpawnSelection::Fixed { x, y } => [x, y],
+        };
         let jx = self.rng.uniform(-0.3, 0.3);
         let jy = self.rng.uniform(-0.3, 0.3);
         let (x, y) = (slot[0] + jx, slot[1] + jy);
