@@ -933,10 +933,46 @@ fn throughput(cfg: &ExperimentConfig, iterations: usize) -> anyhow::Result<f64> 
     Ok((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64())
 }
 
-/// The throughput configuration: 5 coalitions, no evaluation or checkpoints inside the timing.
+/// Training completion the time-to-completion figure waits for, and the iterations it averages.
+const COMPLETION_TARGET: f64 = 0.95;
+const COMPLETION_WINDOW: usize = 5;
+
+/// Wall-clock seconds (recording τ_E included) and env steps until the training completion
+/// rate, averaged over the last `COMPLETION_WINDOW` iterations with episodes, first reaches
+/// `COMPLETION_TARGET`; `None` if the budget runs out first. No evaluation inside the timing.
+fn time_to_completion(base: &ExperimentConfig) -> anyhow::Result<Option<(f64, u64)>> {
+    let mut cfg = base.clone();
+    cfg.eval_interval = 0;
+    let start = std::time::Instant::now();
+    let expert = rl::data::load_expert(&cfg)?;
+    let mut t = Trainer::for_sim(cfg, expert)?;
+    let mut recent = std::collections::VecDeque::new();
+    while !t.is_done() {
+        let s = t.run_iteration(&mut rl::NullSink)?;
+        if s.episodes.episodes == 0 {
+            continue;
+        }
+        recent.push_back(s.episodes.completion_rate);
+        if recent.len() > COMPLETION_WINDOW {
+            recent.pop_front();
+        }
+        let mean = recent.iter().sum::<f64>() / recent.len() as f64;
+        if recent.len() == COMPLETION_WINDOW && mean >= COMPLETION_TARGET {
+            return Ok(Some((start.elapsed().as_secs_f64(), s.env_steps)));
+        }
+    }
+    Ok(None)
+}
+
+/// The throughput configuration: 5 coalitions (random spawns, as the paper's experiments), no
+/// evaluation or checkpoints inside the timing.
 pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
     let mut c = base.clone();
     c.env.coalitions = 5;
+    c.env.spawn = coalition_worker::sim::SpawnSelection::Random;
+    // The warm start runs once before the first rollout, outside any steady-state timing (and
+    // PPO refuses it).
+    c.bc.pretrain_updates = 0;
     c.eval_interval = 0;
     c.checkpoint_interval = 0;
     c.budget_env_steps = 100_000_000_000;
@@ -970,6 +1006,22 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         return Ok(());
     }
 
+    let quick_text = include_str!("../../../specs/quick.toml");
+    let quick_spec = ExperimentConfig::from_toml_str(quick_text)?;
+    let mut fig = serde_json::json!({
+        "figure": "time_to_completion", "spec": "specs/quick.toml",
+        "algorithm": quick_spec.algorithm.name(), "coalitions": quick_spec.env.coalitions,
+        "target_completion": COMPLETION_TARGET, "window_iterations": COMPLETION_WINDOW,
+    });
+    match time_to_completion(&quick_spec)? {
+        Some((secs, steps)) => {
+            fig["seconds"] = serde_json::json!(secs);
+            fig["env_steps"] = serde_json::json!(steps);
+        }
+        None => fig["reached"] = serde_json::json!(false),
+    }
+    emit(&args, &fig);
+
     let mut algos = vec![rl::Algorithm::Ppo];
     if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
         algos.push(rl::Algorithm::Iadrl);
@@ -986,8 +1038,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
                 "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
             }),
         );
-        let quick_text = include_str!("../../../specs/quick.toml");
-        let mut quick = throughput_config(&ExperimentConfig::from_toml_str(quick_text)?);
+        let mut quick = throughput_config(&quick_spec);
         quick.algorithm = alg;
         let sps = throughput(&quick, 2)?;
         emit(

@@ -3,8 +3,8 @@
 //! `ExperimentConfig::validate`, whose error names the field and its allowed range.
 
 use coalition_proto::v1 as pb;
-use coalition_worker::rl::{Algorithm, ExperimentConfig, MlpConfig, RewardForm};
-use coalition_worker::sim::{Layout, Scenario, TargetSelection};
+use coalition_worker::rl::{Algorithm, DemoSource, ExperimentConfig, MlpConfig, RewardForm};
+use coalition_worker::sim::{Layout, Scenario, SpawnSelection, TargetSelection};
 
 use crate::error::{Error, Result};
 
@@ -100,6 +100,13 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
                 Selection::PathTest(_) => TargetSelection::PathTest,
             };
         }
+        if let Some(sp) = e.spawn.as_ref().and_then(|s| s.selection.as_ref()) {
+            use pb::spawn_spec::Selection;
+            d.spawn = match sp {
+                Selection::Random(_) => SpawnSelection::Random,
+                Selection::Fixed(p) => SpawnSelection::Fixed { x: p.x, y: p.y },
+            };
+        }
         set_usize!(d.max_steps, e.max_steps);
         set!(d.dt, e.dt);
         set_usize!(d.substeps, e.substeps);
@@ -192,12 +199,18 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set!(c.bc.learning_rate, b.learning_rate);
         set_usize!(c.bc.batch_size, b.batch_size);
         set_usize!(c.bc.updates_per_iteration, b.updates_per_iteration);
+        set_usize!(c.bc.pretrain_updates, b.pretrain_updates);
     }
     let mut dataset_id = None;
     if let Some(d) = &spec.dataset {
         dataset_id = d.dataset_id.clone().filter(|s| !s.is_empty());
         set_usize!(c.dataset.episodes_per_scenario, d.episodes_per_scenario);
         set!(c.dataset.seed, d.seed);
+        c.dataset.record = match enum_value::<pb::DemoSource>("dataset.record", d.record)? {
+            pb::DemoSource::Unspecified => c.dataset.record,
+            pb::DemoSource::Fig4 => DemoSource::Fig4,
+            pb::DemoSource::Task => DemoSource::Task,
+        };
     }
     set!(c.budget_env_steps, spec.budget_env_steps);
     set!(c.seed, spec.seed);
@@ -276,6 +289,14 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             max_targets: Some(e.max_targets as u32),
             targets: Some(pb::TargetSpec {
                 selection: Some(targets),
+            }),
+            spawn: Some(pb::SpawnSpec {
+                selection: Some(match e.spawn {
+                    SpawnSelection::Random => pb::spawn_spec::Selection::Random(true),
+                    SpawnSelection::Fixed { x, y } => {
+                        pb::spawn_spec::Selection::Fixed(pb::Vec3 { x, y, z: 0.0 })
+                    }
+                }),
             }),
             max_steps: Some(e.max_steps as u32),
             dt: Some(e.dt),
@@ -361,11 +382,16 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             learning_rate: Some(c.bc.learning_rate),
             batch_size: Some(c.bc.batch_size as u32),
             updates_per_iteration: Some(c.bc.updates_per_iteration as u32),
+            pretrain_updates: Some(c.bc.pretrain_updates as u32),
         }),
         dataset: Some(pb::DatasetSpec {
             dataset_id: dataset_id.map(str::to_string),
             episodes_per_scenario: Some(c.dataset.episodes_per_scenario as u32),
             seed: Some(c.dataset.seed),
+            record: match c.dataset.record {
+                DemoSource::Fig4 => pb::DemoSource::Fig4,
+                DemoSource::Task => pb::DemoSource::Task,
+            } as i32,
         }),
         budget_env_steps: Some(c.budget_env_steps),
         seed: Some(c.seed),
@@ -411,6 +437,13 @@ mod tests {
         let back = config_from_spec(&spec).unwrap();
         assert_eq!(back.config, c);
         assert_eq!(back.dataset_id.as_deref(), Some("ds_1"));
+        // A fixed spawn (one coalition only) and task demonstrations survive the trip too.
+        c.env.coalitions = 1;
+        c.env.spawn = SpawnSelection::Fixed { x: -7.0, y: -2.6 };
+        c.dataset.record = DemoSource::Task;
+        c.bc.pretrain_updates = 500;
+        let back = config_from_spec(&spec_from_config(&c, None)).unwrap();
+        assert_eq!(back.config, c);
     }
 
     #[test]

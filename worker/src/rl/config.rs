@@ -227,6 +227,10 @@ pub struct BcConfig {
     pub batch_size: usize,
     /// Gradient steps per iteration (between measuring rollouts). Default 200.
     pub updates_per_iteration: usize,
+    /// IADRL and GAIL: BC warm-start steps (least squares on the policy mean, minibatch
+    /// `batch_size`, rate `learning_rate`) before the first rollout; 0 starts from the random
+    /// initialisation, the paper's Algorithm 1 as written. Default 0.
+    pub pretrain_updates: usize,
 }
 
 impl Default for BcConfig {
@@ -235,6 +239,7 @@ impl Default for BcConfig {
             learning_rate: 3e-4,
             batch_size: 256,
             updates_per_iteration: 200,
+            pretrain_updates: 0,
         }
     }
 }
@@ -410,6 +415,22 @@ impl ExperimentConfig {
             1,
             1_000_000,
         )?;
+        int(
+            "bc.pretrain_updates",
+            b.pretrain_updates as u64,
+            0,
+            1_000_000,
+        )?;
+        if b.pretrain_updates > 0 && !matches!(self.algorithm, Algorithm::Iadrl | Algorithm::Gail) {
+            return Err(ConfigError::new(
+                "bc.pretrain_updates",
+                format!(
+                    "is a warm start from τ_E for iadrl and gail; `{}` must leave it 0 (got {})",
+                    self.algorithm.name(),
+                    b.pretrain_updates
+                ),
+            ));
+        }
         int(
             "dataset.episodes_per_scenario",
             self.dataset.episodes_per_scenario as u64,

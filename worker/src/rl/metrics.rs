@@ -141,6 +141,8 @@ pub mod keys {
     pub const BC_LOSS: &str = "losses/bc_loss";
     /// BC action mean-squared error on τ_E.
     pub const BC_ACTION_MSE: &str = "losses/bc_action_mse";
+    /// Action mean-squared error of the BC warm start's last minibatch (iteration 0 only).
+    pub const BC_PRETRAIN_MSE: &str = "losses/bc_pretrain_mse";
     /// Mean D on expert samples.
     pub const DISC_EXPERT_SCORE: &str = "discriminator/expert_score";
     /// Mean D on policy samples.

@@ -374,6 +374,9 @@ impl Trainer {
             self.opt.lr = frac.max(0.0) * self.cfg.ppo.learning_rate;
         }
         metrics.push((keys::LEARNING_RATE.into(), self.opt.lr));
+        if it == 0 && self.cfg.bc.pretrain_updates > 0 && alg != Algorithm::Bc {
+            self.pretrain(&mut metrics)?;
+        }
 
         // Algorithm 1 line 3: sample with π.
         let mut ro = self.rollout()?;
@@ -732,29 +735,82 @@ impl Trainer {
     }
 
     /// BC: `updates_per_iteration` minibatch steps of the negative log-likelihood on τ_E.
-    fn bc_update(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
-        let (d, a) = (self.obs_dim, self.act_dim);
+    /// τ_E with normalised observations, and the minibatch size `bc.batch_size` allows.
+    fn normalized_expert(&self) -> Result<(Vec<f32>, usize), TrainError> {
         let expert = self
             .expert
             .as_ref()
             .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
         let mut e_obs = expert.obs.clone();
         self.obs_norm.normalize(&mut e_obs);
+        Ok((e_obs, self.cfg.bc.batch_size.min(expert.len())))
+    }
+
+    /// A random minibatch of `b` rows of τ_E: normalised observations `[b, obs]` and the
+    /// expert actions (as a tensor `[b, act]` and as a vector).
+    fn expert_batch(
+        &mut self,
+        e_obs: &[f32],
+        b: usize,
+    ) -> Result<(Tensor, Tensor, Vec<f32>), TrainError> {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let expert = self
+            .expert
+            .as_ref()
+            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
         let m = expert.len();
+        let mut xo = Vec::with_capacity(b * d);
+        let mut xa = Vec::with_capacity(b * a);
+        for _ in 0..b {
+            let r = self.rng.below(m);
+            xo.extend_from_slice(&e_obs[r * d..(r + 1) * d]);
+            xa.extend_from_slice(&expert.actions[r * a..(r + 1) * a]);
+        }
+        let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
+        let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
+        Ok((xo, xa_t, xa))
+    }
+
+    /// BC warm start (`bc.pretrain_updates`, IADRL and GAIL): least-squares fit of the policy
+    /// mean to τ_E before the first rollout. log σ keeps its initial value, so PPO still
+    /// explores around the demonstrator's behaviour; the observation normaliser first takes
+    /// τ_E's statistics, so the fit sees inputs on the scale training will. Its optimiser is
+    /// thrown away afterwards: PPO's AdamW starts fresh, as without a warm start.
+    fn pretrain(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
+        let updates = self.cfg.bc.pretrain_updates;
+        if let Some(e) = &self.expert {
+            self.obs_norm.stats.update(&e.obs);
+        }
+        let (e_obs, b) = self.normalized_expert()?;
+        let mut opt = AdamW::for_vars(
+            &self.policy.net.vars(),
+            self.cfg.bc.learning_rate,
+            self.cfg.ppo.adam_eps,
+            0.0,
+        );
+        let mut mse = 0.0;
+        for _ in 0..updates {
+            let (xo, xa, _) = self.expert_batch(&e_obs, b)?;
+            let loss = (self.policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
+            mse = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, 0)?;
+            let grads = loss.backward()?;
+            opt.step(
+                &self.policy.net.vars(),
+                &grads,
+                Some(self.cfg.ppo.max_grad_norm),
+            )?;
+        }
+        metrics.push((keys::BC_PRETRAIN_MSE.into(), mse));
+        Ok(())
+    }
+
+    fn bc_update(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
+        let (e_obs, b) = self.normalized_expert()?;
         let bcfg = self.cfg.bc.clone();
-        let b = bcfg.batch_size.min(m);
         let it = self.iteration;
         let (mut loss_acc, mut mse_acc) = (0.0, 0.0);
         for _ in 0..bcfg.updates_per_iteration {
-            let idx: Vec<usize> = (0..b).map(|_| self.rng.below(m)).collect();
-            let mut xo = Vec::with_capacity(b * d);
-            let mut xa = Vec::with_capacity(b * a);
-            for &r in &idx {
-                xo.extend_from_slice(&e_obs[r * d..(r + 1) * d]);
-                xa.extend_from_slice(&expert.actions[r * a..(r + 1) * a]);
-            }
-            let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
-            let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
+            let (xo, xa_t, xa) = self.expert_batch(&e_obs, b)?;
             let mean = self.policy.net.forward(&xo)?;
             let loss = bc::bc_loss(&mean, self.policy.log_std.as_tensor(), &xa_t)?;
             let lv = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, it)?;

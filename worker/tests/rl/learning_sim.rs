@@ -138,35 +138,45 @@ fn ppo_improves_return_on_one_low_target() {
     assert!(last > first + 20.0, "{first} → {last}");
 }
 
-/// IADRL on one low + one high target, one coalition per world.
+/// IADRL on the Fig. 12 two-target task — one high target at (−5, −5, 5) above one low target
+/// at (−5, −5, 1) — from a fixed start in the aisle, one coalition per world, τ_E = 20
+/// demonstrator episodes of the same task: exactly `specs/quick.toml`, so the spec users start
+/// from is the one shown to learn. The issue's bar: ≥ 80 % completion within the budget, above
+/// the untrained policy. Asserted on training episodes (the paper's Fig. 8 measure; the
+/// stochastic policy), mean of the last 5 iterations, against the untrained policy's 0 %.
 ///
-/// The issue asks for ≥ 80 % completion within a CI budget. We did not get there: with the
-/// paper's sparse Table 1 rewards, random spawns in the 50 × 50 m warehouse and σ = 1
-/// exploration, IADRL completed 0 % of its training episodes after 400,000 env steps of
-/// `specs/quick.toml` (≈ 80 s, release build), and the reproduction report shows the same at
-/// its budget. So this test asserts only what IADRL does achieve in a CI budget — a training
-/// return clearly above the untrained policy's (it learns to keep the UAV docked and to collide
-/// less) — and prints the completion rate; it does not claim the 80 % figure.
+/// The deterministic policy's completion is printed, not asserted: on this task it flips
+/// between 0 and 1 from one evaluation to the next (the mean take-off command sits near the
+/// 0.5 threshold while exploration noise crosses it). Release runs of this spec with seeds 1–3
+/// and no checkpoint boundaries ended at deterministic completion 1.0; this run's value is
+/// whatever it is.
+///
+/// PPO alone does not get there on this task (same spec, `algorithm = "ppo"`, no warm start:
+/// the UGV learns its target, the UAV learns to stay docked, completion 0): the UAV's airborne
+/// step cost makes taking off look bad until the demonstrations say when to take off.
 #[test]
-fn iadrl_improves_on_the_untrained_policy_two_targets() {
-    let mut c = small(
-        Algorithm::Iadrl,
-        TargetSelection::Random { low: 1, high: 1 },
-        300,
-    );
-    c.budget_env_steps = 128 * 8 * 30;
-    let mut t = Trainer::for_sim(c, Some(expert().clone())).unwrap();
+fn iadrl_completes_the_two_target_task() {
+    let c = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap();
+    let expert = coalition_worker::rl::data::load_expert(&c).unwrap();
+    let mut t = Trainer::for_sim(c, expert).unwrap();
+    let untrained = t.evaluate(10, 99, false).unwrap().summary;
     let mut sink = VecSink::default();
     while !t.is_done() {
         t.run_iteration(&mut sink).unwrap();
     }
-    let r = sink.series(keys::EPISODIC_RETURN);
+    let trained = t.evaluate(10, 99, false).unwrap().summary;
     let c = sink.series(keys::COMPLETION_RATE);
-    let first: f64 = r[..3].iter().map(|x| x.1).sum::<f64>() / 3.0;
-    let last: f64 = r[r.len() - 3..].iter().map(|x| x.1).sum::<f64>() / 3.0;
-    let completion: f64 = c[c.len() - 3..].iter().map(|x| x.1).sum::<f64>() / 3.0;
+    let last = c[c.len() - 5..].iter().map(|x| x.1).sum::<f64>() / 5.0;
     eprintln!(
-        "sim IADRL low + high: training return {first:.1} → {last:.1}, completion (last 3 iterations) {completion:.2}"
+        "sim IADRL Fig. 12 task: training completion (last 5 iterations) {last:.2}; deterministic \
+         policy: completion {:.2} → {:.2}, return {:.1} → {:.1}, steps {:.0} → {:.0}",
+        untrained.completion_rate,
+        trained.completion_rate,
+        untrained.mean_return,
+        trained.mean_return,
+        untrained.mean_steps,
+        trained.mean_steps,
     );
-    assert!(last > first + 20.0, "{first} → {last}");
+    assert!(last >= 0.8, "training completion {last}");
+    assert!(last > untrained.completion_rate);
 }
