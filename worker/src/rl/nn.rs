@@ -5,8 +5,11 @@
 //! Weights are stored `[in, out]` so that a layer is `x · W + b` with no transpose; the policy
 //! export transposes them to PyTorch's `[out, in]`.
 
+use std::cell::{Cell, RefCell};
+
 use candle_core::{
-    CpuStorage, CustomOp1, DType, Device, Layout, Shape, Tensor, Var, backprop::GradStore,
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Device, InplaceOp1, InplaceOp2, Layout,
+    Shape, Tensor, Var, backend::BackendStorage, backprop::GradStore,
 };
 
 use super::rng::Rng;
@@ -113,7 +116,7 @@ impl CustomOp1 for FastTanh {
         let Some((start, end)) = layout.contiguous_offsets() else {
             candle_core::bail!("fast-tanh: contiguous input only");
         };
-        let out: Vec<f32> = data[start..end].iter().map(|&x| fast_tanh(x)).collect();
+        let out = simd(k_tanh, &data[start..end]);
         Ok((CpuStorage::F32(out), layout.shape().clone()))
     }
 
@@ -124,6 +127,235 @@ impl CustomOp1 for FastTanh {
         grad_res: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
         Ok(Some((grad_res * res.sqr()?.affine(-1.0, 1.0)?)?))
+    }
+}
+
+/// Runs `f` under pulp's run-time SIMD dispatch, so that the plain loops inside it are
+/// auto-vectorised for the widest instruction set the CPU has (AVX2+FMA or AVX-512) instead
+/// of the x86-64 baseline (SSE2) the crate is compiled for. Results are unchanged: LLVM does
+/// not reassociate or contract floating-point operations without fast-math.
+///
+/// `kernel` must be an `#[inline(always)]` fn item (not a closure: LLVM would not inline a
+/// closure's body into the dispatched function, leaving it at SSE2).
+#[inline(always)]
+fn simd<A, R, F: FnOnce(A) -> R>(kernel: F, args: A) -> R {
+    struct Op<F, A>(F, A);
+    impl<A, R, F: FnOnce(A) -> R> pulp::WithSimd for Op<F, A> {
+        type Output = R;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> R {
+            (self.0)(self.1)
+        }
+    }
+    pulp::Arch::new().dispatch(Op(kernel, args))
+}
+
+#[inline(always)]
+fn k_tanh(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|&x| fast_tanh(x)).collect()
+}
+
+#[inline(always)]
+fn k_bias_act((z, bias, tanh): (&mut [f32], &[f32], bool)) {
+    for row in z.chunks_exact_mut(bias.len()) {
+        for (v, &c) in row.iter_mut().zip(bias) {
+            let a = *v + c;
+            *v = if tanh { fast_tanh(a) } else { a };
+        }
+    }
+}
+
+#[inline(always)]
+fn k_tanh_grad((g, y): (&[f32], &[f32])) -> Vec<f32> {
+    g.iter()
+        .zip(y)
+        .map(|(&g, &y)| g * (-(y * y) + 1.0))
+        .collect()
+}
+
+#[inline(always)]
+fn k_column_sum((d, n): (&[f32], usize)) -> Vec<f32> {
+    let mut acc = vec![0f32; n];
+    for row in d.chunks_exact(n) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+    acc
+}
+
+#[inline(always)]
+fn k_sum_squares(g: &[f32]) -> f64 {
+    // Eight partial sums (vectorisable); f64 accumulation keeps it as exact as one.
+    let mut acc = [0f64; 8];
+    let mut chunks = g.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += (x as f64) * (x as f64);
+        }
+    }
+    for (a, &x) in acc.iter_mut().zip(chunks.remainder()) {
+        *a += (x as f64) * (x as f64);
+    }
+    acc.iter().sum()
+}
+
+/// The AdamW kernel's operands: parameter, first and second moments, gradient (`None`: zero).
+type AdamArgs<'a> = (
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [f32],
+    Option<&'a [f32]>,
+    AdamConsts,
+);
+
+#[inline(always)]
+fn k_adam((p, m, s, g, k): AdamArgs<'_>) {
+    match g {
+        Some(g) => {
+            for (((p, m), s), &g) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()).zip(g) {
+                let gj = g * k.scale;
+                *m = k.b1 * *m + (1.0 - k.b1) * gj;
+                *s = k.b2 * *s + (1.0 - k.b2) * gj * gj;
+                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+            }
+        }
+        None => {
+            for ((p, m), s) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()) {
+                *m *= k.b1;
+                *s *= k.b2;
+                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+            }
+        }
+    }
+}
+
+/// The contiguous f32 slice of a CPU storage.
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(d) = s else {
+        candle_core::bail!("{what}: f32 only");
+    };
+    let Some((a, b)) = l.contiguous_offsets() else {
+        candle_core::bail!("{what}: contiguous input only");
+    };
+    Ok(&d[a..b])
+}
+
+/// One affine layer `x · W + b`, optionally followed by [`fast_tanh`], as a single candle op:
+/// the forward writes the bias and the activation into the matmul's output in place (no
+/// broadcast tensor, no second pass), and the backward is `dz = g·(1 − y²)` in one pass,
+/// `dW = xᵀ·dz`, `db = Σ_rows dz` (in row order, as candle's `sum` over dim 0) and `dx = dz·Wᵀ`
+/// only when `x` needs a gradient — candle's own matmul backward always computes `dx`, which
+/// for a first layer on observations is wasted work. Bit-for-bit the same values as
+/// `x.matmul(W)?.broadcast_add(b)?` (then `FastTanh`) and their autograd.
+#[derive(Debug, Clone, Copy)]
+pub struct LinearOp {
+    /// Apply tanh after the affine map.
+    pub tanh: bool,
+}
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        if self.tanh { "linear-tanh" } else { "linear" }
+    }
+
+    fn cpu_fwd(
+        &self,
+        x: &CpuStorage,
+        xl: &Layout,
+        w: &CpuStorage,
+        wl: &Layout,
+        b: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, k) = xl.shape().dims2()?;
+        let (k2, n) = wl.shape().dims2()?;
+        if k != k2 || bl.shape().dims() != [n] {
+            candle_core::bail!(
+                "{}: shapes {:?} · {:?} + {:?}",
+                self.name(),
+                xl.shape(),
+                wl.shape(),
+                bl.shape()
+            );
+        }
+        let bias = f32_slice(b, bl, self.name())?;
+        let CpuStorage::F32(mut z) = x.matmul(w, (1, m, n, k), xl, wl)? else {
+            candle_core::bail!("{}: f32 only", self.name());
+        };
+        simd(k_bias_act, (&mut z[..], bias, self.tanh));
+        Ok((CpuStorage::F32(z), Shape::from((m, n))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let dz = if self.tanh {
+            grad.contiguous()?
+                .apply_op2_no_bwd(&res.contiguous()?, &TanhGrad)?
+        } else {
+            grad.contiguous()?
+        };
+        let dw = x.t()?.matmul(&dz)?;
+        let db = dz.apply_op1_no_bwd(&ColumnSum)?;
+        let dx = if x.track_op() {
+            Some(dz.matmul(&w.t()?)?)
+        } else {
+            None
+        };
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+/// `(g, y) ↦ g·(1 − y²)`, the tanh backward in one pass (the same rounding as candle's
+/// `g * y.sqr().affine(-1, 1)`).
+#[derive(Debug, Clone, Copy)]
+struct TanhGrad;
+
+impl CustomOp2 for TanhGrad {
+    fn name(&self) -> &'static str {
+        "tanh-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        g: &CpuStorage,
+        gl: &Layout,
+        y: &CpuStorage,
+        yl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (g, y) = (
+            f32_slice(g, gl, "tanh-grad")?,
+            f32_slice(y, yl, "tanh-grad")?,
+        );
+        if g.len() != y.len() {
+            candle_core::bail!("tanh-grad: {} vs {} elements", g.len(), y.len());
+        }
+        let out = simd(k_tanh_grad, (g, y));
+        Ok((CpuStorage::F32(out), gl.shape().clone()))
+    }
+}
+
+/// `[m, n] ↦ [n]`, the sum over rows, accumulated row by row (the order of candle's
+/// contiguous `sum_keepdim(0)`), vectorised across columns.
+#[derive(Debug, Clone, Copy)]
+struct ColumnSum;
+
+impl CustomOp1 for ColumnSum {
+    fn name(&self) -> &'static str {
+        "column-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (_, n) = l.shape().dims2()?;
+        let d = f32_slice(s, l, "column-sum")?;
+        let acc = simd(k_column_sum, (d, n));
+        Ok((CpuStorage::F32(acc), Shape::from(n)))
     }
 }
 
@@ -191,11 +423,11 @@ impl Mlp {
         let mut hs = Vec::with_capacity(self.hidden.len());
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            let z = h.matmul(l.w.as_tensor())?.broadcast_add(l.b.as_tensor())?;
+            let op = LinearOp { tanh: i != last };
+            h = h.apply_op3(l.w.as_tensor(), l.b.as_tensor(), op)?;
             if i == last {
-                return Ok((z, hs));
+                return Ok((h, hs));
             }
-            h = z.apply_op1(FastTanh)?;
             hs.push(h.clone());
         }
         unreachable!("an Mlp always has an output layer")
@@ -292,19 +524,14 @@ impl AdamW {
         grads: &GradStore,
         max_grad_norm: Option<f64>,
     ) -> candle_core::Result<f64> {
-        let mut gs: Vec<Option<Vec<f32>>> = Vec::with_capacity(vars.len());
-        let mut sq = 0f64;
+        // Pass 1: the global norm, read straight from the gradients' storage (no copies).
+        let sq = Cell::new(0f64);
         for v in vars {
-            let g = match grads.get(v.as_tensor()) {
-                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
-                None => None,
-            };
-            if let Some(g) = &g {
-                sq += g.iter().map(|x| (*x as f64) * (*x as f64)).sum::<f64>();
+            if let Some(g) = grads.get(v.as_tensor()) {
+                g.inplace_op1(&SumSquares(&sq))?;
             }
-            gs.push(g);
         }
-        let norm = sq.sqrt();
+        let norm = sq.get().sqrt();
         let scale = match max_grad_norm {
             Some(max) if norm > max => (max / (norm + 1e-6)) as f32,
             _ => 1.0,
@@ -314,33 +541,116 @@ impl AdamW {
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
-        let step_size = (self.lr / bc1) as f32;
-        let bc2_sqrt = bc2.sqrt() as f32;
-        let eps = self.eps as f32;
-        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let k = AdamConsts {
+            scale,
+            b1,
+            b2,
+            step_size: (self.lr / bc1) as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+            eps: self.eps as f32,
+            decay: (1.0 - self.lr * self.weight_decay) as f32,
+        };
+        // Pass 2: one fused loop per parameter, writing the parameter in place.
         for (i, v) in vars.iter().enumerate() {
-            let mut p = v.flatten_all()?.to_vec1::<f32>()?;
-            let (m, s) = (&mut self.m[i], &mut self.v[i]);
-            match &gs[i] {
-                Some(g) => {
-                    for j in 0..p.len() {
-                        let gj = g[j] * scale;
-                        m[j] = b1 * m[j] + (1.0 - b1) * gj;
-                        s[j] = b2 * s[j] + (1.0 - b2) * gj * gj;
-                        p[j] = p[j] * decay - step_size * m[j] / (s[j].sqrt() / bc2_sqrt + eps);
-                    }
-                }
-                None => {
-                    for j in 0..p.len() {
-                        m[j] *= b1;
-                        s[j] *= b2;
-                        p[j] = p[j] * decay - step_size * m[j] / (s[j].sqrt() / bc2_sqrt + eps);
-                    }
-                }
+            let op = AdamUpdate {
+                k,
+                moments: RefCell::new((&mut self.m[i], &mut self.v[i])),
+            };
+            match grads.get(v.as_tensor()) {
+                Some(g) => v.as_tensor().inplace_op2(g, &op)?,
+                None => v.as_tensor().inplace_op1(&op)?,
             }
-            v.set(&Tensor::from_vec(p, v.shape(), &Device::Cpu)?)?;
         }
         Ok(norm)
+    }
+}
+
+/// Adds `Σ g²` (in f64) of a tensor to the cell; reads only (an in-place op just to reach the
+/// storage without copying it out).
+struct SumSquares<'a>(&'a Cell<f64>);
+
+impl InplaceOp1 for SumSquares<'_> {
+    fn name(&self) -> &'static str {
+        "sum-squares"
+    }
+
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
+        let g = f32_slice(s, l, "sum-squares")?;
+        self.0.set(self.0.get() + simd(k_sum_squares, g));
+        Ok(())
+    }
+}
+
+/// The per-step constants of [`AdamW::step`].
+#[derive(Debug, Clone, Copy)]
+struct AdamConsts {
+    scale: f32,
+    b1: f32,
+    b2: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+    decay: f32,
+}
+
+/// The AdamW update of one parameter, in place on its storage, with its moments; as an
+/// [`InplaceOp2`] with the gradient, or an [`InplaceOp1`] for a parameter without one (zero
+/// gradient).
+struct AdamUpdate<'a> {
+    k: AdamConsts,
+    moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+}
+
+fn f32_slice_mut<'a>(
+    s: &'a mut CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a mut [f32]> {
+    let CpuStorage::F32(d) = s else {
+        candle_core::bail!("{what}: f32 only");
+    };
+    let Some((a, b)) = l.contiguous_offsets() else {
+        candle_core::bail!("{what}: contiguous input only");
+    };
+    Ok(&mut d[a..b])
+}
+
+impl AdamUpdate<'_> {
+    fn run(&self, p: &mut [f32], g: Option<&[f32]>) -> candle_core::Result<()> {
+        let mut guard = self.moments.borrow_mut();
+        let (m, s) = &mut *guard;
+        if m.len() != p.len() || s.len() != p.len() || g.is_some_and(|g| g.len() != p.len()) {
+            candle_core::bail!("adamw: moment or gradient size does not match the parameter");
+        }
+        simd(k_adam, (p, &mut m[..], &mut s[..], g, self.k));
+        Ok(())
+    }
+}
+
+impl InplaceOp2 for AdamUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "adamw"
+    }
+
+    fn cpu_fwd(
+        &self,
+        p: &mut CpuStorage,
+        pl: &Layout,
+        g: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<()> {
+        let g = f32_slice(g, gl, "adamw")?;
+        self.run(f32_slice_mut(p, pl, "adamw")?, Some(g))
+    }
+}
+
+impl InplaceOp1 for AdamUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "adamw"
+    }
+
+    fn cpu_fwd(&self, p: &mut CpuStorage, pl: &Layout) -> candle_core::Result<()> {
+        self.run(f32_slice_mut(p, pl, "adamw")?, None)
     }
 }
 
