@@ -163,6 +163,13 @@ pub enum SpawnSelection {
     },
 }
 
+impl SpawnSelection {
+    /// Whether this is the default, a random spawn slot.
+    pub fn is_random(&self) -> bool {
+        *self == SpawnSelection::Random
+    }
+}
+
 impl Default for TargetSelection {
     fn default() -> Self {
         TargetSelection::Random { low: 1, high: 1 }
@@ -349,7 +356,9 @@ pub struct SimConfig {
     pub max_targets: usize,
     /// How targets are chosen. Default random, 1 low + 1 high per coalition.
     pub targets: TargetSelection,
-    /// Where episodes start. Default random.
+    /// Where episodes start. Default random. Left out of the serialised form when random, so
+    /// that datasets and checkpoints written before this field existed keep their config hash.
+    #[serde(skip_serializing_if = "SpawnSelection::is_random")]
     pub spawn: SpawnSelection,
     /// Episode truncation, control steps. Default 3000 (150 s; the demonstrator's longest
     /// scenario (d) episodes take ≈ 2000).
