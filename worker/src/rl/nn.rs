@@ -669,6 +669,36 @@ mod tests {
     }
 
     #[test]
+    fn linear_op_matches_the_unfused_graph_bit_for_bit() -> candle_core::Result<()> {
+        let mut rng = Rng::new(5);
+        let dev = &Device::Cpu;
+        let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
+        let x = Var::from_tensor(&Tensor::from_vec(r(7 * 9), (7, 9), dev)?)?;
+        let w = Var::from_tensor(&Tensor::from_vec(r(9 * 6), (9, 6), dev)?)?;
+        let b = Var::from_tensor(&Tensor::from_vec(r(6), 6, dev)?)?;
+        let up = Tensor::from_vec(r(7 * 6), (7, 6), dev)?;
+        for tanh in [true, false] {
+            let fused = x
+                .as_tensor()
+                .apply_op3(w.as_tensor(), b.as_tensor(), LinearOp { tanh })?;
+            let z = x
+                .as_tensor()
+                .matmul(w.as_tensor())?
+                .broadcast_add(b.as_tensor())?;
+            let plain = if tanh { z.apply_op1(FastTanh)? } else { z };
+            let v = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+            assert_eq!(v(&fused)?, v(&plain)?);
+            let gf = (&fused * &up)?.sum_all()?.backward()?;
+            let gp = (&plain * &up)?.sum_all()?.backward()?;
+            for var in [&x, &w, &b] {
+                let (a, e) = (gf.get(var.as_tensor()), gp.get(var.as_tensor()));
+                assert_eq!(v(a.expect("fused grad"))?, v(e.expect("plain grad"))?);
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
     fn orthogonal_rows_are_orthonormal() {
         let mut rng = Rng::new(1);
         let (r, c) = (4, 9);
