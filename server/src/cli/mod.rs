@@ -1,5 +1,6 @@
 //! Command-line entry: the `coalition` subcommands, each group in its own module.
 
+mod reproduce;
 mod service_cmds;
 mod sim_cmds;
 mod train_cmds;

@@ -181,6 +181,9 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set!(d.obs_clip, p.obs_clip);
         set!(d.adam_eps, p.adam_eps);
         set!(d.init_log_std, p.init_log_std);
+        if p.final_log_std.is_some() {
+            d.final_log_std = p.final_log_std;
+        }
     }
     if let Some(p) = &spec.discriminator {
         let d = &mut c.discriminator;
@@ -367,6 +370,7 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             obs_clip: Some(p.obs_clip),
             adam_eps: Some(p.adam_eps),
             init_log_std: Some(p.init_log_std),
+            final_log_std: p.final_log_std,
         }),
         discriminator: Some(pb::DiscriminatorSpec {
             learning_rate: Some(d.learning_rate),
@@ -442,6 +446,7 @@ mod tests {
         c.env.spawn = SpawnSelection::Fixed { x: -7.0, y: -2.6 };
         c.dataset.record = DemoSource::Task;
         c.bc.pretrain_updates = 500;
+        c.ppo.final_log_std = Some(-2.0);
         let back = config_from_spec(&spec_from_config(&c, None)).unwrap();
         assert_eq!(back.config, c);
     }

@@ -161,6 +161,11 @@ pub struct PpoConfig {
     pub adam_eps: f64,
     /// Initial log-std of the policy. Default 0 (σ = 1, CleanRL).
     pub init_log_std: f64,
+    /// When set, log σ is not learned but annealed linearly from `init_log_std` to this value
+    /// over the budget (the "action-std decay" of many PPO implementations), so that the mean
+    /// action alone must do the task by the end: the deterministic policy is what `eval` and
+    /// robots run. Unset: log σ is a learned parameter (CleanRL). Default unset.
+    pub final_log_std: Option<f64>,
 }
 
 impl Default for PpoConfig {
@@ -183,6 +188,7 @@ impl Default for PpoConfig {
             obs_clip: 10.0,
             adam_eps: 1e-5,
             init_log_std: 0.0,
+            final_log_std: None,
         }
     }
 }
@@ -386,6 +392,9 @@ impl ExperimentConfig {
         open_above("ppo.obs_clip", p.obs_clip, 0.0, 1.0e6)?;
         open_above("ppo.adam_eps", p.adam_eps, 0.0, 1.0)?;
         real("ppo.init_log_std", p.init_log_std, -5.0, 2.0)?;
+        if let Some(f) = p.final_log_std {
+            real("ppo.final_log_std", f, -5.0, 2.0)?;
+        }
         let d = &self.discriminator;
         open_above("discriminator.learning_rate", d.learning_rate, 0.0, 1.0)?;
         real(

@@ -374,6 +374,17 @@ impl Trainer {
             self.opt.lr = frac.max(0.0) * self.cfg.ppo.learning_rate;
         }
         metrics.push((keys::LEARNING_RATE.into(), self.opt.lr));
+        if let Some(last) = self.cfg.ppo.final_log_std
+            && alg != Algorithm::Bc
+        {
+            // Scheduled, not learned: whatever the last update did to log σ is overwritten.
+            let frac = (it as f64 / self.cfg.num_iterations() as f64).min(1.0);
+            let init = self.cfg.ppo.init_log_std;
+            let v = init + frac * (last - init);
+            self.policy
+                .log_std
+                .set(&Tensor::full(v as f32, self.act_dim, &Device::Cpu)?)?;
+        }
         if it == 0 && self.cfg.bc.pretrain_updates > 0 && alg != Algorithm::Bc {
             self.pretrain(&mut metrics)?;
         }

@@ -142,14 +142,11 @@ fn ppo_improves_return_on_one_low_target() {
 /// at (−5, −5, 1) — from a fixed start in the aisle, one coalition per world, τ_E = 20
 /// demonstrator episodes of the same task: exactly `specs/quick.toml`, so the spec users start
 /// from is the one shown to learn. The bar: ≥ 80 % completion within the budget, above
-/// the untrained policy. Asserted on training episodes (the paper's Fig. 8 measure; the
-/// stochastic policy), mean of the last 5 iterations, against the untrained policy's 0 %.
-///
-/// The deterministic policy's completion is printed, not asserted: on this task it flips
-/// between 0 and 1 from one evaluation to the next (the mean take-off command sits near the
-/// 0.5 threshold while exploration noise crosses it). Release runs of this spec with seeds 1–3
-/// and no checkpoint boundaries ended at deterministic completion 1.0; this run's value is
-/// whatever it is.
+/// the untrained policy: asserted both for the training episodes (the paper's Fig. 8 measure,
+/// stochastic policy, mean of the last 5 iterations) and for the deterministic policy (what
+/// `eval` and robots run), against the untrained policy's 0 %. The spec anneals log σ
+/// (`ppo.final_log_std`) because with a learned σ the deterministic policy flipped between 0
+/// and 1 on this task (BENCHMARKS.md).
 ///
 /// PPO alone does not get there on this task (same spec, `algorithm = "ppo"`, no warm start:
 /// the UGV learns its target, the UAV learns to stay docked, completion 0): the UAV's airborne
@@ -178,5 +175,6 @@ fn iadrl_completes_the_two_target_task() {
         trained.mean_steps,
     );
     assert!(last >= 0.8, "training completion {last}");
-    assert!(last > untrained.completion_rate);
+    assert!(trained.completion_rate >= 0.8, "{trained:?}");
+    assert!(trained.completion_rate > untrained.completion_rate);
 }
