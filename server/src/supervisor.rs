@@ -49,6 +49,12 @@ async fn slot(cfg: SupervisorConfig, i: usize, mut stop: watch::Receiver<bool>) 
         {
             cmd.env("RUST_LOG", f);
         }
+        // One compute thread per worker process unless the operator says otherwise: at the
+        // paper's sizes candle's update and the training throughput are faster on one thread
+        // than on two (BENCHMARKS.md), and several workers then do not fight over the cores.
+        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            cmd.env("RAYON_NUM_THREADS", "1");
+        }
         let child = cmd
             .arg("worker")
             .arg("--server")
