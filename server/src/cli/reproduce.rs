@@ -6,10 +6,11 @@ use std::fs;
 use std::path::Path;
 
 use coalition_worker::rl::{self, EpisodeSummary, ExperimentConfig, keys, plot};
-use coalition_worker::sim::{Layout, TargetSelection};
+use coalition_worker::sim::Layout;
 
 use super::train_cmds::{
-    METRICS, POLICY, ReproduceArgs, eval_policy, path_test_svg, read_metrics, smooth, train_dir,
+    METRICS, POLICY, ReproduceArgs, eval_policy, path_test_svg, path_test_trials, read_metrics,
+    smooth, train_dir,
 };
 
 /// The comparison's shared config: 5 coalitions, one budget and seed for all four algorithms.
@@ -61,15 +62,7 @@ struct RunResult {
 
 /// Trials (of the recorded path test) whose UAV first rides ≥ 2 m docked and later flies.
 fn ride_then_fly(policy: &Path) -> anyhow::Result<(usize, usize)> {
-    let (rep, _) = eval_policy(
-        policy,
-        None,
-        Some(TargetSelection::PathTest),
-        Some(1),
-        5,
-        2020,
-        true,
-    )?;
+    let rep = path_test_trials(policy)?;
     let mut n = 0;
     for e in &rep.episodes {
         let pts = e.trajectory.clone().unwrap_or_default();

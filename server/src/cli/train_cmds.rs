@@ -448,8 +448,9 @@ fn plot_dir(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The Fig. 12 test: targets (−5, −5, 5) and (−5, −5, 1), one coalition, 5 trials.
-pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
+/// The Fig. 12 test with trajectories: targets (−5, −5, 5) and (−5, −5, 1), one coalition,
+/// 5 trials of the deterministic policy.
+pub fn path_test_trials(policy: &Path) -> anyhow::Result<rl::EvalReport> {
     let (rep, _) = eval_policy(
         policy,
         None,
@@ -459,6 +460,12 @@ pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, Epis
         2020,
         true,
     )?;
+    Ok(rep)
+}
+
+/// The Fig. 12 path plot of [`path_test_trials`], and their summary.
+pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
+    let rep = path_test_trials(policy)?;
     let trials: Vec<plot::PathTrial> = rep
         .episodes
         .iter()
