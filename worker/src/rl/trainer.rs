@@ -745,7 +745,6 @@ impl Trainer {
         Ok(())
     }
 
-    /// BC: `updates_per_iteration` minibatch steps of the negative log-likelihood on τ_E.
     /// τ_E with normalised observations, and the minibatch size `bc.batch_size` allows.
     fn normalized_expert(&self) -> Result<(Vec<f32>, usize), TrainError> {
         let expert = self
@@ -803,7 +802,7 @@ impl Trainer {
         for _ in 0..updates {
             let (xo, xa, _) = self.expert_batch(&e_obs, b)?;
             let loss = (self.policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
-            mse = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, 0)?;
+            mse = check_finite(keys::BC_PRETRAIN_MSE, loss.to_scalar::<f32>()? as f64, 0)?;
             let grads = loss.backward()?;
             opt.step(
                 &self.policy.net.vars(),
@@ -815,6 +814,7 @@ impl Trainer {
         Ok(())
     }
 
+    /// BC: `updates_per_iteration` minibatch steps of the negative log-likelihood on τ_E.
     fn bc_update(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
         let (e_obs, b) = self.normalized_expert()?;
         let bcfg = self.cfg.bc.clone();

@@ -1,6 +1,7 @@
 //! Validation refuses bad configs and names the field; specs round-trip through TOML.
 
 use coalition_worker::rl::{Algorithm, ExperimentConfig};
+use coalition_worker::sim::SpawnSelection;
 
 fn field_of(cfg: &ExperimentConfig) -> String {
     cfg.validate()
@@ -78,6 +79,28 @@ fn bad_values_name_their_field() {
     let mut c = ExperimentConfig::default();
     c.env.coalitions = 0;
     assert_eq!(field_of(&c), "env.coalitions");
+
+    // The warm start and the log-σ schedule.
+    let mut c = ExperimentConfig {
+        algorithm: Algorithm::Ppo,
+        ..Default::default()
+    };
+    c.bc.pretrain_updates = 10;
+    assert_eq!(field_of(&c), "bc.pretrain_updates");
+    let mut c = ExperimentConfig::default();
+    c.ppo.final_log_std = Some(-9.0);
+    assert_eq!(field_of(&c), "ppo.final_log_std");
+
+    // A fixed spawn: one coalition, on free floor.
+    let mut c = ExperimentConfig::default();
+    c.env.spawn = SpawnSelection::Fixed { x: -7.0, y: -2.6 };
+    assert!(c.validate().is_ok());
+    c.env.coalitions = 2;
+    assert_eq!(field_of(&c), "env.spawn.kind");
+    c.env.coalitions = 1;
+    c.env.spawn = SpawnSelection::Fixed { x: -10.0, y: -5.5 }; // inside a rack row
+    let msg = c.validate().unwrap_err().to_string();
+    assert!(msg.contains("env.spawn.x") && msg.contains("rack"), "{msg}");
 }
 
 #[test]

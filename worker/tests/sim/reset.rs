@@ -53,3 +53,20 @@ fn a_finished_coalition_resets_alone_with_its_final_observation_kept() {
     }
     assert_eq!(ends, vec![(50, 1), (52, 0)], "each runs its own 50 steps");
 }
+
+#[test]
+fn a_fixed_spawn_starts_every_episode_at_its_point_with_the_uav_docked() {
+    use coalition_worker::sim::SpawnSelection;
+    let cfg = SimConfig {
+        spawn: SpawnSelection::Fixed { x: -7.0, y: -2.6 },
+        targets: TargetSelection::PathTest,
+        ..SimConfig::default()
+    };
+    for seed in [1, 2, 3, 4] {
+        let (s, _) = sim(cfg.clone(), seed);
+        let st = s.world(0).coalition_state(0);
+        // Jitter ±0.3 m in x and y, never more.
+        assert!((st.ugv_pos[0] + 7.0).abs() <= 0.3 && (st.ugv_pos[1] + 2.6).abs() <= 0.3);
+        assert!(st.docked && (st.uav_pos[0] - st.ugv_pos[0]).abs() < 1e-4);
+    }
+}
