@@ -474,7 +474,7 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
             s,
             "No algorithm completed a single task at this budget, so every claim about completion, steps to completion and the Fig. 12 route (3, 4, 6, 7) is untested rather than refuted, and claim 2 (PPO ≈ 0) holds only trivially. \
              Why we think so: the budget is {} env steps per algorithm (about {:.0} episodes of {} steps per coalition), orders of magnitude less than the paper's training; the rewards are the paper's sparse Table 1 values (a target is worth +60, but a random policy in the 50 × 50 m warehouse with four walled sub-zones almost never reaches one); exploration starts at σ = 1 while the demonstrator's accelerations are small (mean square ≈ 0.04), so the discriminator separates policy from expert almost perfectly (D ≈ 0.9 vs 0.1) and `r_im` stays near its floor instead of shaping the route. \
-             What the runs do show: the differences in return come from collisions and UAV flight time (the *eval collisions* and *eval UAV airborne* columns), not from targets, which is why the return ordering (claim 1) and the collision claims (5) can hold while completion is zero. The deterministic evaluation policy moves little, hence its higher returns than the stochastic training episodes.\n",
+             What the runs do show: the differences in return come from collisions and UAV flight time (the *eval collisions* and *eval UAV airborne* columns), not from targets, which is why the return ordering (claim 1) and the collision claims (5) can hold while completion is zero. The deterministic evaluation policy moves little, hence its higher returns than the stochastic training episodes. The second part of this file trains the four algorithms on the Fig. 12 task itself, with demonstrations of that task, a fixed start and a BC warm start — what it took here for completion to be measurable.\n",
             base.budget_env_steps,
             base.budget_env_steps as f64
                 / base.env.max_steps as f64
@@ -567,7 +567,7 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
     );
     let _ = writeln!(
         s,
-        "- *IADRL's completion rate converges to 1.* Training: {} ({:.2}). Deterministic policy: {} ({:.2}; on this task it flips between 0 and 1 from one evaluation to the next, BENCHMARKS.md).",
+        "- *IADRL's completion rate converges to 1.* Training: {} ({:.2}). Deterministic policy: {} ({:.2}; the spec anneals log σ so that the mean action must do the task — with a learned σ it flipped between 0 and 1, BENCHMARKS.md).",
         yes(c(i) >= 0.9),
         c(i),
         yes(i.eval.completion_rate >= 0.9),
