@@ -42,7 +42,8 @@ pub fn reproduce_config(quick: bool) -> ExperimentConfig {
         c.dataset.episodes_per_scenario = 5;
     } else {
         // The paper's networks (3 × 512, D 2 × 128) and ML-Agents' PPO defaults; the budget
-        // is what fits ≈ 1 hour for all four on 2 cores.
+        // was sized for ≈ 1 hour on 2 cores before the trainer's speed-ups — the whole run,
+        // the Fig. 12 task part included, now takes ≈ 21 min at one thread.
         c.budget_env_steps = 600_000;
         c.eval_interval = 10;
         c.eval_episodes = 10;
