@@ -53,7 +53,7 @@ pub fn reproduce_config(quick: bool) -> ExperimentConfig {
 
 struct RunResult {
     alg: rl::Algorithm,
-    metrics: std::collections::BTreeMap<String, Vec<(f64, f64)>>,
+    metrics: Metrics,
     eval: EpisodeSummary,
     complex: EpisodeSummary,
     path: EpisodeSummary,
@@ -79,11 +79,7 @@ fn ride_then_fly(policy: &Path) -> anyhow::Result<(usize, usize)> {
     Ok((n, rep.episodes.len()))
 }
 
-fn last_mean(
-    m: &std::collections::BTreeMap<String, Vec<(f64, f64)>>,
-    key: &str,
-    frac: f64,
-) -> Option<(f64, f64)> {
+fn last_mean(m: &Metrics, key: &str, frac: f64) -> Option<(f64, f64)> {
     let v = m.get(key)?;
     if v.is_empty() {
         return None;
@@ -114,10 +110,27 @@ pub fn task_config(alg: rl::Algorithm, quick: bool) -> ExperimentConfig {
     c
 }
 
+/// Metrics of one run by key, `(env step, value)` in order.
+type Metrics = std::collections::BTreeMap<String, Vec<(f64, f64)>>;
+
+/// One learning curve per run for `key`, labelled by algorithm, smoothed over 5 iterations.
+fn curves<'a>(
+    runs: impl Iterator<Item = (rl::Algorithm, &'a Metrics)>,
+    key: &str,
+) -> Vec<plot::Series> {
+    runs.filter_map(|(alg, m)| {
+        m.get(key).map(|p| plot::Series {
+            label: alg.name().to_uppercase(),
+            points: smooth(p, 5),
+        })
+    })
+    .collect()
+}
+
 /// One algorithm trained on the Fig. 12 task itself.
 struct TaskResult {
     alg: rl::Algorithm,
-    metrics: std::collections::BTreeMap<String, Vec<(f64, f64)>>,
+    metrics: Metrics,
     /// Deterministic policy on the task, 20 episodes.
     eval: EpisodeSummary,
     path_pattern: (usize, usize),
@@ -201,15 +214,10 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
     for alg in algs {
         task.push(run_task(alg, a.quick, &a.out)?);
     }
-    let task_curves: Vec<plot::Series> = task
-        .iter()
-        .filter_map(|r| {
-            r.metrics.get(keys::COMPLETION_RATE).map(|p| plot::Series {
-                label: r.alg.name().to_uppercase(),
-                points: smooth(p, 5),
-            })
-        })
-        .collect();
+    let task_curves = curves(
+        task.iter().map(|r| (r.alg, &r.metrics)),
+        keys::COMPLETION_RATE,
+    );
     fs::write(
         a.out.join("plots").join("fig08_task_completion.svg"),
         plot::line_chart(
@@ -220,42 +228,31 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
         ),
     )?;
     // Figures 5, 8, 9, 10, 11 (curves of training episodes, smoothed over 5 iterations).
-    let curve = |key: &str, filter: &dyn Fn(rl::Algorithm) -> bool| -> Vec<plot::Series> {
-        runs.iter()
-            .filter(|r| filter(r.alg))
-            .filter_map(|r| {
-                r.metrics.get(key).map(|p| plot::Series {
-                    label: r.alg.name().to_uppercase(),
-                    points: smooth(p, 5),
-                })
-            })
-            .collect()
-    };
-    let all = |_: rl::Algorithm| true;
+    let curve = |key: &str| curves(runs.iter().map(|r| (r.alg, &r.metrics)), key);
     let figs: Vec<(&str, &str, &str, Vec<plot::Series>)> = vec![
         (
             "fig05_return.svg",
             "Fig. 5: accumulated (episode) reward",
             "return",
-            curve(keys::EPISODIC_RETURN, &all),
+            curve(keys::EPISODIC_RETURN),
         ),
         (
             "fig08_completion.svg",
             "Fig. 8: task completion rate",
             "completion",
-            curve(keys::COMPLETION_RATE, &all),
+            curve(keys::COMPLETION_RATE),
         ),
         (
             "fig09_steps.svg",
             "Fig. 9: steps per episode",
             "steps",
-            curve(keys::EPISODIC_LENGTH, &all),
+            curve(keys::EPISODIC_LENGTH),
         ),
         (
             "fig10_collisions.svg",
             "Fig. 10: collisions per episode",
             "collisions",
-            curve(keys::COLLISIONS_TOTAL, &all),
+            curve(keys::COLLISIONS_TOTAL),
         ),
     ];
     for (f, t, y, s) in figs {

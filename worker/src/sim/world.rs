@@ -343,20 +343,20 @@ impl World {
     /// Starts a new episode for coalition `c`: spawn slot, docked UAV, full battery, targets.
     fn reset_coalition(&mut self, c: usize) {
         let cfg = self.cfg.clone();
-        // Spawn: a random slot at least SPAWN_CLEARANCE from every other live agent.
-        let others: Vec<Vector> = (0..self.coalitions.len())
-            .filter(|&o| o != c)
-            .flat_map(|o| {
-                let b = self.coalitions[o].bodies;
-                [
-                    agents::state(&self.physics, b.ugv).0,
-                    agents::state(&self.physics, b.uav).0,
-                ]
-            })
-            .collect();
         let spawns = self.warehouse.spawns();
         let slot = match cfg.spawn {
             SpawnSelection::Random => {
+                // A random slot at least SPAWN_CLEARANCE from every other live agent.
+                let others: Vec<Vector> = (0..self.coalitions.len())
+                    .filter(|&o| o != c)
+                    .flat_map(|o| {
+                        let b = self.coalitions[o].bodies;
+                        [
+                            agents::state(&self.physics, b.ugv).0,
+                            agents::state(&self.physics, b.uav).0,
+                        ]
+                    })
+                    .collect();
                 let mut slot = spawns[self.rng.below(spawns.len())];
                 for _ in 0..64 {
                     let free = others.iter().all(|p| {
