@@ -179,6 +179,7 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set!(d.norm_adv, p.norm_adv);
         set!(d.norm_reward, p.norm_reward);
         set!(d.obs_clip, p.obs_clip);
+        set!(d.obs_var_floor, p.obs_var_floor);
         set!(d.adam_eps, p.adam_eps);
         set!(d.init_log_std, p.init_log_std);
         if p.final_log_std.is_some() {
@@ -203,6 +204,7 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set_usize!(c.bc.batch_size, b.batch_size);
         set_usize!(c.bc.updates_per_iteration, b.updates_per_iteration);
         set_usize!(c.bc.pretrain_updates, b.pretrain_updates);
+        set!(c.bc.regularization, b.regularization);
     }
     let mut dataset_id = None;
     if let Some(d) = &spec.dataset {
@@ -368,6 +370,7 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             norm_adv: Some(p.norm_adv),
             norm_reward: Some(p.norm_reward),
             obs_clip: Some(p.obs_clip),
+            obs_var_floor: Some(p.obs_var_floor),
             adam_eps: Some(p.adam_eps),
             init_log_std: Some(p.init_log_std),
             final_log_std: p.final_log_std,
@@ -387,6 +390,7 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             batch_size: Some(c.bc.batch_size as u32),
             updates_per_iteration: Some(c.bc.updates_per_iteration as u32),
             pretrain_updates: Some(c.bc.pretrain_updates as u32),
+            regularization: Some(c.bc.regularization),
         }),
         dataset: Some(pb::DatasetSpec {
             dataset_id: dataset_id.map(str::to_string),

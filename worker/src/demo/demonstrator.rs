@@ -24,6 +24,10 @@ const UAV_CRUISE: f32 = 2.2;
 const UAV_GAIN: f32 = 1.5;
 /// UAV final descent speed onto the dock, m/s.
 const DOCK_DESCENT: f32 = 0.35;
+/// a_z while the UAV rides docked: a clear "stay docked". With 0, right beside the take-off
+/// threshold (0.5), a policy imitating it launches the UAV on a large share of steps through
+/// exploration noise alone, so riding docked for hundreds of steps was never learned.
+const DOCKED_A_Z: f32 = -1.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Phase {
@@ -167,6 +171,9 @@ impl Demonstrator {
                 [b[0], b[1]]
             }
         };
+        if st.docked && self.phase != Phase::TakeOff {
+            uav_cmd[2] = DOCKED_A_Z;
+        }
         [ugv[0], ugv[1], uav_cmd[0], uav_cmd[1], uav_cmd[2]]
     }
 
@@ -239,10 +246,11 @@ fn drive(st: &CoalitionState, goal: [f32; 2], stop: bool, max_accel: f32, dt: f3
     [0, 1].map(|i| ((v[i] - st.ugv_vel[i]) / (max_accel * dt)).clamp(-1.0, 1.0))
 }
 
-/// Brakes the UGV (UAV idle).
+/// Brakes the UGV (UAV idle; kept docked when it is).
 fn brake(st: &CoalitionState, max_accel: f32, dt: f32) -> [f32; 5] {
     let a = [0, 1].map(|i| (-st.ugv_vel[i] / (max_accel * dt)).clamp(-1.0, 1.0));
-    [a[0], a[1], 0.0, 0.0, 0.0]
+    let a_z = if st.docked { DOCKED_A_Z } else { 0.0 };
+    [a[0], a[1], 0.0, 0.0, a_z]
 }
 
 /// Proportional velocity command for the UAV towards `goal`.

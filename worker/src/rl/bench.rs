@@ -60,6 +60,7 @@ pub fn ppo_update(
         adv: Tensor::from_vec(r(batch), batch, dev)?,
         returns: Tensor::from_vec(r(batch), batch, dev)?,
         old_values: Tensor::from_vec(r(batch), batch, dev)?,
+        expert: None,
     };
     let p = PpoConfig {
         ent_coef: 0.0,

@@ -157,6 +157,11 @@ pub struct PpoConfig {
     pub norm_reward: bool,
     /// Clip normalised observations to ±this. Default 10 (CleanRL).
     pub obs_clip: f64,
+    /// Smallest variance the observation normaliser divides by. Default 0.01 (σ ≥ 0.1: every
+    /// observation feature is O(1) by construction, so a rare or rollout-constant feature
+    /// moves a normalised input by at most 10 per unit instead of being blown up to the clip).
+    /// CleanRL has none (0).
+    pub obs_var_floor: f64,
     /// Adam ε. Default 1e-5 (CleanRL).
     pub adam_eps: f64,
     /// Initial log-std of the policy. Default 0 (σ = 1, CleanRL).
@@ -186,6 +191,7 @@ impl Default for PpoConfig {
             norm_adv: true,
             norm_reward: true,
             obs_clip: 10.0,
+            obs_var_floor: 0.01,
             adam_eps: 1e-5,
             init_log_std: 0.0,
             final_log_std: None,
@@ -237,6 +243,11 @@ pub struct BcConfig {
     /// `batch_size`, rate `learning_rate`) before the first rollout; 0 starts from the random
     /// initialisation, the paper's Algorithm 1 as written. Default 0.
     pub pretrain_updates: usize,
+    /// IADRL and GAIL: weight of a behaviour-cloning term `mean((μ(o_E) − a_E)²)` on an expert
+    /// minibatch (as large as the PPO one) added to every PPO minibatch loss, so that the
+    /// policy stays near τ_E where RL has not yet found better (DAPG, Rajeswaran et al. 2018).
+    /// 0 = PPO's loss alone, the paper's Algorithm 1. Default 0.
+    pub regularization: f64,
 }
 
 impl Default for BcConfig {
@@ -246,6 +257,7 @@ impl Default for BcConfig {
             batch_size: 256,
             updates_per_iteration: 200,
             pretrain_updates: 0,
+            regularization: 0.0,
         }
     }
 }
@@ -390,6 +402,7 @@ impl ExperimentConfig {
         let batch = (p.rollout_steps * self.num_agents().max(1)) as u64;
         int("ppo.num_minibatches", p.num_minibatches as u64, 1, batch)?;
         open_above("ppo.obs_clip", p.obs_clip, 0.0, 1.0e6)?;
+        real("ppo.obs_var_floor", p.obs_var_floor, 0.0, 100.0)?;
         open_above("ppo.adam_eps", p.adam_eps, 0.0, 1.0)?;
         real("ppo.init_log_std", p.init_log_std, -5.0, 2.0)?;
         if let Some(f) = p.final_log_std {
@@ -430,6 +443,17 @@ impl ExperimentConfig {
             0,
             1_000_000,
         )?;
+        real("bc.regularization", b.regularization, 0.0, 1.0e4)?;
+        if b.regularization > 0.0 && !self.algorithm.uses_discriminator() {
+            return Err(ConfigError::new(
+                "bc.regularization",
+                format!(
+                    "is a behaviour-cloning term for iadrl and gail; `{}` must leave it 0 (got {})",
+                    self.algorithm.name(),
+                    b.regularization
+                ),
+            ));
+        }
         if b.pretrain_updates > 0 && !matches!(self.algorithm, Algorithm::Iadrl | Algorithm::Gail) {
             return Err(ConfigError::new(
                 "bc.pretrain_updates",

@@ -61,11 +61,24 @@ impl RunningMeanStd {
     }
 }
 
-/// Observation normaliser: `clip((o − mean) / sqrt(var + 1e-8), −clip, clip)`.
+/// Observation normaliser: `clip((o − mean) / sqrt(var + 1e-8), −clip, clip)` with the
+/// *effective* statistics of [`ObsNormalizer::effective`].
+///
+/// Why not the rollout statistics alone (CleanRL): for IADRL and GAIL the same normalised
+/// inputs feed the discriminator, and a feature that is constant in rollouts (a target's
+/// "reached" flag, "docked") gets σ ≈ 0, so an expert row that differs on it is mapped to
+/// ±clip and D separates expert from policy on a feature the policy cannot control (DESIGN §4:
+/// the statistics must see expert and policy data alike, with a variance floor). So τ_E's
+/// statistics, when given, are an `anchor` mixed in with weight ½ whatever the number of
+/// rollout rows, and every variance is at least `var_floor`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ObsNormalizer {
-    /// The statistics.
+    /// Running statistics of the rows seen in rollouts (what a checkpoint stores).
     pub stats: RunningMeanStd,
+    /// Fixed statistics of τ_E, mixed in with weight ½; `None` for PPO and loaded policies.
+    pub anchor: Option<RunningMeanStd>,
+    /// Smallest variance used (0 = none).
+    pub var_floor: f64,
     /// Clip bound after normalisation (CleanRL: 10).
     pub clip: f64,
 }
@@ -74,26 +87,47 @@ pub struct ObsNormalizer {
 pub const NORM_EPS: f64 = 1e-8;
 
 impl ObsNormalizer {
-    /// Fresh normaliser for `dim` components.
+    /// Fresh normaliser for `dim` components, no anchor, no floor.
     pub fn new(dim: usize, clip: f64) -> Self {
         Self {
             stats: RunningMeanStd::new(dim),
+            anchor: None,
+            var_floor: 0.0,
             clip,
         }
     }
 
-    /// Normalises rows in place with the current statistics.
+    /// The mean and variance `normalize` applies: the equal mixture of the rollout and anchor
+    /// distributions when there is an anchor and rollout rows (mean `(m₁ + m₂)/2`, variance
+    /// `(v₁ + v₂)/2 + (m₁ − m₂)²/4`), else the rollout statistics; variances floored.
+    pub fn effective(&self) -> (Vec<f64>, Vec<f64>) {
+        let s = &self.stats;
+        let (mean, var): (Vec<f64>, Vec<f64>) = match &self.anchor {
+            // Before the first rollout (a BC warm start) τ_E is all there is.
+            Some(e) if s.count < 1.0 => (e.mean.clone(), e.var.clone()),
+            Some(e) => (0..s.mean.len())
+                .map(|i| {
+                    let d = s.mean[i] - e.mean[i];
+                    (
+                        0.5 * (s.mean[i] + e.mean[i]),
+                        0.5 * (s.var[i] + e.var[i]) + 0.25 * d * d,
+                    )
+                })
+                .unzip(),
+            None => (s.mean.clone(), s.var.clone()),
+        };
+        let var = var.into_iter().map(|v| v.max(self.var_floor)).collect();
+        (mean, var)
+    }
+
+    /// Normalises rows in place with the effective statistics.
     pub fn normalize(&self, data: &mut [f32]) {
-        let dim = self.stats.mean.len();
-        let scale: Vec<f64> = self
-            .stats
-            .var
-            .iter()
-            .map(|v| 1.0 / (v + NORM_EPS).sqrt())
-            .collect();
+        let (mean, var) = self.effective();
+        let dim = mean.len();
+        let scale: Vec<f64> = var.iter().map(|v| 1.0 / (v + NORM_EPS).sqrt()).collect();
         for row in data.chunks_exact_mut(dim) {
             for i in 0..dim {
-                let z = (row[i] as f64 - self.stats.mean[i]) * scale[i];
+                let z = (row[i] as f64 - mean[i]) * scale[i];
                 row[i] = z.clamp(-self.clip, self.clip) as f32;
             }
         }
@@ -164,5 +198,46 @@ mod tests {
         let col: Vec<f64> = data.iter().step_by(2).map(|&x| x as f64).collect();
         let m = col.iter().sum::<f64>() / 20.0;
         assert!((b.mean[0] - m).abs() < 1e-4);
+    }
+
+    #[test]
+    fn an_expert_anchor_keeps_a_feature_constant_in_rollouts_off_the_clip() {
+        // Feature 0 is 0 in every rollout row; τ_E has it 0 or 1 in equal parts.
+        let mut n = ObsNormalizer::new(1, 10.0);
+        n.stats.update(&[0.0; 100]);
+        let mut alone = [1.0f32];
+        n.normalize(&mut alone);
+        assert_eq!(
+            alone[0], 10.0,
+            "without an anchor the expert row is clipped"
+        );
+        let mut e = RunningMeanStd::new(1);
+        e.update(&[0.0, 1.0, 0.0, 1.0]);
+        n.anchor = Some(e);
+        // Mixture: mean (0 + 0.5)/2 = 0.25, var (0 + 0.25)/2 + 0.5²/4 = 0.1875.
+        let (m, v) = n.effective();
+        assert!(
+            (m[0] - 0.25).abs() < 1e-6 && (v[0] - 0.1875).abs() < 1e-6,
+            "{m:?} {v:?}"
+        );
+        let mut row = [1.0f32];
+        n.normalize(&mut row);
+        assert!(
+            (row[0] as f64 - 0.75 / 0.1875f64.sqrt()).abs() < 1e-5,
+            "{row:?}"
+        );
+    }
+
+    #[test]
+    fn the_variance_floor_bounds_a_rare_feature() {
+        let mut n = ObsNormalizer::new(1, 10.0);
+        let mut rows = vec![0.0f32; 10_000];
+        rows[0] = 1.0;
+        n.stats.update(&rows);
+        n.var_floor = 0.04;
+        let mut x = [1.0f32];
+        n.normalize(&mut x);
+        // (1 − 1e-4) / sqrt(0.04) ≈ 5, not the clip.
+        assert!((x[0] - 5.0).abs() < 1e-2, "{x:?}");
     }
 }

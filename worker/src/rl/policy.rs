@@ -108,14 +108,17 @@ pub fn export(
     }
     tensors.push(("policy.log_std".into(), policy.log_std.as_tensor().clone()));
     let f32v = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-    let d = obs_norm.stats.mean.len();
+    // The statistics `normalize` applies (anchor mixed in, variance floored), so that the
+    // file's one formula reproduces the trainer's inputs.
+    let (mean, var) = obs_norm.effective();
+    let d = mean.len();
     tensors.push((
         "obs_norm.mean".into(),
-        Tensor::from_vec(f32v(&obs_norm.stats.mean), d, &Device::Cpu)?,
+        Tensor::from_vec(f32v(&mean), d, &Device::Cpu)?,
     ));
     tensors.push((
         "obs_norm.var".into(),
-        Tensor::from_vec(f32v(&obs_norm.stats.var), d, &Device::Cpu)?,
+        Tensor::from_vec(f32v(&var), d, &Device::Cpu)?,
     ));
     let mut meta = HashMap::new();
     meta.insert("format".into(), POLICY_FORMAT.into());

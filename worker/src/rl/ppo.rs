@@ -152,6 +152,10 @@ pub struct Minibatch {
     pub returns: Tensor,
     /// Values at sampling time `[B]`.
     pub old_values: Tensor,
+    /// An expert minibatch `(obs [B_E, obs], actions [B_E, act])` and the weight of the
+    /// behaviour-cloning term `bc_coef·mean((μ(o_E) − a_E)²)` added to the loss
+    /// (`bc.regularization`); `None` without it.
+    pub expert: Option<(Tensor, Tensor, f64)>,
 }
 
 /// Figures of one minibatch step.
@@ -171,7 +175,8 @@ pub struct StepStats {
     pub grad_norm: f64,
 }
 
-/// One gradient step on `loss = pg_loss − ent_coef·entropy + vf_coef·v_loss` (CleanRL), policy
+/// One gradient step on `loss = pg_loss − ent_coef·entropy + vf_coef·v_loss` (CleanRL), plus
+/// the behaviour-cloning term of [`Minibatch::expert`] when given, policy
 /// and critic together, AdamW with global gradient-norm clipping. `opt` must have been made for
 /// `policy.vars()` followed by `critic.vars()`.
 pub fn update_minibatch(
@@ -188,7 +193,11 @@ pub fn update_minibatch(
     let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
     let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
     let vl = value_loss(&new_v, &mb.old_values, &mb.returns, vclip)?;
-    let loss = ((&pl.loss - entropy.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?;
+    let mut loss = ((&pl.loss - entropy.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?;
+    if let Some((eo, ea, coef)) = &mb.expert {
+        let bc = (policy.net.forward(eo)? - ea)?.sqr()?.mean_all()?;
+        loss = (loss + bc.affine(*coef, 0.0)?)?;
+    }
     let grads = loss.backward()?;
     let mut vars = policy.vars();
     vars.extend(critic.vars());

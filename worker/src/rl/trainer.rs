@@ -242,10 +242,18 @@ impl Trainer {
             None
         };
         let mut obs_norm = ObsNormalizer::new(obs_dim, cfg.ppo.obs_clip);
+        obs_norm.var_floor = cfg.ppo.obs_var_floor;
         // BC never sees its own data distribution in training: normalise with τ_E's statistics.
+        // IADRL and GAIL mix τ_E's statistics into the rollouts' (`ObsNormalizer` says why).
         let freeze_norm = alg == Algorithm::Bc;
-        if freeze_norm && let Some(e) = &expert {
-            obs_norm.stats.update(&e.obs);
+        if let Some(e) = &expert {
+            let mut anchor = super::normalizer::RunningMeanStd::new(obs_dim);
+            anchor.update(&e.obs);
+            if freeze_norm {
+                obs_norm.stats = anchor;
+            } else {
+                obs_norm.anchor = Some(anchor);
+            }
         }
         let reward_scaler = RewardScaler::new(agents, cfg.ppo.gamma);
         Ok(Self {
@@ -673,6 +681,12 @@ impl Trainer {
         let mb = rows.div_ceil(p.num_minibatches).max(1);
         let mut perm: Vec<usize> = (0..rows).collect();
         let it = self.iteration;
+        let bc_coef = self.cfg.bc.regularization;
+        let e_obs = if bc_coef > 0.0 {
+            Some(self.normalized_expert()?.0)
+        } else {
+            None
+        };
         let mut acc = [0f64; 6];
         let mut k = 0.0;
         for _ in 0..p.update_epochs {
@@ -698,8 +712,16 @@ impl Trainer {
                 if p.norm_adv {
                     ppo::normalize_advantages(&mut ad);
                 }
+                let expert = match &e_obs {
+                    Some(e_obs) => {
+                        let (xo, xa, _) = self.expert_batch(e_obs, b)?;
+                        Some((xo, xa, bc_coef))
+                    }
+                    None => None,
+                };
                 let dev = &Device::Cpu;
                 let mbt = ppo::Minibatch {
+                    expert,
                     obs: Tensor::from_vec(xo, (b, d), dev)?,
                     actions: Tensor::from_vec(xa, (b, a), dev)?,
                     old_logp: Tensor::from_vec(lp, b, dev)?,
@@ -783,14 +805,11 @@ impl Trainer {
 
     /// BC warm start (`bc.pretrain_updates`, IADRL and GAIL): least-squares fit of the policy
     /// mean to τ_E before the first rollout. log σ keeps its initial value, so PPO still
-    /// explores around the demonstrator's behaviour; the observation normaliser first takes
-    /// τ_E's statistics, so the fit sees inputs on the scale training will. Its optimiser is
+    /// explores around the demonstrator's behaviour; before any rollout the normaliser applies
+    /// τ_E's statistics alone. Its optimiser is
     /// thrown away afterwards: PPO's AdamW starts fresh, as without a warm start.
     fn pretrain(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
         let updates = self.cfg.bc.pretrain_updates;
-        if let Some(e) = &self.expert {
-            self.obs_norm.stats.update(&e.obs);
-        }
         let (e_obs, b) = self.normalized_expert()?;
         let mut opt = AdamW::for_vars(
             &self.policy.net.vars(),

@@ -78,7 +78,7 @@ pub struct CoalitionState {
     pub docked: bool,
     /// Battery left, seconds of flight.
     pub battery_s: f32,
-    /// UAV disabled by an empty battery.
+    /// UAV disabled by an empty battery (until its UGV picks it up from the floor).
     pub uav_disabled: bool,
     /// Steps into the current episode.
     pub steps: usize,
@@ -587,6 +587,14 @@ impl World {
             let co = &mut self.coalitions[c];
             co.steps += 1;
             let mut events: [Option<RewardEvent>; 2] = [Some(RewardEvent::UgvStep), None];
+            if co.uav_disabled && landed_on_reach(&cfg, gp, gv, ap) {
+                // Picked up: an empty battery is not an absorbing dead end (DESIGN §2) — the
+                // UGV that drives over its landed UAV carries and recharges it again.
+                co.uav_disabled = false;
+                co.docked = true;
+                ap = gp + Vector::new(0.0, 0.0, agents::dock_offset_z(&cfg));
+                agents::place(&mut self.physics, bodies.uav, ap, gv);
+            }
             if co.docked {
                 co.battery =
                     (co.battery + cfg.battery.recharge_rate * dt).min(cfg.battery.capacity_s);
@@ -758,6 +766,15 @@ impl World {
             _ => {}
         }
     }
+}
+
+/// A disabled UAV lies on the floor within the dock radius of its slow-moving UGV.
+fn landed_on_reach(cfg: &SimConfig, gp: Vector, gv: Vector, ap: Vector) -> bool {
+    let landed = ap.z <= cfg.uav.half_extents[2] + 0.1;
+    let (dx, dy) = (ap.x - gp.x, ap.y - gp.y);
+    landed
+        && dx * dx + dy * dy <= cfg.uav.dock_radius.powi(2)
+        && gv.length() <= cfg.uav.dock_max_rel_speed
 }
 
 fn push(events: &mut [Option<RewardEvent>; 8], n: &mut usize, e: RewardEvent) {

@@ -108,28 +108,30 @@ fn docking_carries_the_uav_and_take_off_releases_it() {
 }
 
 #[test]
-fn an_empty_battery_disables_the_uav() {
+fn an_empty_battery_disables_the_uav_until_its_ugv_picks_it_up() {
     let mut cfg = quiet_cfg();
     cfg.battery.capacity_s = 1.0; // 20 airborne steps
-    cfg.max_steps = 150;
+    cfg.max_steps = 200;
     let (mut s, mut obs) = sim(cfg, 4);
     s.world_mut(0).teleport_ugv(0, 12.0, 2.6);
     step(&mut s, &mut obs, &[0.0, 0.0, 0.0, 0.0, 1.0]);
-    let mut info = None;
     let mut disabled_at = None;
-    for i in 0..149 {
+    for i in 0..100 {
         let st = s.world(0).coalition_state(0);
-        // Climb to 2 m and hover there.
+        // Climb to 2 m and hover there while the UGV drives 2 m away (+x) and stops.
         let az = ((2.0 - st.uav_pos[2]) - st.uav_vel[2]).clamp(-1.0, 1.0);
-        let r = step(&mut s, &mut obs, &[0.0, 0.0, 0.0, 0.0, az]);
+        let ax = ((14.0 - st.ugv_pos[0]) - st.ugv_vel[0]).clamp(-1.0, 1.0);
+        let r = step(&mut s, &mut obs, &[ax, 0.0, 0.0, 0.0, az]);
+        assert!(r.finished.is_empty());
         let st = s.world(0).coalition_state(0);
         if st.uav_disabled && disabled_at.is_none() {
             disabled_at = Some(i);
         }
-        if let Some(f) = r.finished.first() {
-            info = Some(f.clone());
-        } else if i > 120 {
-            assert!(st.uav_disabled, "stays disabled for the episode");
+        if i > 80 {
+            assert!(
+                st.uav_disabled && !st.docked,
+                "disabled away from the UGV: {st:?}"
+            );
             assert!(st.uav_pos[2] < 0.2, "forced landing on the floor: {st:?}");
         }
     }
@@ -137,6 +139,30 @@ fn an_empty_battery_disables_the_uav() {
         disabled_at.is_some_and(|i| (17..=21).contains(&i)),
         "{disabled_at:?}"
     );
+    // The UGV drives back over the landed UAV: picked up, docked, recharging.
+    let mut picked = false;
+    for _ in 0..60 {
+        let st = s.world(0).coalition_state(0);
+        let ax = ((st.uav_pos[0] - st.ugv_pos[0]) - st.ugv_vel[0]).clamp(-1.0, 1.0);
+        step(&mut s, &mut obs, &[ax, 0.0, 0.0, 0.0, -1.0]);
+        let st = s.world(0).coalition_state(0);
+        if st.docked {
+            assert!(
+                !st.uav_disabled && st.battery_s > 0.0 && st.battery_s < 1.0,
+                "{st:?}"
+            );
+            picked = true;
+            break;
+        }
+    }
+    assert!(picked, "{:?}", s.world(0).coalition_state(0));
+    let mut info = None;
+    for _ in 0..200 {
+        if let Some(f) = step(&mut s, &mut obs, &[0.0; 5]).finished.first() {
+            info = Some(f.clone());
+            break;
+        }
+    }
     let info = info.expect("episode ended");
     assert!(info.battery_failure);
     assert!(
