@@ -143,12 +143,10 @@ fn ppo_improves_return_on_one_low_target() {
 /// demonstrator episodes of the same task: exactly `specs/quick.toml` but for the seed, so the
 /// spec users start from is the one shown to learn.
 ///
-/// **Seeds.** 11, 12 and 13 were fixed before any of them was run (the spec was tuned on seeds
-/// 1–3, and measured on 1–10 in BENCHMARKS.md). Measured on 1–10, 8 of 10 seeds reach
-/// deterministic completion 1.0 and 2 stay at 0 (the policy learns to keep the UAV docked and
-/// stand still), so the honest bar is per seed, not "every seed": each seed's figures are
-/// printed and at least 2 of the 3 must reach deterministic completion ≥ 0.8 (the untrained
-/// policy: 0). Issue 8 asks for every seed; this test says where the trainer stands.
+/// **Seeds.** 21, 22 and 23 were fixed before any of them was run; the spec was tuned on seeds
+/// 1–16 (per-seed figures in BENCHMARKS.md). Each seed's figures are printed and each must
+/// reach deterministic completion ≥ 0.8 (the untrained policy: 0) and training completion
+/// ≥ 0.8 over its last 5 iterations.
 ///
 /// PPO alone does not get there on this task (same spec, `algorithm = "ppo"`, no warm start:
 /// the UGV learns its target, the UAV learns to stay docked, completion 0): the UAV's airborne
@@ -157,8 +155,8 @@ fn ppo_improves_return_on_one_low_target() {
 fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
     let base = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap();
     let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
-    let mut det = Vec::new();
-    for seed in [11, 12, 13] {
+    let mut results = Vec::new();
+    for seed in [21, 22, 23] {
         let c = ExperimentConfig {
             seed,
             ..base.clone()
@@ -184,8 +182,12 @@ fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
             trained.mean_steps,
         );
         assert_eq!(untrained.completion_rate, 0.0, "seed {seed}: {untrained:?}");
-        det.push(trained.completion_rate);
+        results.push((seed, last, trained.completion_rate));
     }
-    let learned = det.iter().filter(|&&c| c >= 0.8).count();
-    assert!(learned >= 2, "deterministic completion per seed {det:?}");
+    for &(seed, last, det) in &results {
+        assert!(
+            last >= 0.8 && det >= 0.8,
+            "seed {seed}: training {last}, deterministic {det}; all: {results:?}"
+        );
+    }
 }
