@@ -70,6 +70,13 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert_eq!(e.env_steps, 512);
     assert!(e.has_policy);
     assert_eq!(e.attempt, 1);
+    // The final evaluation is part of the experiment (gRPC and REST list agree).
+    let ev = e.latest_eval.expect("final evaluation");
+    assert_eq!(ev.step, 512);
+    assert!(
+        (0.0..=1.0).contains(&ev.completion_rate) && ev.mean_steps > 0.0,
+        "{ev:?}"
+    );
 
     // gRPC history == watch stream == REST series. (Regression: the watch once kept one step
     // cursor for all keys and dropped points of keys read before a concurrent commit.)
@@ -122,6 +129,14 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
         .steps
         .clone();
     assert_eq!(steps, (1..=8).map(|i| i * 64).collect::<Vec<_>>());
+
+    let listed = s
+        .get("/api/v1/experiments", &[("Authorization", &auth)])
+        .await
+        .json();
+    let row = &listed["experiments"][0]["latest_eval"];
+    assert_eq!(row["step"].as_u64(), Some(512), "{row}");
+    assert_eq!(row["completion_rate"].as_f64(), Some(ev.completion_rate));
 
     // The policy: gRPC download, REST download and the checkpoint list agree on the SHA-256,
     // and the file is safetensors.

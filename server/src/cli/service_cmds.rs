@@ -574,11 +574,23 @@ async fn list(a: ListArgs) -> anyhow::Result<()> {
             if a.json {
                 println!(
                     "{}",
-                    serde_json::json!({"id": e.id, "name": e.name, "state": state_name(e.state), "env_steps": e.env_steps, "budget_env_steps": e.budget_env_steps})
+                    serde_json::json!({"id": e.id, "name": e.name, "state": state_name(e.state), "env_steps": e.env_steps, "budget_env_steps": e.budget_env_steps,
+                        "latest_eval": e.latest_eval.as_ref().map(|v| serde_json::json!({"step": v.step, "completion_rate": v.completion_rate, "mean_return": v.mean_return, "mean_steps": v.mean_steps}))})
                 );
             } else {
+                // The latest (final, once ended) deterministic evaluation tells a run that
+                // learned from one that did not.
+                let eval = e.latest_eval.as_ref().map_or_else(
+                    || "eval –".to_string(),
+                    |v| {
+                        format!(
+                            "eval completion {:.2} return {:.1} steps {:.0}",
+                            v.completion_rate, v.mean_return, v.mean_steps
+                        )
+                    },
+                );
                 println!(
-                    "{}\t{:<10}\t{:>5.1}%\t{}",
+                    "{}\t{:<10}\t{:>5.1}%\t{eval}\t{}",
                     e.id,
                     state_name(e.state),
                     progress(e) * 100.0,

@@ -636,6 +636,10 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         );
         let mut quick = throughput_config(&quick_spec);
         quick.algorithm = alg;
+        if !alg.uses_discriminator() {
+            // The BC term of the PPO loss is for algorithms with τ_E (validation refuses it).
+            quick.bc.regularization = 0.0;
+        }
         let sps = throughput(&quick, 2)?;
         emit(
             &args,

@@ -65,7 +65,18 @@ pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Expe
         finished_unix_ms: e.finished_at.unwrap_or(0),
         checkpoint_step: ckpt.unwrap_or(0) as u64,
         has_policy: policy != 0,
+        latest_eval: store.latest_evaluation(&e.id).await?.map(evaluation),
     })
+}
+
+/// The protobuf form of an evaluation.
+pub fn evaluation(v: store::Evaluation) -> pb::Evaluation {
+    pb::Evaluation {
+        step: v.step,
+        completion_rate: v.completion_rate,
+        mean_return: v.mean_return,
+        mean_steps: v.mean_steps,
+    }
 }
 
 /// The protobuf form of a checkpoint.

@@ -450,6 +450,8 @@ mod tests {
         c.env.spawn = SpawnSelection::Fixed { x: -7.0, y: -2.6 };
         c.dataset.record = DemoSource::Task;
         c.bc.pretrain_updates = 500;
+        c.bc.regularization = 3.0;
+        c.ppo.obs_var_floor = 0.05;
         c.ppo.final_log_std = Some(-2.0);
         let back = config_from_spec(&spec_from_config(&c, None)).unwrap();
         assert_eq!(back.config, c);

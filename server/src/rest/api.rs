@@ -37,11 +37,31 @@ pub struct ExperimentJson {
     finished_unix_ms: Option<i64>,
     dataset_id: Option<String>,
     spec_toml: String,
+    latest_eval: Option<EvaluationJson>,
 }
 
-impl From<&store::Experiment> for ExperimentJson {
-    fn from(e: &store::Experiment) -> Self {
-        Self {
+/// The latest deterministic evaluation as JSON.
+#[derive(Debug, Serialize)]
+pub struct EvaluationJson {
+    step: u64,
+    completion_rate: f64,
+    mean_return: f64,
+    mean_steps: f64,
+}
+
+impl ExperimentJson {
+    /// The JSON form of `e`, with its latest evaluation read from the store.
+    async fn load(store: &store::Store, e: &store::Experiment) -> crate::error::Result<Self> {
+        let latest_eval = store
+            .latest_evaluation(&e.id)
+            .await?
+            .map(|v| EvaluationJson {
+                step: v.step,
+                completion_rate: v.completion_rate,
+                mean_return: v.mean_return,
+                mean_steps: v.mean_steps,
+            });
+        Ok(Self {
             id: e.id.clone(),
             name: e.name.clone(),
             state: e.state.clone(),
@@ -59,7 +79,8 @@ impl From<&store::Experiment> for ExperimentJson {
             finished_unix_ms: e.finished_at,
             dataset_id: e.dataset_id.clone(),
             spec_toml: e.spec_toml.clone(),
-        }
+            latest_eval,
+        })
     }
 }
 
@@ -101,7 +122,10 @@ pub async fn list_experiments(
             q.page_token.as_deref(),
         )
         .await?;
-    let list: Vec<ExperimentJson> = page.experiments.iter().map(ExperimentJson::from).collect();
+    let mut list = Vec::with_capacity(page.experiments.len());
+    for e in &page.experiments {
+        list.push(ExperimentJson::load(&s.store, e).await?);
+    }
     Ok(Json(
         serde_json::json!({"experiments": list, "next_page_token": page.next_page_token}),
     ))
@@ -115,7 +139,7 @@ pub async fn get_experiment(
 ) -> ApiResult<Json<ExperimentJson>> {
     let t = auth::tenant(&s, &headers).await?;
     let e = s.store.experiment(&t.id, &id).await?;
-    Ok(Json(ExperimentJson::from(&e)))
+    Ok(Json(ExperimentJson::load(&s.store, &e).await?))
 }
 
 /// `?keys=a,b&since_step=&max_points=`

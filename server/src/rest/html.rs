@@ -129,14 +129,22 @@ pub async fn index(State(s): State<Arc<AppState>>, headers: HeaderMap) -> Respon
             "<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>",
         );
     }
-    body.push_str("<table><tr><th>name</th><th>state</th><th>progress</th><th>attempt</th><th>tags</th><th>id</th></tr>");
+    body.push_str("<table><tr><th>name</th><th>state</th><th>progress</th><th>eval completion</th><th>eval return</th><th>eval steps</th><th>attempt</th><th>tags</th><th>id</th></tr>");
     let mut live = false;
     for e in &page_.experiments {
         live |= !e.state().is_terminal();
+        let eval = match s.store.latest_evaluation(&e.id).await {
+            Ok(Some(v)) => format!(
+                "<td>{:.2}</td><td>{:.1}</td><td>{:.0}</td>",
+                v.completion_rate, v.mean_return, v.mean_steps
+            ),
+            Ok(None) => "<td>–</td><td>–</td><td>–</td>".into(),
+            Err(e) => return ApiError(e).into_response(),
+        };
         let _ = write!(
             body,
             "<tr><td><a href=\"/experiments/{id}\">{name}</a></td><td>{state}</td><td>{bar} {pct:.0}%</td>\
-             <td>{a}/{m}</td><td>{tags}</td><td><code>{id}</code></td></tr>",
+             {eval}<td>{a}/{m}</td><td>{tags}</td><td><code>{id}</code></td></tr>",
             id = esc(&e.id),
             name = esc(&e.name),
             state = esc(&e.state),

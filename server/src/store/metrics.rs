@@ -4,6 +4,8 @@
 
 use std::sync::LazyLock;
 
+use coalition_worker::rl::keys;
+
 use super::Store;
 use crate::error::{Error, Result};
 
@@ -26,6 +28,34 @@ pub struct Series {
     /// `(step, value)`, ascending step.
     pub points: Vec<(u64, f64)>,
 }
+
+/// An experiment's latest deterministic evaluation, read from its `eval/*` metric points (the
+/// trainer records one every `eval_interval` iterations and at the end of the budget, so on a
+/// finished run it is the final evaluation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    /// Env step of the evaluation.
+    pub step: u64,
+    /// Episodes that reached every target / episodes.
+    pub completion_rate: f64,
+    /// Mean episode return.
+    pub mean_return: f64,
+    /// Mean episode length, steps.
+    pub mean_steps: f64,
+}
+
+/// The keys [`Evaluation`] is read from, in its field order.
+const EVAL_KEYS: [&str; 3] = [
+    keys::EVAL_COMPLETION_RATE,
+    keys::EVAL_RETURN,
+    keys::EVAL_LENGTH,
+];
+
+/// The latest point of each evaluation key (one primary-key seek each). Binds: experiment.
+const LATEST_EVAL_SQL: &str = "SELECT m.key, m.step, m.value FROM metric_points m
+    WHERE m.experiment_id = ?1 AND m.key IN (?2, ?3, ?4)
+      AND m.step = (SELECT MAX(step) FROM metric_points
+                    WHERE experiment_id = ?1 AND key = m.key)";
 
 /// Most points one `ReportMetrics` call may carry.
 pub const MAX_POINTS_PER_BATCH: usize = 10_000;
@@ -138,6 +168,32 @@ impl Store {
         }
         tx.commit().await?;
         Ok(points.len())
+    }
+
+    /// The latest evaluation of an experiment; `None` before its first one.
+    pub async fn latest_evaluation(&self, experiment_id: &str) -> Result<Option<Evaluation>> {
+        let rows: Vec<(String, i64, f64)> = sqlx::query_as(LATEST_EVAL_SQL)
+            .bind(experiment_id)
+            .bind(EVAL_KEYS[0])
+            .bind(EVAL_KEYS[1])
+            .bind(EVAL_KEYS[2])
+            .fetch_all(&self.pool)
+            .await?;
+        let value = |k: &str| rows.iter().find(|r| r.0 == k).map(|r| (r.1, r.2));
+        // The trainer writes the three keys at one step; anything else is not one evaluation.
+        let (Some((step, completion_rate)), Some((s1, mean_return)), Some((s2, mean_steps))) = (
+            value(EVAL_KEYS[0]),
+            value(EVAL_KEYS[1]),
+            value(EVAL_KEYS[2]),
+        ) else {
+            return Ok(None);
+        };
+        Ok((step == s1 && step == s2).then_some(Evaluation {
+            step: step as u64,
+            completion_rate,
+            mean_return,
+            mean_steps,
+        }))
     }
 
     /// The metric keys an experiment has, sorted.

@@ -56,6 +56,43 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them() {
 }
 
 #[tokio::test]
+async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys() {
+    use coalition_server::store::Evaluation;
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    assert_eq!(t.store().latest_evaluation(&id).await.unwrap(), None);
+    let mut batch = pts("charts/episodic_return", 1..=30, |s| s as f64);
+    for (k, f) in [
+        ("eval/completion_rate", 0.01),
+        ("eval/episodic_return", 1.0),
+        ("eval/episodic_length", 10.0),
+    ] {
+        batch.extend(pts(k, [10, 20], move |s| s as f64 * f));
+    }
+    t.store()
+        .report_metrics(&id, &l.token, &batch)
+        .await
+        .unwrap();
+    assert_eq!(
+        t.store().latest_evaluation(&id).await.unwrap(),
+        Some(Evaluation {
+            step: 20,
+            completion_rate: 0.2,
+            mean_return: 20.0,
+            mean_steps: 200.0
+        })
+    );
+    // A half-written evaluation (one key at a later step) is not taken for one.
+    t.store()
+        .report_metrics(&id, &l.token, &pts("eval/completion_rate", [30], |_| 1.0))
+        .await
+        .unwrap();
+    assert_eq!(t.store().latest_evaluation(&id).await.unwrap(), None);
+}
+
+#[tokio::test]
 async fn downsampling_keeps_the_extremes_and_the_point_budget() {
     let t = spawn_store().await;
     let a = tenant(&t, "a", 1, 10).await;

@@ -214,16 +214,17 @@ mod tests {
         let mut e = RunningMeanStd::new(1);
         e.update(&[0.0, 1.0, 0.0, 1.0]);
         n.anchor = Some(e);
-        // Mixture: mean (0 + 0.5)/2 = 0.25, var (0 + 0.25)/2 + 0.5²/4 = 0.1875.
+        // Mixture: mean (0 + 0.5)/2 = 0.25, var (0 + 0.25)/2 + 0.5²/4 = 0.1875 (to the 1e-4
+        // prior count of `RunningMeanStd::new`).
         let (m, v) = n.effective();
         assert!(
-            (m[0] - 0.25).abs() < 1e-6 && (v[0] - 0.1875).abs() < 1e-6,
+            (m[0] - 0.25).abs() < 1e-4 && (v[0] - 0.1875).abs() < 1e-4,
             "{m:?} {v:?}"
         );
         let mut row = [1.0f32];
         n.normalize(&mut row);
         assert!(
-            (row[0] as f64 - 0.75 / 0.1875f64.sqrt()).abs() < 1e-5,
+            (row[0] as f64 - 0.75 / 0.1875f64.sqrt()).abs() < 1e-3,
             "{row:?}"
         );
     }
