@@ -323,6 +323,12 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
         base.dataset.episodes_per_scenario,
         secs
     );
+    let _ = writeln!(
+        s,
+        "Fields of this comparison's spec (IADRL's; the others differ only in `algorithm`) that \
+         differ from the spec defaults — the paper's values where it gives one:\n\n{}",
+        departures_table(base)
+    );
     let _ = writeln!(s, "## Final figures\n");
     let _ = writeln!(
         s,
@@ -497,6 +503,62 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
     s
 }
 
+/// Every field of `cfg` whose value differs from the spec defaults (the paper's values where the
+/// paper gives one, DESIGN.md §4), as `(dotted field, default, used)`, sorted: computed from the
+/// two configs, so the report's list of departures cannot drift from what ran.
+pub fn departures(cfg: &ExperimentConfig) -> Vec<(String, String, String)> {
+    fn flatten(
+        prefix: &str,
+        v: &toml::Value,
+        out: &mut std::collections::BTreeMap<String, String>,
+    ) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    flatten(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let table = |c: &ExperimentConfig| {
+        let mut out = std::collections::BTreeMap::new();
+        if let Ok(v) = toml::Value::try_from(c) {
+            flatten("", &v, &mut out);
+        }
+        out
+    };
+    let (default, used) = (table(&ExperimentConfig::default()), table(cfg));
+    let keys: std::collections::BTreeSet<&String> = default.keys().chain(used.keys()).collect();
+    let none = || "(unset)".to_string();
+    keys.into_iter()
+        .filter(|k| default.get(*k) != used.get(*k) && k.as_str() != "name")
+        .map(|k| {
+            (
+                k.clone(),
+                default.get(k).cloned().unwrap_or_else(none),
+                used.get(k).cloned().unwrap_or_else(none),
+            )
+        })
+        .collect()
+}
+
+/// The departures of `cfg` as a Markdown table.
+fn departures_table(cfg: &ExperimentConfig) -> String {
+    let mut s = String::from("| field | default (paper) | used |\n| --- | --- | --- |\n");
+    for (k, d, u) in departures(cfg) {
+        s.push_str(&format!("| `{k}` | `{d}` | `{u}` |\n"));
+    }
+    s
+}
+
 /// The Fig. 12 task section: each algorithm trained on the two-target task itself.
 fn task_report(quick: bool, task: &[TaskResult]) -> String {
     use std::fmt::Write as _;
@@ -517,6 +579,13 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
         cfg.bc.regularization,
         cfg.budget_env_steps,
         cfg.seed
+    );
+    let _ = writeln!(
+        s,
+        "Departures of IADRL's spec on this task from the defaults (the paper's values where it \
+         gives one); the per-seed ablation of `bc.regularization`, the worlds and the budget is \
+         in BENCHMARKS.md (\"Every seed of `specs/quick.toml`\"):\n\n{}",
+        departures_table(&task_config(rl::Algorithm::Iadrl, quick))
     );
     let _ = writeln!(
         s,
@@ -590,4 +659,32 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
         i.path_pattern.1
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn departures_list_exactly_the_fields_that_differ_from_the_defaults() {
+        assert!(departures(&ExperimentConfig::default()).is_empty());
+        let d = departures(&task_config(rl::Algorithm::Iadrl, false));
+        let get = |k: &str| {
+            d.iter()
+                .find(|x| x.0 == k)
+                .map(|x| (x.1.as_str(), x.2.as_str()))
+        };
+        assert_eq!(get("beta"), Some(("0.1", "0.5")));
+        assert_eq!(get("bc.regularization"), Some(("0.0", "10.0")));
+        assert_eq!(get("ppo.final_log_std"), Some(("(unset)", "-1.5")));
+        assert_eq!(get("name"), None);
+        assert_eq!(get("ppo.gamma"), None, "unchanged fields are not listed");
+        // PPO and BC run without the BC terms.
+        let ppo = departures(&task_config(rl::Algorithm::Ppo, false));
+        assert!(
+            !ppo.iter()
+                .any(|x| x.0 == "bc.pretrain_updates" || x.0 == "bc.regularization"),
+            "{ppo:?}"
+        );
+    }
 }
