@@ -806,8 +806,8 @@ impl Trainer {
     /// BC warm start (`bc.pretrain_updates`, IADRL and GAIL): least-squares fit of the policy
     /// mean to τ_E before the first rollout. log σ keeps its initial value, so PPO still
     /// explores around the demonstrator's behaviour; before any rollout the normaliser applies
-    /// τ_E's statistics alone. Its optimiser is
-    /// thrown away afterwards: PPO's AdamW starts fresh, as without a warm start.
+    /// τ_E's statistics alone. Its optimiser is thrown away afterwards: PPO's AdamW starts
+    /// fresh, as without a warm start.
     fn pretrain(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
         let updates = self.cfg.bc.pretrain_updates;
         let (e_obs, b) = self.normalized_expert()?;

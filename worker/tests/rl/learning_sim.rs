@@ -155,8 +155,7 @@ fn ppo_improves_return_on_one_low_target() {
 fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
     let base = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap();
     let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
-    let mut results = Vec::new();
-    for seed in [21, 22, 23] {
+    let train = |seed: u64| {
         let c = ExperimentConfig {
             seed,
             ..base.clone()
@@ -182,8 +181,14 @@ fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
             trained.mean_steps,
         );
         assert_eq!(untrained.completion_rate, 0.0, "seed {seed}: {untrained:?}");
-        results.push((seed, last, trained.completion_rate));
-    }
+        (seed, last, trained.completion_rate)
+    };
+    // One thread per seed: each run is a function of its seed alone, and the machine's cores
+    // would otherwise idle while this test runs on its own.
+    let results: Vec<(u64, f64, f64)> = std::thread::scope(|s| {
+        let runs: Vec<_> = [21, 22, 23].map(|seed| s.spawn(move || train(seed))).into();
+        runs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
     for &(seed, last, det) in &results {
         assert!(
             last >= 0.8 && det >= 0.8,
