@@ -444,26 +444,31 @@ impl ExperimentConfig {
             1_000_000,
         )?;
         real("bc.regularization", b.regularization, 0.0, 1.0e4)?;
-        if b.regularization > 0.0 && !self.algorithm.uses_discriminator() {
-            return Err(ConfigError::new(
-                "bc.regularization",
-                format!(
-                    "is a behaviour-cloning term for iadrl and gail; `{}` must leave it 0 (got {})",
-                    self.algorithm.name(),
-                    b.regularization
-                ),
-            ));
-        }
-        if b.pretrain_updates > 0 && !matches!(self.algorithm, Algorithm::Iadrl | Algorithm::Gail) {
-            return Err(ConfigError::new(
-                "bc.pretrain_updates",
-                format!(
-                    "is a warm start from τ_E for iadrl and gail; `{}` must leave it 0 (got {})",
-                    self.algorithm.name(),
-                    b.pretrain_updates
-                ),
-            ));
-        }
+        // Both learn from τ_E beside the discriminator; PPO has no τ_E and BC is only the fit.
+        let imitation_only = |field: &str, what: &str, set: bool, got: String| {
+            if set && !self.algorithm.uses_discriminator() {
+                return Err(ConfigError::new(
+                    field,
+                    format!(
+                        "is {what} for iadrl and gail; `{}` must leave it 0 (got {got})",
+                        self.algorithm.name()
+                    ),
+                ));
+            }
+            Ok(())
+        };
+        imitation_only(
+            "bc.regularization",
+            "a behaviour-cloning term",
+            b.regularization > 0.0,
+            b.regularization.to_string(),
+        )?;
+        imitation_only(
+            "bc.pretrain_updates",
+            "a warm start from τ_E",
+            b.pretrain_updates > 0,
+            b.pretrain_updates.to_string(),
+        )?;
         int(
             "dataset.episodes_per_scenario",
             self.dataset.episodes_per_scenario as u64,

@@ -406,10 +406,19 @@ impl Trainer {
         match alg {
             Algorithm::Bc => self.bc_update(&mut metrics)?,
             _ => {
+                // τ_E normalised once per iteration (the statistics are fixed after the
+                // rollout) for D and for the PPO loss's BC term.
+                let e_obs = if self.expert.is_some() {
+                    Some(self.normalized_expert()?.0)
+                } else {
+                    None
+                };
                 // Line 4: D by ascending eq. (3); then eq. (5), (6) relabel the rollout.
                 let beta = self.cfg.effective_beta();
-                if self.disc.is_some() {
-                    let r_im = self.discriminator_update(&ro, &mut metrics)?;
+                if self.disc.is_some()
+                    && let Some(e_obs) = &e_obs
+                {
+                    let r_im = self.discriminator_update(&ro, e_obs, &mut metrics)?;
                     let m = r_im.iter().map(|&r| r as f64).sum::<f64>() / r_im.len() as f64;
                     metrics.push((
                         keys::REWARD_IMITATION.into(),
@@ -431,7 +440,7 @@ impl Trainer {
                     }
                 }
                 // Lines 5–6: critic (eq. 7 on GAE returns) and policy (eq. 8).
-                self.ppo_update(&ro, &mut metrics)?;
+                self.ppo_update(&ro, e_obs.as_deref(), &mut metrics)?;
             }
         }
 
@@ -601,6 +610,7 @@ impl Trainer {
     fn discriminator_update(
         &mut self,
         ro: &Rollout,
+        e_obs: &[f32],
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<Vec<f32>, TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
@@ -608,8 +618,6 @@ impl Trainer {
             .expert
             .as_ref()
             .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let mut e_obs = expert.obs.clone();
-        self.obs_norm.normalize(&mut e_obs);
         let e_act = &expert.actions;
         let m = expert.len();
         let rows = ro.logp.len();
@@ -625,7 +633,7 @@ impl Trainer {
                 let b = chunk.len();
                 let xp = Self::disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
                 let eidx: Vec<usize> = (0..b).map(|_| self.rng.below(m)).collect();
-                let xe = Self::disc_rows(&e_obs, e_act, d, a, &eidx);
+                let xe = Self::disc_rows(e_obs, e_act, d, a, &eidx);
                 let alpha: Vec<f32> = (0..b).map(|_| self.rng.next_f64() as f32).collect();
                 let xp = Tensor::from_vec(xp, (b, d + a), &Device::Cpu)?;
                 let xe = Tensor::from_vec(xe, (b, d + a), &Device::Cpu)?;
@@ -659,9 +667,11 @@ impl Trainer {
     }
 
     /// Algorithm 1 lines 5–6: GAE, then epochs × minibatches of the PPO loss.
+    /// `e_obs` is τ_E normalised, needed only for the BC term (`bc.regularization`).
     fn ppo_update(
         &mut self,
         ro: &Rollout,
+        e_obs: Option<&[f32]>,
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<(), TrainError> {
         let (n, d, a) = (self.agents, self.obs_dim, self.act_dim);
@@ -682,11 +692,7 @@ impl Trainer {
         let mut perm: Vec<usize> = (0..rows).collect();
         let it = self.iteration;
         let bc_coef = self.cfg.bc.regularization;
-        let e_obs = if bc_coef > 0.0 {
-            Some(self.normalized_expert()?.0)
-        } else {
-            None
-        };
+        let e_obs = e_obs.filter(|_| bc_coef > 0.0);
         let mut acc = [0f64; 6];
         let mut k = 0.0;
         for _ in 0..p.update_epochs {
@@ -712,7 +718,7 @@ impl Trainer {
                 if p.norm_adv {
                     ppo::normalize_advantages(&mut ad);
                 }
-                let expert = match &e_obs {
+                let expert = match e_obs {
                     Some(e_obs) => {
                         let (xo, xa, _) = self.expert_batch(e_obs, b)?;
                         Some((xo, xa, bc_coef))

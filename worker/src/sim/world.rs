@@ -589,11 +589,10 @@ impl World {
             let mut events: [Option<RewardEvent>; 2] = [Some(RewardEvent::UgvStep), None];
             if co.uav_disabled && landed_on_reach(&cfg, gp, gv, ap) {
                 // Picked up: an empty battery is not an absorbing dead end (DESIGN §2) — the
-                // UGV that drives over its landed UAV carries and recharges it again.
+                // UGV that drives over its landed UAV carries and recharges it again (the
+                // docked branch below snaps it onto the dock).
                 co.uav_disabled = false;
                 co.docked = true;
-                ap = gp + Vector::new(0.0, 0.0, agents::dock_offset_z(&cfg));
-                agents::place(&mut self.physics, bodies.uav, ap, gv);
             }
             if co.docked {
                 co.battery =
