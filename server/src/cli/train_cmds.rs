@@ -57,6 +57,9 @@ pub struct EvalArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Also draw the paths of the first episodes (up to 8) over the layout, as an SVG file.
+    #[arg(long)]
+    pub paths: Option<PathBuf>,
 }
 
 /// `coalition plot`
@@ -308,7 +311,11 @@ pub fn eval_policy(
 
 fn eval_cmd(a: &EvalArgs) -> anyhow::Result<()> {
     let layout = a.layout.as_deref().map(str::parse::<Layout>).transpose()?;
-    let (rep, lname) = eval_policy(&a.policy, layout, None, None, a.episodes, a.seed, false)?;
+    let record = a.paths.is_some();
+    let (rep, lname) = eval_policy(&a.policy, layout, None, None, a.episodes, a.seed, record)?;
+    if let Some(out) = &a.paths {
+        write_paths(out, &rep, &lname)?;
+    }
     let s = &rep.summary;
     if a.json {
         let mut v = serde_json::to_value(s)?;
@@ -337,6 +344,47 @@ fn eval_cmd(a: &EvalArgs) -> anyhow::Result<()> {
             s.bad_targets, s.airborne_steps, s.battery_failures
         );
     }
+    Ok(())
+}
+
+/// Draws the first (up to 8) evaluation episodes of `rep` over the layout `lname`.
+fn write_paths(out: &Path, rep: &rl::EvalReport, lname: &str) -> anyhow::Result<()> {
+    use coalition_worker::sim::{Target, Trajectory, TrajectoryPoint, Warehouse};
+    let layout: Layout = lname.parse()?;
+    let trajectories: Vec<Trajectory> = rep
+        .episodes
+        .iter()
+        .take(8)
+        .filter_map(|e| {
+            let points = e.trajectory.as_ref()?.iter().map(|p| TrajectoryPoint {
+                ugv: [p[0], p[1], p[2]],
+                uav: [p[3], p[4], p[5]],
+                docked: p[6] > 0.5,
+            });
+            Some(Trajectory {
+                layout,
+                targets: e
+                    .targets
+                    .iter()
+                    .map(|t| Target {
+                        pos: [t[0], t[1], t[2]],
+                        high: t[3] > 0.5,
+                        reached: false,
+                    })
+                    .collect(),
+                points: points.collect(),
+            })
+        })
+        .collect();
+    let done = rep.episodes.iter().take(8).filter(|e| e.success).count();
+    let title = format!(
+        "{lname} layout, {} evaluation episodes, {done} completed",
+        trajectories.len()
+    );
+    let svg =
+        coalition_worker::sim::render::render_svg(&Warehouse::new(layout), &trajectories, &title);
+    fs::write(out, svg).with_context(|| format!("writing {}", out.display()))?;
+    eprintln!("wrote {}", out.display());
     Ok(())
 }
 
