@@ -205,6 +205,7 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
         set_usize!(c.bc.updates_per_iteration, b.updates_per_iteration);
         set_usize!(c.bc.pretrain_updates, b.pretrain_updates);
         set!(c.bc.regularization, b.regularization);
+        set_usize!(c.bc.dagger_rows, b.dagger_rows);
     }
     let mut dataset_id = None;
     if let Some(d) = &spec.dataset {
@@ -391,6 +392,7 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
             updates_per_iteration: Some(c.bc.updates_per_iteration as u32),
             pretrain_updates: Some(c.bc.pretrain_updates as u32),
             regularization: Some(c.bc.regularization),
+            dagger_rows: Some(c.bc.dagger_rows as u32),
         }),
         dataset: Some(pb::DatasetSpec {
             dataset_id: dataset_id.map(str::to_string),
@@ -451,6 +453,7 @@ mod tests {
         c.dataset.record = DemoSource::Task;
         c.bc.pretrain_updates = 500;
         c.bc.regularization = 3.0;
+        c.bc.dagger_rows = 4096;
         c.ppo.obs_var_floor = 0.05;
         c.ppo.final_log_std = Some(-2.0);
         let back = config_from_spec(&spec_from_config(&c, None)).unwrap();

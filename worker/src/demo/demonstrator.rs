@@ -1,12 +1,15 @@
 //! The scripted demonstrator that plays the paper's human operator (§IV-A-3): the UGV
-//! follows the fixed waypoint graph through the doorways to each target *in the given
-//! order*; for a high target it parks below it, the UAV takes off, climbs, scans the target,
-//! flies back and docks. Nothing is optimised (no route or order optimisation), on purpose.
+//! drives through the aisles and doorways to each target *in the given order* (the order is
+//! not optimised, on purpose); for a high target it parks below it, the UAV takes off,
+//! climbs, scans the target, flies back and docks.
 //!
 //! It reads privileged state (`World::coalition_state`, `World::targets`) like a human
-//! watching the scene would, and outputs the coalition's 5-float action.
+//! watching the scene would, and outputs the coalition's 5-float action. That action is a
+//! function of the state alone — the route comes from a cost-to-go field
+//! (`navigation.rs` says why), the UAV's phase from what it sees — so the demonstrator also
+//! labels states a learner reached (DAgger, `bc.dagger_rows`).
 
-use super::route::{RouteGraph, aisle_y, nearest_aisle};
+use super::navigation::{CostField, NavGrid};
 use crate::sim::warehouse::{RackFace, Warehouse};
 use crate::sim::{CoalitionState, Target, World};
 
@@ -24,53 +27,31 @@ const UAV_CRUISE: f32 = 2.2;
 const UAV_GAIN: f32 = 1.5;
 /// UAV final descent speed onto the dock, m/s.
 const DOCK_DESCENT: f32 = 0.35;
+/// Route length left below which the UGV drives straight at its stand point, m.
+const FINAL_APPROACH: f32 = 1.5;
 /// a_z while the UAV rides docked: a clear "stay docked". With 0, right beside the take-off
 /// threshold (0.5), a policy imitating it launches the UAV on a large share of steps through
 /// exploration noise alone, so riding docked for hundreds of steps was never learned.
 const DOCKED_A_Z: f32 = -1.0;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Phase {
-    Drive,
-    TakeOff,
-    Climb,
-    Approach,
-    Return,
-    Descend,
-}
+/// Time over which the UGV and the UAV correct a velocity error, s.
+const RESPONSE_TIME: f32 = 0.5;
+/// Cost fields kept per demonstrator (one per recent goal).
+const CACHED_FIELDS: usize = 8;
 
-/// Scripted controller for one coalition.
-#[derive(Clone, Debug)]
+/// Scripted controller for one coalition. Its action is a function of the state it reads
+/// (the navigation grid and cost fields are caches), so it can also label states a learner
+/// reached (DAgger, `bc.dagger_rows`): nothing depends on how the episode got there.
+#[derive(Clone, Debug, Default)]
 pub struct Demonstrator {
-    graph: RouteGraph,
-    warehouse: Option<Warehouse>,
-    /// Target being worked on and the waypoints to its stand point.
-    target: Option<usize>,
-    waypoints: Vec<[f32; 2]>,
-    next_wp: usize,
-    phase: Phase,
-    /// Targets of the episode being played, to notice a new episode.
-    seen_targets: Vec<[f32; 3]>,
-}
-
-impl Default for Demonstrator {
-    fn default() -> Self {
-        Self::new()
-    }
+    warehouse: Option<(Warehouse, NavGrid)>,
+    fields: Vec<CostField>,
 }
 
 impl Demonstrator {
-    /// A fresh demonstrator (it re-plans at every new episode).
+    /// A fresh demonstrator.
     pub fn new() -> Self {
-        Self {
-            graph: RouteGraph::new(),
-            warehouse: None,
-            target: None,
-            waypoints: Vec::new(),
-            next_wp: 0,
-            phase: Phase::Drive,
-            seen_targets: Vec::new(),
-        }
+        Self::default()
     }
 
     /// The action for coalition `c` of `world` now: UGV (a_x, a_y), UAV (a_x, a_y, a_z).
@@ -78,103 +59,93 @@ impl Demonstrator {
         if self
             .warehouse
             .as_ref()
-            .is_none_or(|w| w.layout() != world.warehouse().layout())
+            .is_none_or(|(w, _)| w.layout() != world.warehouse().layout())
         {
-            self.warehouse = Some(world.warehouse().clone());
+            let wh = world.warehouse().clone();
+            let grid = NavGrid::new(&wh);
+            self.warehouse = Some((wh, grid));
+            self.fields.clear();
         }
         let st = world.coalition_state(c);
         let targets = world.targets(c);
-        let dt = world.config().dt;
+        // Velocity errors are corrected over a response time, not in one control step: a
+        // proportional action a learner can imitate, where a one-step (dead-beat) controller
+        // is nearly bang-bang in the velocity error.
+        let tau = RESPONSE_TIME;
         let (g_acc, a_acc) = (world.config().ugv.max_accel, world.config().uav.max_accel);
-        let positions: Vec<[f32; 3]> = targets.iter().map(|t| t.pos).collect();
-        if st.steps == 0 || positions != self.seen_targets {
-            self.seen_targets = positions;
-            self.target = None;
-            self.phase = Phase::Drive;
+        let next = targets.iter().position(|t| !t.reached).map(|k| targets[k]);
+        let hold = brake(&st, g_acc, tau);
+        if st.uav_disabled && !st.docked {
+            // The battery ran out: fetch the landed UAV (the pick-up is stopping over it).
+            let a = drive(&st, [st.uav_pos[0], st.uav_pos[1]], true, g_acc, tau);
+            return [a[0], a[1], 0.0, 0.0, 0.0];
         }
-        let mut ugv_goal: Option<[f32; 2]> = None;
-        let mut uav_cmd = [0.0f32; 3];
-        let next = targets.iter().position(|t| !t.reached);
-        match self.phase {
-            Phase::Drive => {
-                let Some(k) = next else {
-                    return brake(&st, g_acc, dt);
-                };
-                if self.target != Some(k) {
-                    self.plan(&st, &targets[k]);
-                    self.target = Some(k);
-                }
-                let goal = self.waypoints[self.next_wp];
-                let last = self.next_wp + 1 == self.waypoints.len();
-                let d = dist2(st.ugv_pos, goal);
-                if !last && d < 0.5 {
-                    self.next_wp += 1;
-                }
-                ugv_goal = Some(self.waypoints[self.next_wp]);
-                let speed = (st.ugv_vel[0].powi(2) + st.ugv_vel[1].powi(2)).sqrt();
-                if last && d < 0.15 && speed < 0.15 && targets[k].high && st.docked {
-                    self.phase = Phase::TakeOff;
-                }
-            }
-            Phase::TakeOff => {
-                uav_cmd = [0.0, 0.0, 1.0];
-                if !st.docked {
-                    self.phase = Phase::Climb;
-                }
-            }
-            Phase::Climb | Phase::Approach => {
-                let Some(k) = self.target.filter(|&k| !targets[k].reached) else {
-                    self.phase = Phase::Return;
-                    return self.act(world, c);
-                };
-                let t = targets[k];
-                let normal = self.face_normal(&t);
-                let goal = if self.phase == Phase::Climb {
-                    [st.uav_pos[0], st.uav_pos[1], t.pos[2]]
-                } else {
-                    [t.pos[0], t.pos[1] + normal * UAV_STANDOFF, t.pos[2]]
-                };
-                if self.phase == Phase::Climb && (st.uav_pos[2] - t.pos[2]).abs() < 0.2 {
-                    self.phase = Phase::Approach;
-                }
-                uav_cmd = fly(st.uav_pos, st.uav_vel, goal, UAV_CRUISE, a_acc, dt);
-            }
-            Phase::Return => {
-                let goal = [st.ugv_pos[0], st.ugv_pos[1], st.uav_pos[2]];
-                if dist2(st.uav_pos, [goal[0], goal[1]]) < 0.15 {
-                    self.phase = Phase::Descend;
-                }
-                uav_cmd = fly(st.uav_pos, st.uav_vel, goal, UAV_CRUISE, a_acc, dt);
-            }
-            Phase::Descend => {
-                if st.docked {
-                    self.phase = Phase::Drive;
-                    return self.act(world, c);
-                }
-                let above = st.uav_pos[2] - st.ugv_pos[2];
-                let goal = [st.ugv_pos[0], st.ugv_pos[1], st.ugv_pos[2] + 0.2];
-                uav_cmd = fly(st.uav_pos, st.uav_vel, goal, UAV_CRUISE, a_acc, dt);
-                if above < 1.0 {
-                    // Final approach: a slow, steady descent so that the dock catches it.
-                    let vz = -DOCK_DESCENT;
-                    uav_cmd[2] = ((vz - st.uav_vel[2]) / (a_acc * dt)).clamp(-1.0, -0.01);
-                }
-            }
+        if !st.docked {
+            // Airborne: the UGV holds; the UAV scans the current high target or comes home.
+            let u = match next.filter(|t| t.high) {
+                Some(t) => self.scan(&st, &t, a_acc, tau),
+                None => home(&st, a_acc, tau),
+            };
+            return [hold[0], hold[1], u[0], u[1], u[2]];
         }
-        let ugv = match ugv_goal {
-            Some(g) => {
-                let last = self.next_wp + 1 == self.waypoints.len();
-                drive(&st, g, last, g_acc, dt)
-            }
+        let Some(t) = next else {
+            return hold;
+        };
+        let stand = self.stand_point(&t);
+        let d = dist2(st.ugv_pos, stand);
+        let speed = (st.ugv_vel[0].powi(2) + st.ugv_vel[1].powi(2)).sqrt();
+        if t.high && d < 0.15 && speed < 0.15 {
+            // Parked below a high target: take off.
+            return [hold[0], hold[1], 0.0, 0.0, 1.0];
+        }
+        let a = self.drive_to(&st, stand, g_acc, tau);
+        [a[0], a[1], 0.0, 0.0, DOCKED_A_Z]
+    }
+
+    /// UGV action along the cost field to `goal`; straight at it over the last metres.
+    fn drive_to(&mut self, st: &CoalitionState, goal: [f32; 2], acc: f32, tau: f32) -> [f32; 2] {
+        let k = match self.fields.iter().position(|f| f.goal == goal) {
+            Some(k) => k,
             None => {
-                let b = brake(&st, g_acc, dt);
-                [b[0], b[1]]
+                let (_, grid) = self.warehouse.as_ref().expect("set in act");
+                if self.fields.len() == CACHED_FIELDS {
+                    self.fields.remove(0);
+                }
+                self.fields.push(grid.field(goal));
+                self.fields.len() - 1
             }
         };
-        if st.docked && self.phase != Phase::TakeOff {
-            uav_cmd[2] = DOCKED_A_Z;
+        let (_, grid) = self.warehouse.as_ref().expect("set in act");
+        let p = [st.ugv_pos[0], st.ugv_pos[1]];
+        if grid.cost_to_go(&self.fields[k], p) < FINAL_APPROACH {
+            drive(st, goal, true, acc, tau)
+        } else {
+            drive(st, grid.steer(&self.fields[k], p), false, acc, tau)
         }
-        [ugv[0], ugv[1], uav_cmd[0], uav_cmd[1], uav_cmd[2]]
+    }
+
+    /// UAV action for a high target: climb to its height where it is, then fly to it.
+    fn scan(&self, st: &CoalitionState, t: &Target, acc: f32, tau: f32) -> [f32; 3] {
+        let normal = self.face_normal(t);
+        let at = [t.pos[0], t.pos[1] + normal * UAV_STANDOFF, t.pos[2]];
+        let far = dist2(st.uav_pos, [at[0], at[1]]) > 0.3;
+        let goal = if far && (st.uav_pos[2] - t.pos[2]).abs() > 0.2 {
+            [st.uav_pos[0], st.uav_pos[1], t.pos[2]]
+        } else {
+            at
+        };
+        fly(st.uav_pos, st.uav_vel, goal, UAV_CRUISE, acc, tau)
+    }
+
+    /// Where the UGV parks for target `t`: off its rack face, in the aisle.
+    fn stand_point(&self, t: &Target) -> [f32; 2] {
+        match self.face_of(t) {
+            Some(f) => {
+                let off = if t.high { HIGH_STANDOFF } else { LOW_STANDOFF };
+                [t.pos[0], f.y + f.normal_y * off]
+            }
+            None => [t.pos[0], t.pos[1]],
+        }
     }
 
     /// Outward normal (y) of the rack face a target sits on; 0 when it is not on a face.
@@ -183,7 +154,7 @@ impl Demonstrator {
     }
 
     fn face_of(&self, t: &Target) -> Option<RackFace> {
-        self.warehouse.as_ref().and_then(|w| {
+        self.warehouse.as_ref().and_then(|(w, _)| {
             w.faces()
                 .iter()
                 .find(|f| {
@@ -194,39 +165,27 @@ impl Demonstrator {
                 .copied()
         })
     }
+}
 
-    /// Waypoints from the UGV's position to the stand point of target `t`.
-    fn plan(&mut self, st: &CoalitionState, t: &Target) {
-        let (px, py) = (st.ugv_pos[0], st.ugv_pos[1]);
-        let (stand, goal_aisle_y) = match self.face_of(t) {
-            Some(f) => {
-                let off = if t.high { HIGH_STANDOFF } else { LOW_STANDOFF };
-                ([t.pos[0], f.y + f.normal_y * off], f.aisle_y)
-            }
-            None => (
-                [t.pos[0], t.pos[1]],
-                aisle_y(t.pos[1], nearest_aisle(t.pos[1])),
-            ),
-        };
-        let cur_aisle = nearest_aisle(py);
-        let cur_y = aisle_y(py, cur_aisle);
-        let goal_aisle = nearest_aisle(goal_aisle_y);
-        let mut wps = Vec::new();
-        if (py - cur_y).abs() > 0.3 {
-            wps.push([px, cur_y]);
-        }
-        let same_zone = crate::sim::warehouse::zone_of(px, py)
-            == crate::sim::warehouse::zone_of(stand[0], stand[1]);
-        if !(same_zone && cur_aisle == goal_aisle) {
-            let a = self.graph.aisle_node(px, py, cur_aisle);
-            let b = self.graph.aisle_node(stand[0], goal_aisle_y, goal_aisle);
-            wps.extend(self.graph.route(a, b));
-        }
-        wps.push([stand[0], goal_aisle_y]);
-        wps.push(stand);
-        self.waypoints = wps;
-        self.next_wp = 0;
+/// UAV action home: back above the UGV at its height, then a slow descent onto the dock.
+fn home(st: &CoalitionState, acc: f32, tau: f32) -> [f32; 3] {
+    let (g, u) = (st.ugv_pos, st.uav_pos);
+    if dist2(u, [g[0], g[1]]) > 0.3 {
+        return fly(u, st.uav_vel, [g[0], g[1], u[2]], UAV_CRUISE, acc, tau);
     }
+    let mut cmd = fly(
+        u,
+        st.uav_vel,
+        [g[0], g[1], g[2] + 0.2],
+        UAV_CRUISE,
+        acc,
+        tau,
+    );
+    if u[2] - g[2] < 1.0 {
+        // Final approach: a slow, steady descent so that the dock catches it.
+        cmd[2] = ((-DOCK_DESCENT - st.uav_vel[2]) / (acc * tau)).clamp(-1.0, -0.01);
+    }
+    cmd
 }
 
 fn dist2(p: [f32; 3], g: [f32; 2]) -> f32 {
@@ -234,7 +193,7 @@ fn dist2(p: [f32; 3], g: [f32; 2]) -> f32 {
 }
 
 /// Proportional velocity command towards `goal`, turned into an acceleration action.
-fn drive(st: &CoalitionState, goal: [f32; 2], stop: bool, max_accel: f32, dt: f32) -> [f32; 2] {
+fn drive(st: &CoalitionState, goal: [f32; 2], stop: bool, max_accel: f32, tau: f32) -> [f32; 2] {
     let d = [goal[0] - st.ugv_pos[0], goal[1] - st.ugv_pos[1]];
     let dist = (d[0] * d[0] + d[1] * d[1]).sqrt().max(1e-6);
     let speed = if stop {
@@ -243,12 +202,12 @@ fn drive(st: &CoalitionState, goal: [f32; 2], stop: bool, max_accel: f32, dt: f3
         UGV_CRUISE
     };
     let v = [d[0] / dist * speed, d[1] / dist * speed];
-    [0, 1].map(|i| ((v[i] - st.ugv_vel[i]) / (max_accel * dt)).clamp(-1.0, 1.0))
+    [0, 1].map(|i| ((v[i] - st.ugv_vel[i]) / (max_accel * tau)).clamp(-1.0, 1.0))
 }
 
 /// Brakes the UGV (UAV idle; kept docked when it is).
-fn brake(st: &CoalitionState, max_accel: f32, dt: f32) -> [f32; 5] {
-    let a = [0, 1].map(|i| (-st.ugv_vel[i] / (max_accel * dt)).clamp(-1.0, 1.0));
+fn brake(st: &CoalitionState, max_accel: f32, tau: f32) -> [f32; 5] {
+    let a = [0, 1].map(|i| (-st.ugv_vel[i] / (max_accel * tau)).clamp(-1.0, 1.0));
     let a_z = if st.docked { DOCKED_A_Z } else { 0.0 };
     [a[0], a[1], 0.0, 0.0, a_z]
 }
@@ -260,10 +219,10 @@ fn fly(
     goal: [f32; 3],
     cruise: f32,
     max_accel: f32,
-    dt: f32,
+    tau: f32,
 ) -> [f32; 3] {
     let d = [0, 1, 2].map(|i| goal[i] - pos[i]);
     let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-6);
     let speed = (UAV_GAIN * dist).min(cruise);
-    [0, 1, 2].map(|i| ((d[i] / dist * speed - vel[i]) / (max_accel * dt)).clamp(-1.0, 1.0))
+    [0, 1, 2].map(|i| ((d[i] / dist * speed - vel[i]) / (max_accel * tau)).clamp(-1.0, 1.0))
 }

@@ -10,8 +10,8 @@
 
 pub mod dataset;
 pub mod demonstrator;
+pub mod navigation;
 pub mod record;
-pub mod route;
 
 pub use dataset::{Dataset, DatasetError, DatasetHeader, EpisodeMeta, ScenarioSummary};
 pub use demonstrator::Demonstrator;

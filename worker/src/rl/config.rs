@@ -248,6 +248,12 @@ pub struct BcConfig {
     /// policy stays near τ_E where RL has not yet found better (DAPG, Rajeswaran et al. 2018).
     /// 0 = PPO's loss alone, the paper's Algorithm 1. Default 0.
     pub regularization: f64,
+    /// DAgger (Ross et al. 2011): the scripted demonstrator labels every rollout state with
+    /// the action it would take there, and the latest `dagger_rows` labelled states join τ_E
+    /// in every BC loss (the BC algorithm's updates; IADRL and GAIL's `regularization` term),
+    /// so the policy learns to recover from the states its own mistakes lead to. The
+    /// discriminator still sees τ_E alone. 0 = off: τ_E is fixed, as in the paper. Default 0.
+    pub dagger_rows: usize,
 }
 
 impl Default for BcConfig {
@@ -258,6 +264,7 @@ impl Default for BcConfig {
             updates_per_iteration: 200,
             pretrain_updates: 0,
             regularization: 0.0,
+            dagger_rows: 0,
         }
     }
 }
@@ -463,6 +470,20 @@ impl ExperimentConfig {
             b.regularization > 0.0,
             b.regularization.to_string(),
         )?;
+        int("bc.dagger_rows", b.dagger_rows as u64, 0, 10_000_000)?;
+        // Labels feed a BC loss: BC's own, or IADRL/GAIL's regularization term.
+        let no_bc_loss = match self.algorithm {
+            Algorithm::Bc => None,
+            Algorithm::Ppo => Some("`ppo` has no BC loss"),
+            _ if b.regularization == 0.0 => Some("set bc.regularization > 0 to use them"),
+            _ => None,
+        };
+        if let (true, Some(why)) = (b.dagger_rows > 0, no_bc_loss) {
+            return Err(ConfigError::new(
+                "bc.dagger_rows",
+                format!("feeds a BC loss: {why} (got {})", b.dagger_rows),
+            ));
+        }
         imitation_only(
             "bc.pretrain_updates",
             "a warm start from τ_E",

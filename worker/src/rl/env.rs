@@ -63,4 +63,12 @@ pub trait VecEnv {
     ) -> Result<Vec<EpisodeStats>, String>;
     /// Turns trajectory recording on or off for subsequent episodes.
     fn set_record_trajectories(&mut self, _on: bool) {}
+
+    /// Writes an expert's action for every agent's current state (`num_agents · act_dim`
+    /// floats; DAgger labels, `bc.dagger`), if this environment has an expert. It must be
+    /// called before every `step` while used, since the expert may follow the episode.
+    /// Returns `false` (and writes nothing) when there is none.
+    fn expert_actions(&mut self, _actions: &mut [f32]) -> Result<bool, String> {
+        Ok(false)
+    }
 }

@@ -141,6 +141,10 @@ pub mod keys {
     pub const BC_LOSS: &str = "losses/bc_loss";
     /// BC action mean-squared error on τ_E.
     pub const BC_ACTION_MSE: &str = "losses/bc_action_mse";
+    /// DAgger (`bc.dagger_rows`): mean squared gap between the policy's deterministic action
+    /// and the demonstrator's label on the rollout's own states (0 = it acts as the
+    /// demonstrator would wherever it goes).
+    pub const DAGGER_LABEL_MSE: &str = "losses/dagger_label_mse";
     /// Action mean-squared error of the BC warm start's last minibatch (iteration 0 only).
     pub const BC_PRETRAIN_MSE: &str = "losses/bc_pretrain_mse";
     /// Mean D on expert samples.

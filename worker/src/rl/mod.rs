@@ -11,6 +11,7 @@ pub mod bc;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod dagger;
 pub mod data;
 pub mod env;
 pub mod error;

@@ -2,6 +2,7 @@
 //! place in `rl` that touches `sim`'s stepping types.
 
 use super::env::{EpisodeStats, VecEnv};
+use crate::demo::Demonstrator;
 use crate::sim::{EpisodeInfo, SimConfig, VecSim};
 
 /// A [`VecSim`] seen as a [`VecEnv`].
@@ -9,6 +10,8 @@ pub struct SimEnv {
     sim: VecSim,
     cfg: SimConfig,
     worlds: usize,
+    /// One scripted demonstrator shadowing each agent (made on the first `expert_actions`).
+    shadows: Vec<Demonstrator>,
 }
 
 impl std::fmt::Debug for SimEnv {
@@ -28,6 +31,7 @@ impl SimEnv {
             sim,
             cfg,
             worlds: num_worlds,
+            shadows: Vec::new(),
         })
     }
 
@@ -129,5 +133,21 @@ impl VecEnv for SimEnv {
                 self.sim = sim;
             }
         }
+    }
+
+    fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
+        let (n, k, a) = (
+            self.sim.num_agents(),
+            self.cfg.coalitions,
+            self.sim.act_dim(),
+        );
+        if self.shadows.len() != n {
+            self.shadows = vec![Demonstrator::new(); n];
+        }
+        for (i, shadow) in self.shadows.iter_mut().enumerate() {
+            let act = shadow.act(self.sim.world(i / k), i % k);
+            actions[i * a..(i + 1) * a].copy_from_slice(&act);
+        }
+        Ok(true)
     }
 }

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::bc;
 use super::checkpoint;
 use super::config::ExperimentConfig;
+use super::dagger::Relabelled;
 use super::env::{EpisodeStats, VecEnv};
 use super::error::{TrainError, check_finite};
 use super::eval::{self, EvalReport};
@@ -101,6 +102,14 @@ pub struct IterationSummary {
     pub done: bool,
 }
 
+/// The rows every BC loss samples, observations normalised: τ_E's `expert_rows` first (all
+/// that the discriminator sees), then DAgger's labelled rollout states.
+struct BcRows {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    expert_rows: usize,
+}
+
 /// The rollout buffer of one iteration (`T × N` rows).
 struct Rollout {
     obs: Vec<f32>,
@@ -114,6 +123,8 @@ struct Rollout {
     final_values: Vec<f32>,
     last_values: Vec<f32>,
     episodes: Vec<EpisodeStats>,
+    /// DAgger: mean squared gap between the deterministic action and the label.
+    label_mse: Option<f64>,
 }
 
 /// The JSON header of a checkpoint.
@@ -130,6 +141,9 @@ struct CheckpointHeader {
     disc_opt_t: Option<u64>,
     obs_count: f64,
     reward_count: f64,
+    /// Ring position of DAgger's rows (`bc.dagger_rows` > 0); its rows are tensors.
+    #[serde(default)]
+    dagger_next: Option<usize>,
 }
 
 /// The trainer. See the crate docs of `rl` for the algorithms.
@@ -155,6 +169,8 @@ pub struct Trainer {
     episodes: u64,
     needs_reset: bool,
     last_eval: Option<EvalReport>,
+    /// DAgger's labelled rollout states (`bc.dagger_rows` > 0).
+    dagger: Option<Relabelled>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -258,7 +274,6 @@ impl Trainer {
         let reward_scaler = RewardScaler::new(agents, cfg.ppo.gamma);
         Ok(Self {
             rng: Rng::derive(cfg.seed, 1),
-            cfg,
             env,
             eval_env,
             obs_dim,
@@ -278,6 +293,9 @@ impl Trainer {
             episodes: 0,
             needs_reset: true,
             last_eval: None,
+            dagger: (cfg.bc.dagger_rows > 0)
+                .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
+            cfg,
         })
     }
 
@@ -402,22 +420,26 @@ impl Trainer {
         let ep = EpisodeSummary::from_episodes(&ro.episodes);
         let r_ex_mean = ro.rewards.iter().map(|&r| r as f64).sum::<f64>() / ro.rewards.len() as f64;
         metrics.push((keys::REWARD_EXTRINSIC.into(), r_ex_mean));
+        if let Some(m) = ro.label_mse {
+            metrics.push((keys::DAGGER_LABEL_MSE.into(), m));
+        }
 
         match alg {
             Algorithm::Bc => self.bc_update(&mut metrics)?,
             _ => {
-                // τ_E normalised once per iteration (the statistics are fixed after the
-                // rollout) for D and for the PPO loss's BC term.
-                let e_obs = if self.expert.is_some() {
-                    Some(self.normalized_expert()?.0)
+                // τ_E (and DAgger's rows) normalised once per iteration (the statistics are
+                // fixed after the rollout) for D and for the PPO loss's BC term.
+                let bc_rows = if self.expert.is_some() {
+                    Some(self.bc_rows()?)
                 } else {
                     None
                 };
                 // Line 4: D by ascending eq. (3); then eq. (5), (6) relabel the rollout.
                 let beta = self.cfg.effective_beta();
                 if self.disc.is_some()
-                    && let Some(e_obs) = &e_obs
+                    && let Some(rows) = &bc_rows
                 {
+                    let e_obs = &rows.obs[..rows.expert_rows * self.obs_dim];
                     let r_im = self.discriminator_update(&ro, e_obs, &mut metrics)?;
                     let m = r_im.iter().map(|&r| r as f64).sum::<f64>() / r_im.len() as f64;
                     metrics.push((
@@ -440,7 +462,7 @@ impl Trainer {
                     }
                 }
                 // Lines 5–6: critic (eq. 7 on GAE returns) and policy (eq. 8).
-                self.ppo_update(&ro, e_obs.as_deref(), &mut metrics)?;
+                self.ppo_update(&ro, bc_rows.as_ref(), &mut metrics)?;
             }
         }
 
@@ -514,9 +536,18 @@ impl Trainer {
             final_values: vec![0.0; rows],
             last_values: vec![0.0; n],
             episodes: Vec::new(),
+            label_mse: None,
         };
         let log_std = vecs_of(self.policy.log_std.as_tensor())?;
-        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        // DAgger's learner acts with its deterministic action, the one evaluated and deployed:
+        // sampling noise keeps a policy moving through states where its mean action would
+        // stall, so those states were never labelled. PPO's rollouts must sample.
+        let noise = if self.cfg.algorithm == Algorithm::Bc && self.dagger.is_some() {
+            0.0
+        } else {
+            1.0
+        };
+        let std: Vec<f32> = log_std.iter().map(|l| noise * l.exp()).collect();
         let mut next = vec![0f32; n * d];
         let mut fin = vec![0f32; n * d];
         let mut rew = vec![0f32; n];
@@ -524,7 +555,21 @@ impl Trainer {
         let mut trunc = vec![false; n];
         let mut final_rows: Vec<usize> = Vec::new();
         let mut final_obs: Vec<f32> = Vec::new();
+        let mut labels = vec![0f32; if self.dagger.is_some() { n * a } else { 0 }];
+        let mut label_se = 0.0;
         for t in 0..t_len {
+            if let Some(dagger) = &mut self.dagger {
+                if !self
+                    .env
+                    .expert_actions(&mut labels)
+                    .map_err(TrainError::Env)?
+                {
+                    return Err(TrainError::Env(
+                        "bc.dagger_rows needs an environment with the scripted demonstrator".into(),
+                    ));
+                }
+                dagger.push(&self.obs, &labels);
+            }
             if !self.freeze_norm {
                 self.obs_norm.stats.update(&self.obs);
             }
@@ -533,6 +578,13 @@ impl Trainer {
             self.obs_norm.normalize(o);
             let x = Tensor::from_slice(o, (n, d), &Device::Cpu)?;
             let mean = vecs_of(&self.policy.net.forward(&x)?)?;
+            if self.dagger.is_some() {
+                label_se += mean
+                    .iter()
+                    .zip(&labels)
+                    .map(|(&m, &l)| ((gaussian::bound(m) - l) as f64).powi(2))
+                    .sum::<f64>();
+            }
             let v = vecs_of(&self.critic.forward(&x)?)?;
             ro.values[t * n..(t + 1) * n].copy_from_slice(&v);
             for i in 0..n {
@@ -592,6 +644,9 @@ impl Trainer {
             for (row, v) in final_rows.into_iter().zip(fv) {
                 ro.final_values[row] = v;
             }
+        }
+        if self.dagger.is_some() {
+            ro.label_mse = Some(label_se / (rows * a) as f64);
         }
         Ok(ro)
     }
@@ -667,11 +722,11 @@ impl Trainer {
     }
 
     /// Algorithm 1 lines 5–6: GAE, then epochs × minibatches of the PPO loss.
-    /// `e_obs` is τ_E normalised, needed only for the BC term (`bc.regularization`).
+    /// `bc_rows` (τ_E and DAgger's rows) feed only the BC term (`bc.regularization`).
     fn ppo_update(
         &mut self,
         ro: &Rollout,
-        e_obs: Option<&[f32]>,
+        bc_rows: Option<&BcRows>,
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<(), TrainError> {
         let (n, d, a) = (self.agents, self.obs_dim, self.act_dim);
@@ -692,7 +747,7 @@ impl Trainer {
         let mut perm: Vec<usize> = (0..rows).collect();
         let it = self.iteration;
         let bc_coef = self.cfg.bc.regularization;
-        let e_obs = e_obs.filter(|_| bc_coef > 0.0);
+        let bc_rows = bc_rows.filter(|_| bc_coef > 0.0);
         let mut acc = [0f64; 6];
         let mut k = 0.0;
         for _ in 0..p.update_epochs {
@@ -718,9 +773,9 @@ impl Trainer {
                 if p.norm_adv {
                     ppo::normalize_advantages(&mut ad);
                 }
-                let expert = match e_obs {
-                    Some(e_obs) => {
-                        let (xo, xa, _) = self.expert_batch(e_obs, b)?;
+                let expert = match bc_rows {
+                    Some(rows) => {
+                        let (xo, xa, _) = self.expert_batch(rows, b)?;
                         Some((xo, xa, bc_coef))
                     }
                     None => None,
@@ -773,36 +828,42 @@ impl Trainer {
         Ok(())
     }
 
-    /// τ_E with normalised observations, and the minibatch size `bc.batch_size` allows.
-    fn normalized_expert(&self) -> Result<(Vec<f32>, usize), TrainError> {
+    /// The rows every BC loss samples, observations normalised: τ_E, then DAgger's.
+    fn bc_rows(&self) -> Result<BcRows, TrainError> {
         let expert = self
             .expert
             .as_ref()
             .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let mut e_obs = expert.obs.clone();
-        self.obs_norm.normalize(&mut e_obs);
-        Ok((e_obs, self.cfg.bc.batch_size.min(expert.len())))
+        let mut obs = expert.obs.clone();
+        let mut actions = expert.actions.clone();
+        if let Some(dagger) = &self.dagger {
+            let (o, a) = dagger.rows();
+            obs.extend_from_slice(o);
+            actions.extend_from_slice(a);
+        }
+        self.obs_norm.normalize(&mut obs);
+        Ok(BcRows {
+            obs,
+            actions,
+            expert_rows: expert.len(),
+        })
     }
 
-    /// A random minibatch of `b` rows of τ_E: normalised observations `[b, obs]` and the
+    /// A random minibatch of `b` rows of `rows`: normalised observations `[b, obs]` and the
     /// expert actions (as a tensor `[b, act]` and as a vector).
     fn expert_batch(
         &mut self,
-        e_obs: &[f32],
+        rows: &BcRows,
         b: usize,
     ) -> Result<(Tensor, Tensor, Vec<f32>), TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
-        let expert = self
-            .expert
-            .as_ref()
-            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let m = expert.len();
+        let m = rows.actions.len() / a;
         let mut xo = Vec::with_capacity(b * d);
         let mut xa = Vec::with_capacity(b * a);
         for _ in 0..b {
             let r = self.rng.below(m);
-            xo.extend_from_slice(&e_obs[r * d..(r + 1) * d]);
-            xa.extend_from_slice(&expert.actions[r * a..(r + 1) * a]);
+            xo.extend_from_slice(&rows.obs[r * d..(r + 1) * d]);
+            xa.extend_from_slice(&rows.actions[r * a..(r + 1) * a]);
         }
         let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
         let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
@@ -816,7 +877,8 @@ impl Trainer {
     /// fresh, as without a warm start.
     fn pretrain(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
         let updates = self.cfg.bc.pretrain_updates;
-        let (e_obs, b) = self.normalized_expert()?;
+        let rows = self.bc_rows()?;
+        let b = self.cfg.bc.batch_size.min(rows.expert_rows);
         let mut opt = AdamW::for_vars(
             &self.policy.net.vars(),
             self.cfg.bc.learning_rate,
@@ -825,7 +887,7 @@ impl Trainer {
         );
         let mut mse = 0.0;
         for _ in 0..updates {
-            let (xo, xa, _) = self.expert_batch(&e_obs, b)?;
+            let (xo, xa, _) = self.expert_batch(&rows, b)?;
             let loss = (self.policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
             mse = check_finite(keys::BC_PRETRAIN_MSE, loss.to_scalar::<f32>()? as f64, 0)?;
             let grads = loss.backward()?;
@@ -841,12 +903,17 @@ impl Trainer {
 
     /// BC: `updates_per_iteration` minibatch steps of the negative log-likelihood on τ_E.
     fn bc_update(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
-        let (e_obs, b) = self.normalized_expert()?;
+        let rows = self.bc_rows()?;
+        let b = self
+            .cfg
+            .bc
+            .batch_size
+            .min(rows.actions.len() / self.act_dim);
         let bcfg = self.cfg.bc.clone();
         let it = self.iteration;
         let (mut loss_acc, mut mse_acc) = (0.0, 0.0);
         for _ in 0..bcfg.updates_per_iteration {
-            let (xo, xa_t, xa) = self.expert_batch(&e_obs, b)?;
+            let (xo, xa_t, xa) = self.expert_batch(&rows, b)?;
             let mean = self.policy.net.forward(&xo)?;
             let loss = bc::bc_loss(&mean, self.policy.log_std.as_tensor(), &xa_t)?;
             let lv = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, it)?;
@@ -984,6 +1051,14 @@ impl Trainer {
         t.push(("reward.mean".into(), f64t(&rs.stats.mean)?));
         t.push(("reward.var".into(), f64t(&rs.stats.var)?));
         t.push(("reward.returns".into(), f64t(&rs.returns)?));
+        if let Some(dagger) = self.dagger.as_ref().filter(|d| !d.is_empty()) {
+            let (o, a) = dagger.rows();
+            t.push(("dagger.obs".into(), Tensor::from_slice(o, o.len(), dev)?));
+            t.push((
+                "dagger.actions".into(),
+                Tensor::from_slice(a, a.len(), dev)?,
+            ));
+        }
         let header = CheckpointHeader {
             format: CHECKPOINT_FORMAT.into(),
             config: self.cfg.clone(),
@@ -996,6 +1071,7 @@ impl Trainer {
             disc_opt_t: self.disc.as_ref().map(|d| d.opt.t),
             obs_count: self.obs_norm.stats.count,
             reward_count: rs.stats.count,
+            dagger_next: self.dagger.as_ref().map(Relabelled::next),
         };
         let mut meta = HashMap::new();
         meta.insert(
@@ -1078,6 +1154,19 @@ impl Trainer {
         self.reward_scaler.stats.var = f64v("reward.var")?;
         self.reward_scaler.stats.count = header.reward_count;
         self.reward_scaler.returns = f64v("reward.returns")?;
+        if let (Some(dagger), Some(next)) = (&mut self.dagger, header.dagger_next)
+            && tensors.contains_key("dagger.obs")
+        {
+            let obs = checkpoint::take(&tensors, "dagger.obs")?.to_vec1::<f32>()?;
+            let actions = checkpoint::take(&tensors, "dagger.actions")?.to_vec1::<f32>()?;
+            let rows = obs.len() / self.obs_dim;
+            if obs.len() != rows * self.obs_dim || actions.len() != rows * self.act_dim {
+                return Err(TrainError::Checkpoint(
+                    "DAgger rows do not match the observation/action widths".into(),
+                ));
+            }
+            dagger.restore(obs, actions, next);
+        }
         self.rng = Rng::from_state(header.rng_state);
         self.iteration = header.iteration;
         self.env_steps = header.env_steps;

@@ -15,7 +15,18 @@ fn comparable(s: &VecSink) -> Vec<(u64, String, u64)> {
 
 #[test]
 fn resumed_run_continues_the_same_curve() {
-    let mut cfg = toy_config(Algorithm::Iadrl, 3);
+    resumes_on_the_same_curve(toy_config(Algorithm::Iadrl, 3));
+}
+
+#[test]
+fn resumed_dagger_run_keeps_its_labelled_states() {
+    // The labelled rows are part of the state: without them the BC minibatches would differ.
+    let mut cfg = toy_config(Algorithm::Bc, 3);
+    cfg.bc.dagger_rows = 500;
+    resumes_on_the_same_curve(cfg);
+}
+
+fn resumes_on_the_same_curve(mut cfg: coalition_worker::rl::ExperimentConfig) {
     cfg.checkpoint_interval = 2;
     cfg.eval_interval = 2;
     cfg.eval_episodes = 4;

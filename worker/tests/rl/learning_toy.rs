@@ -1,6 +1,6 @@
 //! Learning on the toy reach task: fast checks that each algorithm learns at all.
 
-use coalition_worker::rl::{Algorithm, NullSink};
+use coalition_worker::rl::{Algorithm, NullSink, VecSink, keys};
 
 use crate::toy::{toy_config, toy_trainer};
 
@@ -40,6 +40,31 @@ fn bc_fits_the_toy_expert() {
     let after = t.expert_action_mse().unwrap();
     eprintln!("toy BC: action MSE {before:.4} → {after:.4}");
     assert!(after < 0.05, "{after}");
+    let eval = t.evaluate(16, 3, false).unwrap().summary;
+    assert!(eval.completion_rate >= 0.8, "{}", eval.completion_rate);
+}
+
+#[test]
+fn dagger_labels_the_learners_own_states_and_closes_the_gap() {
+    // BC with DAgger: the rollout states are labelled by the toy's expert and kept; the
+    // policy's gap to those labels on its own states falls, and it reaches the target.
+    let mut cfg = toy_config(Algorithm::Bc, 2);
+    cfg.budget_env_steps = 64 * 2 * 8;
+    cfg.bc.dagger_rows = 4096;
+    let mut t = toy_trainer(cfg);
+    let mut sink = VecSink::default();
+    while !t.is_done() {
+        t.run_iteration(&mut sink).unwrap();
+    }
+    let gap: Vec<f64> = sink
+        .records
+        .iter()
+        .filter(|r| r.1 == keys::DAGGER_LABEL_MSE)
+        .map(|r| r.2)
+        .collect();
+    eprintln!("toy DAgger: label MSE per iteration {gap:.4?}");
+    assert_eq!(gap.len(), 8);
+    assert!(gap[7] < 0.5 * gap[0] && gap[7] < 0.05, "{gap:?}");
     let eval = t.evaluate(16, 3, false).unwrap().summary;
     assert!(eval.completion_rate >= 0.8, "{}", eval.completion_rate);
 }

@@ -107,6 +107,15 @@ impl VecEnv for Reach {
         }
         Ok(out)
     }
+
+    fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
+        let mut o = [0f32; 4];
+        for i in 0..self.n {
+            self.observe(i, &mut o);
+            actions[i * 2..(i + 1) * 2].copy_from_slice(&expert_action(&o));
+        }
+        Ok(true)
+    }
 }
 
 /// The scripted expert: head for the target at full speed, with a small deterministic wobble

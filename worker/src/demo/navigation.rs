@@ -1,0 +1,272 @@
+//! The demonstrator's UGV navigation: a floor grid with each cell's clearance from the
+//! warehouse's boxes, and per goal a cost-to-go field (Dijkstra, 8-connected) whose steepest
+//! descent is the route. Cells near a box cost more, so routes keep to the middle of aisles
+//! and doorways.
+//!
+//! Why a field and not a waypoint plan: the direction to drive is then a function of where
+//! the UGV is and where it is going, nothing else. A plan made at the start of a route
+//! depends on where the UGV stood then, so from one spot two episodes could drive opposite
+//! ways, and a learner imitating it (BC, DAgger labels) sees the same observation with
+//! opposite actions (measured: a demonstrator re-planning from scratch disagreed with the
+//! one following its plan on 26 % of steps).
+
+use crate::sim::warehouse::{HALF_SIZE, Warehouse};
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// Grid cell side, m.
+const CELL: f32 = 0.25;
+/// Cells per side.
+const N: usize = (2.0 * HALF_SIZE / CELL) as usize;
+/// Cells closer than this to a box are not driven through (UGV half-diagonal + margin), m.
+const MIN_CLEARANCE: f32 = 0.6;
+/// Within this clearance a cell's cost grows linearly, up to `1 + WALL_COST`, m.
+const COMFORT_CLEARANCE: f32 = 1.8;
+const WALL_COST: f32 = 4.0;
+/// How far ahead along the route the UGV steers, cells.
+const LOOK_AHEAD: usize = 6;
+
+/// Clearance of every floor cell of one warehouse.
+#[derive(Clone, Debug)]
+pub struct NavGrid {
+    clearance: Vec<f32>,
+}
+
+/// Cost-to-go to one goal over a [`NavGrid`].
+#[derive(Clone, Debug)]
+pub struct CostField {
+    /// The goal point, m.
+    pub goal: [f32; 2],
+    cost: Vec<f32>,
+}
+
+fn index(i: usize, j: usize) -> usize {
+    j * N + i
+}
+
+/// Centre of cell (i, j), m.
+fn centre(i: usize, j: usize) -> [f32; 2] {
+    [
+        -HALF_SIZE + (i as f32 + 0.5) * CELL,
+        -HALF_SIZE + (j as f32 + 0.5) * CELL,
+    ]
+}
+
+/// The cell holding the point (clamped to the floor).
+fn cell_of(p: [f32; 2]) -> (usize, usize) {
+    let c = |x: f32| (((x + HALF_SIZE) / CELL).floor().max(0.0) as usize).min(N - 1);
+    (c(p[0]), c(p[1]))
+}
+
+/// The 8 neighbours of a cell with their step lengths (in cells).
+fn neighbours(i: usize, j: usize) -> impl Iterator<Item = (usize, usize, f32)> {
+    const STEPS: [(i32, i32, f32); 8] = [
+        (1, 0, 1.0),
+        (-1, 0, 1.0),
+        (0, 1, 1.0),
+        (0, -1, 1.0),
+        (1, 1, std::f32::consts::SQRT_2),
+        (1, -1, std::f32::consts::SQRT_2),
+        (-1, 1, std::f32::consts::SQRT_2),
+        (-1, -1, std::f32::consts::SQRT_2),
+    ];
+    STEPS.into_iter().filter_map(move |(di, dj, l)| {
+        let (a, b) = (i as i32 + di, j as i32 + dj);
+        (a >= 0 && b >= 0 && (a as usize) < N && (b as usize) < N)
+            .then_some((a as usize, b as usize, l))
+    })
+}
+
+#[derive(PartialEq)]
+struct Open(f32, usize);
+
+impl Eq for Open {}
+
+impl Ord for Open {
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.0.total_cmp(&self.0)
+    }
+}
+
+impl PartialOrd for Open {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+impl NavGrid {
+    /// The grid of `wh`: each cell's distance to the nearest box footprint or outer edge.
+    pub fn new(wh: &Warehouse) -> Self {
+        let mut clearance = vec![0f32; N * N];
+        for j in 0..N {
+            for i in 0..N {
+                let [x, y] = centre(i, j);
+                let edge = (HALF_SIZE - x.abs()).min(HALF_SIZE - y.abs());
+                let boxes = wh.boxes().iter().map(|b| {
+                    let dx = (b.min[0] - x).max(x - b.max[0]).max(0.0);
+                    let dy = (b.min[1] - y).max(y - b.max[1]).max(0.0);
+                    (dx * dx + dy * dy).sqrt()
+                });
+                clearance[index(i, j)] = boxes.fold(edge, f32::min);
+            }
+        }
+        Self { clearance }
+    }
+
+    fn free(&self, k: usize) -> bool {
+        self.clearance[k] >= MIN_CLEARANCE
+    }
+
+    /// Cost of crossing cell k per cell length.
+    fn cell_cost(&self, k: usize) -> f32 {
+        let c = self.clearance[k];
+        1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0)
+    }
+
+    /// The cost-to-go field to `goal` (Dijkstra from the goal's cell over free cells).
+    pub fn field(&self, goal: [f32; 2]) -> CostField {
+        let mut cost = vec![f32::INFINITY; N * N];
+        let (gi, gj) = cell_of(goal);
+        let mut open = BinaryHeap::new();
+        cost[index(gi, gj)] = 0.0;
+        open.push(Open(0.0, index(gi, gj)));
+        while let Some(Open(c, k)) = open.pop() {
+            if c > cost[k] {
+                continue;
+            }
+            let (i, j) = (k % N, k / N);
+            for (a, b, l) in neighbours(i, j) {
+                let m = index(a, b);
+                if !self.free(m) {
+                    continue;
+                }
+                let nc = c + l * 0.5 * (self.cell_cost(k) + self.cell_cost(m));
+                if nc < cost[m] {
+                    cost[m] = nc;
+                    open.push(Open(nc, m));
+                }
+            }
+        }
+        CostField { goal, cost }
+    }
+
+    /// The point to steer for from `p` towards `field.goal`: `LOOK_AHEAD` cells down the
+    /// field's steepest descent (the goal itself once it is that close). From a cell the
+    /// field does not reach (inside a box's margin), the nearest reached cell.
+    pub fn steer(&self, field: &CostField, p: [f32; 2]) -> [f32; 2] {
+        let (mut i, mut j) = cell_of(p);
+        if !field.cost[index(i, j)].is_finite() {
+            match self.nearest_reached(field, i, j) {
+                Some((a, b)) => return centre(a, b),
+                None => return field.goal,
+            }
+        }
+        for _ in 0..LOOK_AHEAD {
+            if field.cost[index(i, j)] == 0.0 {
+                return field.goal;
+            }
+            let best = neighbours(i, j)
+                .map(|(a, b, _)| (a, b, field.cost[index(a, b)]))
+                .min_by(|x, y| x.2.total_cmp(&y.2));
+            match best {
+                Some((a, b, c)) if c < field.cost[index(i, j)] => (i, j) = (a, b),
+                _ => return field.goal,
+            }
+        }
+        centre(i, j)
+    }
+
+    /// Route length left from `p` to the goal along the field, m (∞ where it does not reach).
+    pub fn cost_to_go(&self, field: &CostField, p: [f32; 2]) -> f32 {
+        let (i, j) = cell_of(p);
+        field.cost[index(i, j)] * CELL
+    }
+
+    /// The reached cell nearest to (i, j) within 2 m, ring by ring.
+    fn nearest_reached(&self, field: &CostField, i: usize, j: usize) -> Option<(usize, usize)> {
+        let r_max = (2.0 / CELL) as i32;
+        for r in 1..=r_max {
+            let mut best: Option<(usize, usize, f32)> = None;
+            for dj in -r..=r {
+                for di in -r..=r {
+                    if di.abs() != r && dj.abs() != r {
+                        continue;
+                    }
+                    let (a, b) = (i as i32 + di, j as i32 + dj);
+                    if a < 0 || b < 0 || a as usize >= N || b as usize >= N {
+                        continue;
+                    }
+                    let c = field.cost[index(a as usize, b as usize)];
+                    if c.is_finite() && best.is_none_or(|x| c < x.2) {
+                        best = Some((a as usize, b as usize, c));
+                    }
+                }
+            }
+            if let Some((a, b, _)) = best {
+                return Some((a, b));
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::config::Layout;
+
+    /// Follows the field from `p` with 0.25 m steps; the points passed.
+    fn follow(grid: &NavGrid, f: &CostField, mut p: [f32; 2]) -> Vec<[f32; 2]> {
+        let mut out = vec![p];
+        for _ in 0..2000 {
+            let s = grid.steer(f, p);
+            let d = [s[0] - p[0], s[1] - p[1]];
+            let n = (d[0] * d[0] + d[1] * d[1]).sqrt();
+            if n < 0.05 {
+                break;
+            }
+            let step = n.min(0.25);
+            p = [p[0] + d[0] / n * step, p[1] + d[1] / n * step];
+            out.push(p);
+        }
+        out
+    }
+
+    #[test]
+    fn routes_reach_the_goal_through_a_doorway_without_touching_a_box() {
+        let wh = Warehouse::new(Layout::Simple);
+        let grid = NavGrid::new(&wh);
+        // From zone 3 (x > 0, y < 0) to zone 1 (x < 0, y > 0): two doorways.
+        let goal = [-12.0, 16.0];
+        let f = grid.field(goal);
+        let path = follow(&grid, &f, [18.7, -2.6]);
+        let end = *path.last().unwrap();
+        assert!(
+            (end[0] - goal[0]).abs() < 0.1 && (end[1] - goal[1]).abs() < 0.1,
+            "{end:?}"
+        );
+        for p in &path {
+            assert!(
+                wh.is_free(p[0], p[1], 0.5),
+                "{p:?} is within 0.5 m of a box"
+            );
+        }
+    }
+
+    #[test]
+    fn the_steering_direction_depends_only_on_the_position() {
+        // Markov: two visits of the same point steer the same way, and every point of a route
+        // steers towards the rest of that route, never back.
+        let wh = Warehouse::new(Layout::Simple);
+        let grid = NavGrid::new(&wh);
+        let f = grid.field([12.3, 19.25]);
+        let path = follow(&grid, &f, [18.7, -2.6]);
+        let mut last = f32::INFINITY;
+        for p in &path {
+            let c = grid.cost_to_go(&f, *p);
+            assert!(c <= last + 1e-3, "cost to go rose to {c} at {p:?}");
+            last = c;
+        }
+        assert!(path.len() > 20);
+    }
+}
