@@ -154,6 +154,7 @@ pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
             set_usize!(x.ugv_rays, s.ugv_rays);
             set_usize!(x.uav_rays_per_ring, s.uav_rays_per_ring);
             set!(x.uav_ring_elevation_deg, s.uav_ring_elevation_deg);
+            set!(x.route_hint, s.route_hint);
         }
         set!(d.record_trajectory, e.record_trajectory);
     }
@@ -347,6 +348,7 @@ pub fn spec_from_config(c: &ExperimentConfig, dataset_id: Option<&str>) -> pb::E
                 ugv_rays: Some(e.sensors.ugv_rays as u32),
                 uav_rays_per_ring: Some(e.sensors.uav_rays_per_ring as u32),
                 uav_ring_elevation_deg: Some(e.sensors.uav_ring_elevation_deg),
+                route_hint: Some(e.sensors.route_hint),
             }),
             record_trajectory: Some(e.record_trajectory),
         }),
@@ -454,6 +456,7 @@ mod tests {
         c.bc.pretrain_updates = 500;
         c.bc.regularization = 3.0;
         c.bc.dagger_rows = 4096;
+        c.env.sensors.route_hint = true;
         c.ppo.obs_var_floor = 0.05;
         c.ppo.final_log_std = Some(-2.0);
         let back = config_from_spec(&spec_from_config(&c, None)).unwrap();

@@ -9,14 +9,10 @@
 //! (`navigation.rs` says why), the UAV's phase from what it sees — so the demonstrator also
 //! labels states a learner reached (DAgger, `bc.dagger_rows`).
 
-use super::navigation::{CostField, NavGrid};
-use crate::sim::warehouse::{RackFace, Warehouse};
+use crate::sim::navigation::{self, CostField, NavGrid};
+use crate::sim::warehouse::Warehouse;
 use crate::sim::{CoalitionState, Target, World};
 
-/// Stand-off of the UGV from a rack face when scanning a low target, m.
-const LOW_STANDOFF: f32 = 0.75;
-/// Stand-off of the UGV from a rack face when launching for a high target, m.
-const HIGH_STANDOFF: f32 = 1.3;
 /// Stand-off of the hovering UAV from a rack face, m.
 const UAV_STANDOFF: f32 = 0.5;
 /// UGV cruise speed, m/s, and position gain, 1/s.
@@ -91,7 +87,7 @@ impl Demonstrator {
         let Some(t) = next else {
             return hold;
         };
-        let stand = self.stand_point(&t);
+        let stand = navigation::stand_point(&self.warehouse.as_ref().expect("set above").0, &t);
         let d = dist2(st.ugv_pos, stand);
         let speed = (st.ugv_vel[0].powi(2) + st.ugv_vel[1].powi(2)).sqrt();
         if t.high && d < 0.15 && speed < 0.15 {
@@ -137,33 +133,10 @@ impl Demonstrator {
         fly(st.uav_pos, st.uav_vel, goal, UAV_CRUISE, acc, tau)
     }
 
-    /// Where the UGV parks for target `t`: off its rack face, in the aisle.
-    fn stand_point(&self, t: &Target) -> [f32; 2] {
-        match self.face_of(t) {
-            Some(f) => {
-                let off = if t.high { HIGH_STANDOFF } else { LOW_STANDOFF };
-                [t.pos[0], f.y + f.normal_y * off]
-            }
-            None => [t.pos[0], t.pos[1]],
-        }
-    }
-
     /// Outward normal (y) of the rack face a target sits on; 0 when it is not on a face.
     fn face_normal(&self, t: &Target) -> f32 {
-        self.face_of(t).map_or(0.0, |f| f.normal_y)
-    }
-
-    fn face_of(&self, t: &Target) -> Option<RackFace> {
-        self.warehouse.as_ref().and_then(|(w, _)| {
-            w.faces()
-                .iter()
-                .find(|f| {
-                    (f.y - t.pos[1]).abs() < 0.05
-                        && t.pos[0] >= f.x0 - 0.5
-                        && t.pos[0] <= f.x1 + 0.5
-                })
-                .copied()
-        })
+        let (wh, _) = self.warehouse.as_ref().expect("set in act");
+        navigation::face_of(wh, t).map_or(0.0, |f| f.normal_y)
     }
 }
 

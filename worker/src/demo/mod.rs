@@ -10,7 +10,6 @@
 
 pub mod dataset;
 pub mod demonstrator;
-pub mod navigation;
 pub mod record;
 
 pub use dataset::{Dataset, DatasetError, DatasetHeader, EpisodeMeta, ScenarioSummary};

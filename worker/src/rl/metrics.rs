@@ -145,6 +145,9 @@ pub mod keys {
     /// and the demonstrator's label on the rollout's own states (0 = it acts as the
     /// demonstrator would wherever it goes).
     pub const DAGGER_LABEL_MSE: &str = "losses/dagger_label_mse";
+    /// DAgger for IADRL and GAIL: deterministic probe steps this iteration (labelled, not in
+    /// the env-step budget).
+    pub const DAGGER_PROBE_STEPS: &str = "charts/dagger_probe_steps";
     /// Action mean-squared error of the BC warm start's last minibatch (iteration 0 only).
     pub const BC_PRETRAIN_MSE: &str = "losses/bc_pretrain_mse";
     /// Mean D on expert samples.

@@ -171,6 +171,8 @@ pub struct Trainer {
     last_eval: Option<EvalReport>,
     /// DAgger's labelled rollout states (`bc.dagger_rows` > 0).
     dagger: Option<Relabelled>,
+    /// The observation of DAgger's deterministic probe on `eval_env` (None: reset it first).
+    probe_obs: Option<Vec<f32>>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -295,6 +297,7 @@ impl Trainer {
             last_eval: None,
             dagger: (cfg.bc.dagger_rows > 0)
                 .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
+            probe_obs: None,
             cfg,
         })
     }
@@ -427,6 +430,9 @@ impl Trainer {
         match alg {
             Algorithm::Bc => self.bc_update(&mut metrics)?,
             _ => {
+                if self.dagger.is_some() {
+                    self.dagger_probe(&mut metrics)?;
+                }
                 // τ_E (and DAgger's rows) normalised once per iteration (the statistics are
                 // fixed after the rollout) for D and for the PPO loss's BC term.
                 let bc_rows = if self.expert.is_some() {
@@ -474,6 +480,7 @@ impl Trainer {
             // Re-seed at every checkpoint boundary so that a run resumed from here continues
             // the same curve as the uninterrupted one (episodes in flight are dropped).
             self.needs_reset = true;
+            self.probe_obs = None;
         }
         let done = self.is_done();
         let ei = self.cfg.eval_interval;
@@ -649,6 +656,46 @@ impl Trainer {
             ro.label_mse = Some(label_se / (rows * a) as f64);
         }
         Ok(ro)
+    }
+
+    /// DAgger for IADRL and GAIL: `rollout_steps` steps of the deterministic policy on the
+    /// evaluation environment, every state labelled by the demonstrator. Their PPO rollouts
+    /// must sample, and a mean action can stall where sampling noise moves on, so without this
+    /// the states the deployed policy reaches would never be labelled. These steps are not
+    /// counted in `env_steps`; `charts/dagger_probe_steps` reports them.
+    fn dagger_probe(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let n = self.eval_env.num_agents();
+        let mut obs = match self.probe_obs.take() {
+            Some(o) => o,
+            None => {
+                let mut o = vec![0f32; n * d];
+                let seed = Rng::derive(self.cfg.seed, 9 + self.iteration).next_u64();
+                self.eval_env.reset(seed, &mut o).map_err(TrainError::Env)?;
+                o
+            }
+        };
+        let (mut fin, mut rew) = (vec![0f32; n * d], vec![0f32; n]);
+        let (mut term, mut trunc) = (vec![false; n], vec![false; n]);
+        let mut labels = vec![0f32; n * a];
+        let steps = self.cfg.ppo.rollout_steps;
+        for _ in 0..steps {
+            self.eval_env
+                .expert_actions(&mut labels)
+                .map_err(TrainError::Env)?;
+            if let Some(dagger) = &mut self.dagger {
+                dagger.push(&obs, &labels);
+            }
+            let mut x = obs.clone();
+            self.obs_norm.normalize(&mut x);
+            let act = self.policy.act_deterministic(&x, n)?;
+            self.eval_env
+                .step(&act, &mut obs, &mut fin, &mut rew, &mut term, &mut trunc)
+                .map_err(TrainError::Env)?;
+        }
+        self.probe_obs = Some(obs);
+        metrics.push((keys::DAGGER_PROBE_STEPS.into(), (steps * n) as f64));
+        Ok(())
     }
 
     /// Discriminator inputs `[obs ‖ action]` for the given rows.
@@ -976,6 +1023,8 @@ impl Trainer {
         seed: u64,
         record: bool,
     ) -> Result<EvalReport, TrainError> {
+        // The evaluation resets the environment DAgger's probe runs on.
+        self.probe_obs = None;
         eval::run_deterministic(
             self.eval_env.as_mut(),
             &self.policy,

@@ -330,6 +330,11 @@ pub struct SensorParams {
     pub uav_rays_per_ring: usize,
     /// Elevation of the UAV's upper and lower rings, degrees. Default 45 (paper §IV-A-1).
     pub uav_ring_elevation_deg: f32,
+    /// A route-hint sensor, not in the paper: 3 more observation floats, the direction (unit
+    /// x, y) in which the route to the current target's stand point leaves the UGV and its
+    /// remaining length / 25 m (capped at 4) — what a warehouse robot's map-based planner
+    /// gives. The paper's agents navigate from rays and positions alone. Default false.
+    pub route_hint: bool,
 }
 
 impl Default for SensorParams {
@@ -340,6 +345,7 @@ impl Default for SensorParams {
             ugv_rays: 8,
             uav_rays_per_ring: 8,
             uav_ring_elevation_deg: 45.0,
+            route_hint: false,
         }
     }
 }

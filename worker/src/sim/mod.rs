@@ -28,6 +28,7 @@ pub mod agents;
 pub mod bench;
 pub mod config;
 pub mod episode;
+pub mod navigation;
 pub mod obs;
 pub mod render;
 pub mod reward;

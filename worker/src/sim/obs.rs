@@ -10,8 +10,9 @@
 //! | UAV rays | 5·3·R_a | rings horizontal, +elevation, −elevation; same 5 floats per ray |
 //! | UAV proprio | 10 | v_x, v_y, v_z / uav.max_speed; (UAV − UGV) position / 20 m; docked; battery / capacity; z / 7 m; disabled |
 //! | target slots | 9·K | per slot: (target − UGV) / 25 m (3); (target − UAV) / 25 m (3); high; reached; present |
+//! | route hint (only with `sensors.route_hint`) | 3 | unit (x, y) direction of the route to the current target's stand point; its length / 25 m, ≤ 4 |
 //!
-//! so `obs_dim = 5·R_g + 4 + 15·R_a + 10 + 9·K`, with R_g = `sensors.ugv_rays`,
+//! so `obs_dim = 5·R_g + 4 + 15·R_a + 10 + 9·K (+ 3)`, with R_g = `sensors.ugv_rays`,
 //! R_a = `sensors.uav_rays_per_ring`, K = `max_targets`; 210 with the defaults (8, 8, 4).
 //! Unused slots are all zeros (present = 0). Rays are cast from the agent's centre.
 
@@ -26,6 +27,8 @@ pub const UGV_PROPRIO: usize = 4;
 pub const UAV_PROPRIO: usize = 10;
 /// Floats per target slot.
 pub const TARGET_FEATURES: usize = 9;
+/// Route-hint floats (`sensors.route_hint`).
+pub const ROUTE_HINT: usize = 3;
 /// Action floats per coalition: UGV (a_x, a_y), UAV (a_x, a_y, a_z), each in [−1, 1].
 pub const ACT_DIM: usize = 5;
 /// The action layout, as stored in dataset headers.
@@ -53,6 +56,10 @@ pub struct ObsLayout {
     pub uav_rays_per_ring: usize,
     /// Target slots K.
     pub max_targets: usize,
+    /// The route-hint block is present (left out of the serialised form when absent, so
+    /// dataset headers written before it existed read back unchanged).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub route_hint: bool,
 }
 
 impl ObsLayout {
@@ -62,6 +69,7 @@ impl ObsLayout {
             ugv_rays: cfg.sensors.ugv_rays,
             uav_rays_per_ring: cfg.sensors.uav_rays_per_ring,
             max_targets: cfg.max_targets,
+            route_hint: cfg.sensors.route_hint,
         }
     }
 
@@ -90,15 +98,20 @@ impl ObsLayout {
         self.uav_proprio_offset() + UAV_PROPRIO
     }
 
-    /// `5·R_g + 4 + 15·R_a + 10 + 9·K`.
-    pub fn dim(&self) -> usize {
+    /// Offset of the route-hint block (the end of the target slots).
+    pub fn route_hint_offset(&self) -> usize {
         self.targets_offset() + TARGET_FEATURES * self.max_targets
+    }
+
+    /// `5·R_g + 4 + 15·R_a + 10 + 9·K`, + 3 with the route hint.
+    pub fn dim(&self) -> usize {
+        self.route_hint_offset() + if self.route_hint { ROUTE_HINT } else { 0 }
     }
 
     /// A stable, human-readable description of every block; two layouts are compatible
     /// exactly when their descriptions are equal.
     pub fn describe(&self) -> String {
-        format!(
+        let mut s = format!(
             "coalition-obs/v1 dim={} ugv_rays={}x[dist,obstacle,ugv,uav,target]@0 \
              ugv_proprio=[vx,vy,x,y]@{} uav_rays=3x{}x[dist,obstacle,ugv,uav,target]@{} \
              uav_proprio=[vx,vy,vz,dx,dy,dz,docked,battery,z,disabled]@{} \
@@ -111,6 +124,14 @@ impl ObsLayout {
             self.uav_proprio_offset(),
             self.max_targets,
             self.targets_offset(),
-        )
+        );
+        if self.route_hint {
+            // Only with the hint, so layouts without it keep their description (and datasets).
+            s.push_str(&format!(
+                " route_hint=[dx,dy,length]@{}",
+                self.route_hint_offset()
+            ));
+        }
+        s
     }
 }

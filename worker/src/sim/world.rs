@@ -16,6 +16,7 @@
 use super::agents::{self, AgentBodies};
 use super::config::{Scenario, SimConfig, SpawnSelection, TargetSelection};
 use super::episode::{Collisions, EpisodeInfo, Target, Trajectory, TrajectoryPoint};
+use super::navigation::{self, CostField, NavGrid};
 use super::obs::{ACT_DIM, ObsLayout, RAY_FEATURES, TARGET_FEATURES};
 use super::reward::RewardEvent;
 use super::rng::Rng;
@@ -103,6 +104,8 @@ struct Coalition {
     trajectory: Vec<TrajectoryPoint>,
     /// Reward accumulated during the current step.
     step_reward: f32,
+    /// Cost-to-go to the current target's stand point (`sensors.route_hint`).
+    route: Option<CostField>,
 }
 
 /// One simulated warehouse with its coalitions.
@@ -117,6 +120,8 @@ pub struct World {
     ugv_dirs: Vec<Vector>,
     uav_dirs: Vec<Vector>,
     rng: Rng,
+    /// The floor grid of the route-hint sensor (`sensors.route_hint`).
+    nav: Option<Arc<NavGrid>>,
 }
 
 impl World {
@@ -140,7 +145,11 @@ impl World {
             ugv_dirs,
             uav_dirs,
             rng: Rng::new(seed),
+            nav: None,
         };
+        if w.cfg.sensors.route_hint {
+            w.nav = Some(Arc::new(NavGrid::new(&w.warehouse)));
+        }
         w.reset(seed);
         w
     }
@@ -217,10 +226,12 @@ impl World {
                 battery_failure: false,
                 trajectory: Vec::new(),
                 step_reward: 0.0,
+                route: None,
             });
         }
         for c in 0..cfg.coalitions {
             self.reset_coalition(c);
+            self.update_route(c);
         }
         // The BVH is filled by the first physics step; fill it now so the first observation's
         // rays see the walls (agents and targets are synced by `refresh_queries`).
@@ -481,7 +492,7 @@ impl World {
             ap.z / warehouse::CEILING,
             f32::from(u8::from(co.uav_disabled)),
         ]);
-        let slots = &mut o[l.targets_offset()..];
+        let slots = &mut o[l.targets_offset()..l.route_hint_offset()];
         for (k, slot) in slots.chunks_exact_mut(TARGET_FEATURES).enumerate() {
             match co.targets.get(k) {
                 Some(t) => {
@@ -501,6 +512,25 @@ impl World {
                     ]);
                 }
                 None => slot.fill(0.0),
+            }
+        }
+        if let (Some(nav), true) = (&self.nav, l.route_hint) {
+            let hint = &mut o[l.route_hint_offset()..l.dim()];
+            match &co.route {
+                Some(route) => {
+                    let p = [gp.x, gp.y];
+                    let s = nav.steer(route, p);
+                    let (dx, dy) = (s[0] - p[0], s[1] - p[1]);
+                    let n = (dx * dx + dy * dy).sqrt();
+                    let (ux, uy) = if n > 1e-6 {
+                        (dx / n, dy / n)
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    let left = (nav.cost_to_go(route, p) / h).min(4.0);
+                    hint.copy_from_slice(&[ux, uy, left]);
+                }
+                None => hint.fill(0.0),
             }
         }
         debug_assert_eq!(RAY_FEATURES * (self.ugv_dirs.len()), l.ugv_proprio_offset());
@@ -693,6 +723,7 @@ impl World {
             if !(out.terminated[c] || out.truncated[c]) {
                 continue;
             }
+            self.update_route(c);
             self.observe_coalition(c, &mut out.final_obs[c * d..(c + 1) * d]);
             let co = &mut self.coalitions[c];
             let trajectory = cfg.record_trajectory.then(|| Trajectory {
@@ -724,7 +755,31 @@ impl World {
             self.refresh_queries();
         }
         // 6. Observations.
+        for c in 0..n {
+            self.update_route(c);
+        }
         self.observe(out.obs);
+    }
+
+    /// Points coalition `c`'s route hint at its current (first unreached) target's stand
+    /// point; a Dijkstra over the floor grid only when that target changes.
+    fn update_route(&mut self, c: usize) {
+        let Some(nav) = &self.nav else {
+            return;
+        };
+        let co = &mut self.coalitions[c];
+        let goal = co
+            .targets
+            .iter()
+            .find(|t| !t.reached)
+            .map(|t| navigation::stand_point(&self.warehouse, t));
+        match goal {
+            Some(g) if co.route.as_ref().is_none_or(|r| r.goal != g) => {
+                co.route = Some(nav.field(g));
+            }
+            Some(_) => {}
+            None => co.route = None,
+        }
     }
 
     fn tag(&self, h: ColliderHandle) -> ColliderTag {

@@ -1,7 +1,8 @@
-//! The demonstrator's UGV navigation: a floor grid with each cell's clearance from the
-//! warehouse's boxes, and per goal a cost-to-go field (Dijkstra, 8-connected) whose steepest
-//! descent is the route. Cells near a box cost more, so routes keep to the middle of aisles
-//! and doorways.
+//! UGV navigation over the warehouse floor: a grid with each cell's clearance from the
+//! boxes, and per goal a cost-to-go field (Dijkstra, 8-connected) whose steepest descent is
+//! the route. Cells near a box cost more, so routes keep to the middle of aisles and
+//! doorways. The demonstrator drives by it; the optional route-hint sensor
+//! (`sensors.route_hint`) reports it, as a warehouse robot's map-based planner would.
 //!
 //! Why a field and not a waypoint plan: the direction to drive is then a function of where
 //! the UGV is and where it is going, nothing else. A plan made at the start of a route
@@ -10,7 +11,8 @@
 //! opposite actions (measured: a demonstrator re-planning from scratch disagreed with the
 //! one following its plan on 26 % of steps).
 
-use crate::sim::warehouse::{HALF_SIZE, Warehouse};
+use super::episode::Target;
+use super::warehouse::{HALF_SIZE, RackFace, Warehouse};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
@@ -25,6 +27,31 @@ const COMFORT_CLEARANCE: f32 = 1.8;
 const WALL_COST: f32 = 4.0;
 /// How far ahead along the route the UGV steers, cells.
 const LOOK_AHEAD: usize = 6;
+
+/// Stand-off of the UGV from a rack face when scanning a low target, m.
+pub const LOW_STANDOFF: f32 = 0.75;
+/// Stand-off of the UGV from a rack face when launching for a high target, m.
+pub const HIGH_STANDOFF: f32 = 1.3;
+
+/// The rack face target `t` sits on, if any.
+pub fn face_of(wh: &Warehouse, t: &Target) -> Option<RackFace> {
+    wh.faces()
+        .iter()
+        .find(|f| (f.y - t.pos[1]).abs() < 0.05 && t.pos[0] >= f.x0 - 0.5 && t.pos[0] <= f.x1 + 0.5)
+        .copied()
+}
+
+/// Where a UGV parks for target `t`: off its rack face, in the aisle (the target's own floor
+/// point when it is not on a face).
+pub fn stand_point(wh: &Warehouse, t: &Target) -> [f32; 2] {
+    match face_of(wh, t) {
+        Some(f) => {
+            let off = if t.high { HIGH_STANDOFF } else { LOW_STANDOFF };
+            [t.pos[0], f.y + f.normal_y * off]
+        }
+        None => [t.pos[0], t.pos[1]],
+    }
+}
 
 /// Clearance of every floor cell of one warehouse.
 #[derive(Clone, Debug)]
