@@ -192,3 +192,57 @@ async fn health_and_reflection_answer_generic_grpc_tools() {
         );
     }
 }
+
+/// Issue 13 (1): stock `grpcio-reflection` and many tools speak only
+/// `grpc.reflection.v1alpha`; a v1-only server answered them UNIMPLEMENTED.
+#[tokio::test]
+async fn reflection_v1alpha_lists_services_and_resolves_symbols() {
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
+    let s = spawn_server(ServeOpts::default()).await;
+    let ch = tonic::transport::Endpoint::from_shared(s.grpc.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut refl = ServerReflectionClient::new(ch);
+    let reqs = vec![
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        },
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::FileContainingSymbol(
+                "coalition.v1.Experiments".into(),
+            )),
+        },
+    ];
+    let mut resp = refl
+        .server_reflection_info(tokio_stream::iter(reqs))
+        .await
+        .expect("v1alpha reflection must be served")
+        .into_inner();
+    let m = resp.message().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(l)) = m.message_response else {
+        panic!("no service list: {m:?}");
+    };
+    let names: Vec<String> = l.service.into_iter().map(|s| s.name).collect();
+    for want in [
+        "coalition.v1.Experiments",
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+        "grpc.reflection.v1alpha.ServerReflection",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
+    let m = resp.message().await.unwrap().unwrap();
+    let Some(MessageResponse::FileDescriptorResponse(f)) = m.message_response else {
+        panic!("no file descriptor: {m:?}");
+    };
+    assert!(!f.file_descriptor_proto.is_empty());
+}

@@ -55,14 +55,24 @@ pub async fn serve(
     health
         .set_serving::<WorkersServer<workers::WorkersService>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(coalition_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| {
-            tracing::error!(error = %e, "reflection descriptors failed to load");
-        })
-        .ok();
+    // Both reflection versions: grpcurl speaks v1, but stock `grpcio-reflection` and many
+    // other tools still speak only v1alpha and get UNIMPLEMENTED from a v1-only server. Each
+    // lists both reflection services (registered explicitly, so neither is listed twice).
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .include_reflection_service(false)
+            .register_encoded_file_descriptor_set(coalition_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(
+                tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET,
+            )
+    };
+    let log = |e: tonic_reflection::server::Error| {
+        tracing::error!(error = %e, "reflection descriptors failed to load");
+    };
+    let reflection_v1 = reflection().build_v1().map_err(log).ok();
+    let reflection_v1alpha = reflection().build_v1alpha().map_err(log).ok();
     let experiments = ExperimentsServer::new(experiments::ExperimentsService::new(state.clone()))
         .max_decoding_message_size(MAX_MESSAGE);
     let workers = WorkersServer::new(workers::WorkersService::new(state))
@@ -72,7 +82,10 @@ pub async fn serve(
         .add_service(health_service)
         .add_service(experiments)
         .add_service(workers);
-    if let Some(r) = reflection {
+    if let Some(r) = reflection_v1 {
+        router = router.add_service(r);
+    }
+    if let Some(r) = reflection_v1alpha {
         router = router.add_service(r);
     }
     router
