@@ -121,7 +121,14 @@ impl Application {
 }
 
 async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Receiver<bool>) {
+    // Leftover uploads of crashed processes are swept at open and then every ten minutes.
+    let mut swept = std::time::Instant::now();
     loop {
+        if swept.elapsed() > Duration::from_secs(600) {
+            swept = std::time::Instant::now();
+            let store = state.store.clone();
+            let _ = tokio::task::spawn_blocking(move || store.sweep_tmp()).await;
+        }
         match state.queue.rescue().await {
             Ok(r) if r != Default::default() => {
                 tracing::warn!(

@@ -273,11 +273,25 @@ async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
         .unwrap()
         .into_inner();
     assert!(listed.datasets.is_empty());
-    assert_eq!(std::fs::read_dir(s.data().join("tmp")).unwrap().count(), 0);
+    assert_eq!(upload_files(&s.data().join("tmp")), Vec::<String>::new());
     assert_eq!(
         std::fs::read_dir(s.data().join("datasets"))
             .unwrap()
             .count(),
         0
     );
+}
+
+/// Files under `tmp/` other than the per-process lock files: uploads in progress or left over.
+fn upload_files(dir: &std::path::Path) -> Vec<String> {
+    let mut out = vec![];
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if e.file_type().unwrap().is_dir() {
+            out.extend(upload_files(&e.path()));
+        } else if !name.ends_with(".lock") {
+            out.push(name);
+        }
+    }
+    out
 }

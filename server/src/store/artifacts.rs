@@ -1,5 +1,5 @@
 //! Artifacts: checkpoints, policies and datasets as files under the data directory. Every
-//! upload is written to `tmp/` under a random name, size-limited, hashed while it arrives,
+//! upload is written to this process's `tmp/p-…/` directory under a random name, size-limited, hashed while it arrives,
 //! checked, and only then renamed into place and recorded (path, size, SHA-256) in the
 //! database; an upload that fails or is dropped half-way removes its temporary file.
 
@@ -133,10 +133,7 @@ impl Upload {
         if sha.len() != 64 || !sha.bytes().all(|b| b.is_ascii_hexdigit()) {
             return Err(Error::invalid("sha256", "must be 64 hex digits"));
         }
-        let tmp = store
-            .data_dir()
-            .join("tmp")
-            .join(format!("upload-{}", random_hex(8)));
+        let tmp = store.tmp_dir().join(format!("upload-{}", random_hex(8)));
         let file = std::fs::File::create(&tmp)?;
         Ok(Self {
             tmp,

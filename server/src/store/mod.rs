@@ -86,6 +86,95 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(sha2::Sha256::digest(bytes))
 }
 
+/// A lock file younger than this is never swept: its owner may be between creating and
+/// locking it.
+const LOCK_GRACE: Duration = Duration::from_secs(60);
+
+/// A loose file directly in `tmp/` (the layout before per-process directories) is removed only
+/// when it has not been written for this long, so an older server still running beside this
+/// one keeps its uploads.
+const LOOSE_FILE_AGE: Duration = Duration::from_secs(3600);
+
+/// One process's upload directory `tmp/p-<id>/`, owned through an exclusive lock on
+/// `tmp/p-<id>.lock` held for the process's life. The OS drops the lock when the process dies
+/// however it dies, so "the lock can be taken" means "no live process owns this directory".
+#[derive(Debug)]
+struct TmpDir {
+    path: PathBuf,
+    lock_path: PathBuf,
+    _lock: std::fs::File,
+}
+
+impl TmpDir {
+    /// Sweeps the directories of dead owners in `root`, then creates and locks our own.
+    fn create(root: &Path) -> Result<Self> {
+        sweep_tmp(root);
+        let id = format!("p-{}-{}", std::process::id(), random_hex(6));
+        let lock_path = root.join(format!("{id}.lock"));
+        let lock = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&lock_path)?;
+        lock.lock()?;
+        let path = root.join(&id);
+        std::fs::create_dir(&path)?;
+        Ok(Self {
+            path,
+            lock_path,
+            _lock: lock,
+        })
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.path);
+        let _ = std::fs::remove_file(&self.lock_path);
+    }
+}
+
+fn older_than(meta: &std::fs::Metadata, age: Duration) -> bool {
+    meta.modified()
+        .ok()
+        .and_then(|m| m.elapsed().ok())
+        .is_some_and(|e| e > age)
+}
+
+/// Removes what crashed processes left in `tmp/`: directories whose lock nobody holds (and
+/// their lock files), old loose files, and directories with no lock file at all once old.
+/// Best effort: a failure leaves the leftover for the next sweep.
+fn sweep_tmp(root: &Path) {
+    let Ok(rd) = std::fs::read_dir(root) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let path = e.path();
+        let Ok(meta) = e.metadata() else { continue };
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(id) = name.strip_suffix(".lock") {
+            if !older_than(&meta, LOCK_GRACE) {
+                continue;
+            }
+            let Ok(f) = std::fs::OpenOptions::new().write(true).open(&path) else {
+                continue;
+            };
+            if f.try_lock().is_ok() {
+                // Nobody owns it: the directory first, so a crash here leaves a lock file
+                // (swept next time) rather than an unowned directory.
+                let _ = std::fs::remove_dir_all(root.join(id));
+                let _ = std::fs::remove_file(&path);
+            }
+        } else if meta.is_dir() {
+            let owned = root.join(format!("{name}.lock")).exists();
+            if !owned && older_than(&meta, LOCK_GRACE) {
+                let _ = std::fs::remove_dir_all(&path);
+            }
+        } else if older_than(&meta, LOOSE_FILE_AGE) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+}
+
 /// The database and the artifact directory.
 #[derive(Debug, Clone)]
 pub struct Store {
@@ -95,6 +184,7 @@ pub struct Store {
     /// busy handler against each other.
     writer: SqlitePool,
     data_dir: PathBuf,
+    tmp: Arc<TmpDir>,
     clock: Arc<dyn Clock>,
 }
 
@@ -105,12 +195,10 @@ impl Store {
         for sub in ["artifacts", "datasets", "tmp"] {
             std::fs::create_dir_all(data_dir.join(sub))?;
         }
-        // Leftovers of uploads interrupted by a crash: never referenced by the database.
-        if let Ok(rd) = std::fs::read_dir(data_dir.join("tmp")) {
-            for e in rd.flatten() {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
+        // Uploads go to a temp directory of this process only, and only directories whose
+        // owner is gone are swept: an admin command (`tenant create --data`) opening the store
+        // beside a running server must not delete that server's uploads in flight.
+        let tmp = Arc::new(TmpDir::create(&data_dir.join("tmp"))?);
         let db = data_dir.join("coalition.db");
         let opts = SqliteConnectOptions::from_str("sqlite:")
             .map_err(Error::Db)?
@@ -133,6 +221,7 @@ impl Store {
             pool,
             writer,
             data_dir: data_dir.to_path_buf(),
+            tmp,
             clock,
         })
     }
@@ -150,6 +239,17 @@ impl Store {
     /// The data directory.
     pub fn data_dir(&self) -> &Path {
         &self.data_dir
+    }
+
+    /// This process's directory for uploads in progress (under `DATA/tmp/`).
+    pub fn tmp_dir(&self) -> &Path {
+        &self.tmp.path
+    }
+
+    /// Removes what dead processes left in `DATA/tmp/` (also done at open; the rescuer repeats
+    /// it now and then, for leftovers of a crash younger than the lock grace at start).
+    pub fn sweep_tmp(&self) {
+        sweep_tmp(&self.data_dir.join("tmp"));
     }
 
     /// Now, from the store's clock.

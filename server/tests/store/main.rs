@@ -3,6 +3,7 @@
 
 mod metrics;
 mod queue;
+mod tmp;
 
 use std::sync::Arc;
 
