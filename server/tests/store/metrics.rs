@@ -125,7 +125,9 @@ async fn downsampling_keeps_the_extremes_and_the_point_budget() {
 #[tokio::test]
 async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
     let t = spawn_store().await;
-    let tmp = t.store().data_dir().join("tmp");
+    // Uploads go to this store's own directory under tmp/.
+    let tmp = t.store().tmp_dir().to_path_buf();
+    assert!(tmp.starts_with(t.store().data_dir().join("tmp")));
     let count = || std::fs::read_dir(&tmp).unwrap().count();
     let data = b"hello world".to_vec();
     let sha = sha256_hex(&data);
