@@ -13,6 +13,7 @@ pub mod datasets;
 pub mod error;
 pub mod grpc;
 pub mod queue;
+pub mod resources;
 pub mod rest;
 pub mod state;
 pub mod store;

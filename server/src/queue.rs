@@ -11,7 +11,8 @@
 //! | queued    | `Lease` (claim)                              | running   | `scheduled_at ≤ now`, tenant below `max_running`; `attempt + 1`, new lease token, expiry `now + ttl` |
 //! | queued    | `CancelExperiment`                           | cancelled | at once |
 //! | running   | `Heartbeat`                                  | running   | lease extended to `now + ttl`; answers `cancel_requested` |
-//! | running   | `CancelExperiment`                           | running   | sets `cancel_requested`; the worker stops at its next heartbeat |
+//! | running   | `CancelExperiment`                           | running   | sets `cancel_requested` (and its time); the worker stops at its next heartbeat |
+//! | running   | cancel asked one lease period ago (rescuer)  | cancelled | the worker did not stop (e.g. stuck in initialisation): lease revoked, slot freed |
 //! | running   | `Finish`, no cancel asked                    | succeeded | the policy must be stored |
 //! | running   | `Finish`, cancel asked                       | cancelled | the last checkpoint is kept |
 //! | running   | `Fail` retryable, `attempt < max_attempts`    | queued    | `scheduled_at = now + backoff(attempt)` |
@@ -71,7 +72,7 @@ pub struct Rescued {
     pub requeued: u64,
     /// Failed: attempts used up.
     pub failed: u64,
-    /// Cancelled: a cancel was pending.
+    /// Cancelled: a cancel was pending (lease expired, or the cancel not honoured in time).
     pub cancelled: u64,
 }
 
@@ -248,7 +249,8 @@ impl Queue {
         .rows_affected();
         if done == 0 {
             let asked = sqlx::query(
-                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1
+                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1,
+                     cancel_requested_at = COALESCE(cancel_requested_at, ?1)
                  WHERE id = ?2 AND tenant_id = ?3 AND state = 'running'",
             )
             .bind(now)
@@ -273,15 +275,30 @@ impl Queue {
     pub async fn rescue(&self) -> Result<Rescued> {
         let now = self.store.now_ms();
         let mut tx = self.store.writer().begin_with("BEGIN IMMEDIATE").await?;
-        let cancelled = sqlx::query(
+        // A cancel not honoured within one lease period (the worker heartbeats but does not
+        // stop): the lease is revoked, so the job and its tenant's running slot are free.
+        let revoked = sqlx::query(
             "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
-                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested",
+                 finished_at = ?1, updated_at = ?1,
+                 error = 'cancel not acknowledged by worker ' || COALESCE(worker_id, '?')
+                         || ' within one lease period; lease revoked'
+             WHERE state = 'running' AND cancel_requested AND cancel_requested_at + ?2 < ?1",
         )
         .bind(now)
+        .bind(self.ttl_ms())
         .execute(&mut *tx)
         .await?
         .rows_affected();
+        let cancelled = revoked
+            + sqlx::query(
+            "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
+                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
+             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested",
+            )
+            .bind(now)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
         let failed = sqlx::query(
             "UPDATE experiments SET state = 'failed', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1,

@@ -6,16 +6,19 @@ use std::sync::Arc;
 use tokio::sync::watch;
 
 use crate::queue::Queue;
+use crate::resources::JobLimits;
 use crate::store::{Store, sha256_hex};
 use crate::telemetry::Telemetry;
 
-/// Size limits of uploads.
+/// Size limits of uploads and of what one job may ask of a worker.
 #[derive(Debug, Clone, Copy)]
 pub struct Limits {
     /// Largest dataset upload, bytes. Default 512 MiB.
     pub max_dataset_bytes: u64,
     /// Largest checkpoint or policy upload, bytes. Default 1 GiB.
     pub max_checkpoint_bytes: u64,
+    /// What one experiment may ask of a worker (checked at CreateExperiment).
+    pub job: JobLimits,
 }
 
 impl Default for Limits {
@@ -23,6 +26,7 @@ impl Default for Limits {
         Self {
             max_dataset_bytes: 512 << 20,
             max_checkpoint_bytes: 1 << 30,
+            job: JobLimits::default(),
         }
     }
 }

@@ -21,6 +21,8 @@ pub struct ServeOpts {
     pub workers: usize,
     pub lease_ttl_ms: u64,
     pub backoff_ms: u64,
+    /// More `serve` flags (limits under test).
+    pub extra: Vec<String>,
 }
 
 impl Default for ServeOpts {
@@ -29,6 +31,7 @@ impl Default for ServeOpts {
             workers: 0,
             lease_ttl_ms: 30_000,
             backoff_ms: 200,
+            extra: vec![],
         }
     }
 }
@@ -71,6 +74,7 @@ fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
         .args(["--backoff-ms", &opts.backoff_ms.to_string()])
         .args(["--rescue-interval-ms", "100"])
         .args(["--worker-token", WORKER_TOKEN])
+        .args(&opts.extra)
         .stdout(Stdio::piped())
         .stderr(log)
         .spawn()

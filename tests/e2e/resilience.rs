@@ -23,6 +23,7 @@ async fn a_sigkilled_worker_job_is_re_leased_resumes_from_its_checkpoint_and_suc
         workers: 0,
         lease_ttl_ms: 1_500,
         backoff_ms: 100,
+        ..Default::default()
     })
     .await;
     let c = s.client(&s.tenant("resume", 1, 10)).await;
@@ -83,6 +84,7 @@ async fn a_killed_and_restarted_server_keeps_its_queue_results_and_artifacts() {
         workers: 1,
         lease_ttl_ms: 1_000,
         backoff_ms: 100,
+        ..Default::default()
     })
     .await;
     let key = s.tenant("durable", 1, 10);
@@ -114,6 +116,7 @@ async fn a_killed_and_restarted_server_keeps_its_queue_results_and_artifacts() {
         workers: 0,
         lease_ttl_ms: 1_000,
         backoff_ms: 100,
+        ..Default::default()
     });
     // The orphaned worker notices its parent is gone and exits by itself.
     // Gone, or a zombie waiting for whatever adopted it to reap it.
@@ -177,6 +180,7 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
         workers: 0,
         lease_ttl_ms: 300,
         backoff_ms: 10,
+        ..Default::default()
     })
     .await;
     let c = s.client(&s.tenant("fence", 1, 10)).await;

@@ -295,3 +295,51 @@ fn upload_files(dir: &std::path::Path) -> Vec<String> {
     }
     out
 }
+
+/// Issue 13 (3): specs within every documented range that no worker can run were queued; the
+/// worker aborted on a 13.76 TB allocation on all three attempts, or sat for hours in the
+/// initialisation of a 16 × 8192 network. The resource model refuses them at submit, naming
+/// the field and the estimate; `--max-job-memory` sets the bound.
+#[tokio::test]
+async fn specs_no_worker_can_run_are_refused_at_submit_with_the_estimate() {
+    let s = spawn_server(ServeOpts {
+        extra: vec!["--max-job-memory".into(), "256M".into()],
+        ..Default::default()
+    })
+    .await;
+    let c = s.client(&s.tenant("res", 1, 100)).await;
+    let mut huge_rollout = tiny_spec("r", 1, 32, 0);
+    ppo(&mut huge_rollout).rollout_steps = Some(1_000_000);
+    huge_rollout.num_worlds = Some(1024);
+    env(&mut huge_rollout).coalitions = Some(16);
+    let mut huge_net = tiny_spec("n", 1, 32, 0);
+    huge_net.networks.as_mut().unwrap().policy = Some(pb::MlpSpec {
+        layers: Some(16),
+        units: Some(8192),
+    });
+    // Within the default 4 GiB but not within this server's 256 MiB: 1024 worlds' allowance.
+    let mut many_worlds = tiny_spec("w", 1, 32, 0);
+    many_worlds.num_worlds = Some(1024);
+    for (i, (field, spec)) in [
+        ("ppo.rollout_steps", huge_rollout),
+        ("networks.policy.units", huge_net),
+        ("num_worlds", many_worlds),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let st = client_code(c.create(create_req(&format!("big{i}"), spec)).await);
+        assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}: {st:?}");
+        assert!(
+            st.message().contains(&format!("`{field}`"))
+                && st.message().contains("estimated")
+                && st.message().contains("--max-job-memory"),
+            "{field}: {}",
+            st.message()
+        );
+    }
+    // A small spec still goes through.
+    c.create(create_req("small", tiny_spec("s", 1, 32, 0)))
+        .await
+        .unwrap();
+}

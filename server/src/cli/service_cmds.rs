@@ -78,6 +78,13 @@ pub struct ServiceOpts {
     /// How often the rescuer looks for expired leases, ms.
     #[arg(long, default_value_t = 1_000)]
     pub rescue_interval_ms: u64,
+    /// Largest estimated worker memory of one experiment (e.g. 4GiB, 512M); a bigger spec is
+    /// refused at CreateExperiment naming the field that drives the estimate.
+    #[arg(long, default_value = "4GiB", value_parser = crate::resources::parse_size)]
+    pub max_job_memory: u64,
+    /// Largest estimated compute of one training iteration (initialisation included), FLOPs.
+    #[arg(long, default_value_t = crate::resources::JobLimits::default().max_iteration_flops)]
+    pub max_iteration_flops: f64,
 }
 
 /// `coalition serve`
@@ -353,7 +360,13 @@ fn server_config(o: &ServiceOpts, worker_token: String) -> ServerConfig {
             max_attempts: o.max_attempts.max(1),
         },
         rescue_interval: Duration::from_millis(o.rescue_interval_ms.max(10)),
-        limits: Limits::default(),
+        limits: Limits {
+            job: crate::resources::JobLimits {
+                max_job_memory: o.max_job_memory,
+                max_iteration_flops: o.max_iteration_flops,
+            },
+            ..Limits::default()
+        },
         worker_token,
     }
 }

@@ -341,3 +341,33 @@ async fn api_keys_are_stored_only_as_hashes() {
     }
     assert!(new_id("x").starts_with("x_"));
 }
+
+/// Issue 13 (3): a worker that keeps heartbeating but never stops (stuck in a long
+/// initialisation) held a cancelled job, and its tenant's running slot, for ever.
+#[tokio::test]
+async fn a_cancel_the_worker_does_not_honour_within_one_lease_revokes_the_lease() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 10).await;
+    let b = tenant(&t, "b", 1, 10).await;
+    let heavy = submit(&t, &a, "heavy", 0).await;
+    let other = submit(&t, &a, "other", 0).await;
+    let l = t.queue.claim("w1").await.unwrap().unwrap();
+    assert_eq!(l.experiment.id, heavy);
+    t.queue.cancel(&a, &heavy).await.unwrap();
+    // The worker heartbeats (its lease never expires) but does not stop.
+    for _ in 0..3 {
+        t.clock.advance(4_000);
+        assert!(t.queue.heartbeat(&heavy, &l.token, 0).await.unwrap());
+        t.queue.rescue().await.unwrap();
+    }
+    // 12 s after the cancel (lease 10 s): revoked, whatever the heartbeats said.
+    let e = t.store().experiment(&a, &heavy).await.unwrap();
+    assert_eq!(e.state(), ExperimentState::Cancelled, "{:?}", e.error);
+    assert!(e.error.unwrap().contains("not acknowledged"));
+    assert_lease_lost(t.queue.heartbeat(&heavy, &l.token, 0).await);
+    // Tenant a's slot is free again: its next job is claimed.
+    let _ = b;
+    let next = t.queue.claim("w2").await.unwrap().unwrap();
+    assert_eq!(next.experiment.id, other);
+    assert_running_counts_agree(&t).await;
+}
