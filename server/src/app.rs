@@ -137,7 +137,9 @@ async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Rec
                     cancelled = r.cancelled,
                     "rescued expired leases"
                 );
-                state.changed();
+                for id in &r.ids {
+                    state.changed(id);
+                }
             }
             Ok(_) => {}
             Err(e) => tracing::error!(error = %e, "rescuer failed"),

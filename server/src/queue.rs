@@ -66,7 +66,7 @@ pub struct Lease {
 }
 
 /// What the rescuer did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Rescued {
     /// Re-queued for another attempt.
     pub requeued: u64,
@@ -74,6 +74,8 @@ pub struct Rescued {
     pub failed: u64,
     /// Cancelled: a cancel was pending (lease expired, or the cancel not honoured in time).
     pub cancelled: u64,
+    /// Every experiment it changed (their watchers are woken).
+    pub ids: Vec<String>,
 }
 
 /// The queue operations over a [`Store`].
@@ -277,57 +279,59 @@ impl Queue {
         let mut tx = self.store.writer().begin_with("BEGIN IMMEDIATE").await?;
         // A cancel not honoured within one lease period (the worker heartbeats but does not
         // stop): the lease is revoked, so the job and its tenant's running slot are free.
-        let revoked = sqlx::query(
+        let mut cancelled: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1,
                  error = 'cancel not acknowledged by worker ' || COALESCE(worker_id, '?')
                          || ' within one lease period; lease revoked'
-             WHERE state = 'running' AND cancel_requested AND cancel_requested_at + ?2 < ?1",
+             WHERE state = 'running' AND cancel_requested AND cancel_requested_at + ?2 < ?1
+             RETURNING id",
         )
         .bind(now)
         .bind(self.ttl_ms())
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let cancelled = revoked
-            + sqlx::query(
-            "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
+        .fetch_all(&mut *tx)
+        .await?;
+        cancelled.extend(
+            sqlx::query_scalar::<_, String>(
+                "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested",
+             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested
+             RETURNING id",
             )
             .bind(now)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
-        let failed = sqlx::query(
+            .fetch_all(&mut *tx)
+            .await?,
+        );
+        let failed: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'failed', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1,
                  error = 'lease expired on attempt ' || attempt || ' of ' || max_attempts
                          || ' (worker ' || COALESCE(worker_id, '?') || ' stopped heartbeating); no attempts left'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts",
+             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts
+             RETURNING id",
         )
         .bind(now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let requeued = sqlx::query(
+        .fetch_all(&mut *tx)
+        .await?;
+        let requeued: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'queued', lease_token = NULL, lease_expires_at = NULL,
                  scheduled_at = ?1 + MIN(?2 << MIN(attempt - 1, 20), ?3), updated_at = ?1,
                  error = 'lease expired on attempt ' || attempt || ' (worker '
                          || COALESCE(worker_id, '?') || ' stopped heartbeating); re-queued'
-             WHERE state = 'running' AND lease_expires_at < ?1",
+             WHERE state = 'running' AND lease_expires_at < ?1
+             RETURNING id",
         )
         .bind(now)
         .bind(self.cfg.backoff_base.as_millis() as i64)
         .bind(self.cfg.backoff_max.as_millis() as i64)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
+        .fetch_all(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(Rescued {
-            requeued,
-            failed,
-            cancelled,
+            requeued: requeued.len() as u64,
+            failed: failed.len() as u64,
+            cancelled: cancelled.len() as u64,
+            ids: [requeued, failed, cancelled].concat(),
         })
     }
 }

@@ -1,9 +1,12 @@
-//! The state every request handler shares: the store, the queue, a change signal for watchers,
-//! telemetry, the worker credential and the upload limits.
+//! The state every request handler shares: the store, the queue, the change signals of watched
+//! experiments, telemetry, the worker credential and the limits.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use tokio::sync::watch;
+
+use crate::error::{Error, Result};
 
 use crate::queue::Queue;
 use crate::resources::JobLimits;
@@ -19,6 +22,8 @@ pub struct Limits {
     pub max_checkpoint_bytes: u64,
     /// What one experiment may ask of a worker (checked at CreateExperiment).
     pub job: JobLimits,
+    /// WatchExperiment streams one tenant may hold open at once. Default 128.
+    pub max_watch_streams: usize,
 }
 
 impl Default for Limits {
@@ -27,6 +32,7 @@ impl Default for Limits {
             max_dataset_bytes: 512 << 20,
             max_checkpoint_bytes: 1 << 30,
             job: JobLimits::default(),
+            max_watch_streams: 128,
         }
     }
 }
@@ -38,8 +44,8 @@ pub struct AppState {
     pub store: Store,
     /// The queue over it.
     pub queue: Queue,
-    /// Bumped after every change a watcher may care about.
-    pub changes: watch::Sender<u64>,
+    /// The change signal of every watched experiment, and the streams per tenant.
+    pub watchers: Watchers,
     /// Request metrics and worker roll-call.
     pub telemetry: Telemetry,
     /// SHA-256 of the worker token (the token itself is not kept).
@@ -54,15 +60,164 @@ impl AppState {
         Arc::new(Self {
             store: queue.store().clone(),
             queue,
-            changes: watch::channel(0).0,
+            watchers: Watchers::new(limits.max_watch_streams),
             telemetry: Telemetry::default(),
             worker_token_hash: sha256_hex(worker_token.as_bytes()),
             limits,
         })
     }
 
-    /// Wakes the watchers.
-    pub fn changed(&self) {
-        self.changes.send_modify(|v| *v = v.wrapping_add(1));
+    /// Wakes the watchers of experiment `id` (and no others).
+    pub fn changed(&self, id: &str) {
+        self.watchers.notify(id);
+    }
+}
+
+/// Per-experiment change signals: a stream watching experiment X sleeps until X changes,
+/// instead of every change anywhere waking every stream to re-query the store (100 streams on
+/// one tenant's experiment cut another tenant's throughput tenfold). Signals exist only while
+/// someone watches; the per-tenant count bounds how many streams one tenant can hold.
+#[derive(Debug)]
+pub struct Watchers(Arc<Signals>);
+
+#[derive(Debug)]
+struct Signals {
+    signals: Mutex<HashMap<String, watch::Sender<u64>>>,
+    streams: Mutex<HashMap<String, usize>>,
+    max_per_tenant: usize,
+}
+
+/// One open watch stream: its experiment's change signal and its tenant's slot, both given
+/// back when it is dropped.
+#[derive(Debug)]
+pub struct WatchTicket {
+    watchers: Arc<Signals>,
+    tenant_id: String,
+    experiment_id: String,
+    /// Changes when the experiment does.
+    pub changes: Option<watch::Receiver<u64>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic while holding these locks leaves plain counters behind; keep serving.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Watchers {
+    /// Signals allowing `max_per_tenant` streams per tenant.
+    pub fn new(max_per_tenant: usize) -> Self {
+        Self(Arc::new(Signals {
+            signals: Mutex::new(HashMap::new()),
+            streams: Mutex::new(HashMap::new()),
+            max_per_tenant,
+        }))
+    }
+
+    /// Opens a stream of `tenant_id` on `experiment_id`; RESOURCE_EXHAUSTED when the tenant
+    /// already holds its maximum.
+    pub fn open(&self, tenant_id: &str, experiment_id: &str) -> Result<WatchTicket> {
+        {
+            let mut streams = lock(&self.0.streams);
+            let n = streams.entry(tenant_id.to_string()).or_insert(0);
+            if *n >= self.0.max_per_tenant {
+                return Err(Error::ResourceExhausted(format!(
+                    "at most {} WatchExperiment streams per tenant are open at once; close one first",
+                    self.0.max_per_tenant
+                )));
+            }
+            *n += 1;
+        }
+        let rx = lock(&self.0.signals)
+            .entry(experiment_id.to_string())
+            .or_insert_with(|| watch::channel(0).0)
+            .subscribe();
+        Ok(WatchTicket {
+            watchers: self.0.clone(),
+            tenant_id: tenant_id.to_string(),
+            experiment_id: experiment_id.to_string(),
+            changes: Some(rx),
+        })
+    }
+
+    /// Wakes the streams watching `experiment_id`; nothing when nobody watches it.
+    pub fn notify(&self, experiment_id: &str) {
+        if let Some(tx) = lock(&self.0.signals).get(experiment_id) {
+            tx.send_modify(|v| *v = v.wrapping_add(1));
+        }
+    }
+
+    /// Experiments with at least one open stream.
+    pub fn watched(&self) -> usize {
+        lock(&self.0.signals).len()
+    }
+
+    /// Streams `tenant_id` holds open.
+    pub fn streams_of(&self, tenant_id: &str) -> usize {
+        lock(&self.0.streams).get(tenant_id).copied().unwrap_or(0)
+    }
+}
+
+impl Drop for WatchTicket {
+    fn drop(&mut self) {
+        drop(self.changes.take());
+        let mut signals = lock(&self.watchers.signals);
+        if signals
+            .get(&self.experiment_id)
+            .is_some_and(|tx| tx.receiver_count() == 0)
+        {
+            signals.remove(&self.experiment_id);
+        }
+        drop(signals);
+        let mut streams = lock(&self.watchers.streams);
+        if let Some(n) = streams.get_mut(&self.tenant_id) {
+            *n = n.saturating_sub(1);
+            if *n == 0 {
+                streams.remove(&self.tenant_id);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_change_wakes_only_the_streams_of_that_experiment() {
+        let w = Watchers::new(10);
+        let mut a1 = w.open("t1", "exp_a").unwrap();
+        let mut a2 = w.open("t2", "exp_a").unwrap();
+        let mut b = w.open("t1", "exp_b").unwrap();
+        let rx = |t: &mut WatchTicket| t.changes.as_mut().unwrap().has_changed().unwrap();
+        w.notify("exp_b");
+        assert!(!rx(&mut a1) && !rx(&mut a2), "exp_a's streams stay asleep");
+        assert!(rx(&mut b));
+        w.notify("exp_a");
+        assert!(rx(&mut a1) && rx(&mut a2));
+        // Nobody watches exp_c: nothing is created for it.
+        w.notify("exp_c");
+        assert_eq!(w.watched(), 2);
+        drop(a1);
+        assert_eq!(w.watched(), 2, "exp_a still has a stream");
+        drop(a2);
+        drop(b);
+        assert_eq!(w.watched(), 0, "signals go with their last stream");
+        assert_eq!(w.streams_of("t1"), 0);
+    }
+
+    #[test]
+    fn a_tenant_holds_at_most_its_limit_of_streams() {
+        let w = Watchers::new(2);
+        let s1 = w.open("t1", "exp_a").unwrap();
+        let _s2 = w.open("t1", "exp_b").unwrap();
+        assert!(matches!(
+            w.open("t1", "exp_a"),
+            Err(Error::ResourceExhausted(_))
+        ));
+        // Another tenant is not affected.
+        let _o = w.open("t2", "exp_a").unwrap();
+        drop(s1);
+        w.open("t1", "exp_a")
+            .expect("a closed stream gives its slot back");
     }
 }

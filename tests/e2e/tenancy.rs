@@ -246,3 +246,56 @@ async fn reflection_v1alpha_lists_services_and_resolves_symbols() {
     };
     assert!(!f.file_descriptor_proto.is_empty());
 }
+
+/// Issue 13 (4): nothing limited how many WatchExperiment streams one tenant held open (each
+/// cost the server a task and store queries on every change). Over the limit the call answers
+/// RESOURCE_EXHAUSTED; other tenants are unaffected; a closed stream gives its slot back.
+#[tokio::test]
+async fn a_tenant_can_hold_only_its_limit_of_watch_streams() {
+    let s = spawn_server(ServeOpts {
+        extra: vec!["--max-watch-streams".into(), "2".into()],
+        ..Default::default()
+    })
+    .await;
+    let a = s.client(&s.tenant("wa", 1, 10)).await;
+    let b = s.client(&s.tenant("wb", 1, 10)).await;
+    let ea = a
+        .create(create_req("a", tiny_spec("a", 1, 32, 0)))
+        .await
+        .unwrap();
+    let eb = b
+        .create(create_req("b", tiny_spec("b", 1, 32, 0)))
+        .await
+        .unwrap();
+    let watch = |c: &coalition_server::client::Client, id: &str| {
+        let mut raw = c.raw.clone();
+        let req = pb::WatchExperimentRequest {
+            id: id.to_string(),
+            from_step: 0,
+            keys: vec![],
+        };
+        async move { raw.watch_experiment(req).await.map(|r| r.into_inner()) }
+    };
+    let s1 = watch(&a, &ea.id).await.unwrap();
+    let _s2 = watch(&a, &ea.id).await.unwrap();
+    assert_eq!(
+        code(watch(&a, &ea.id).await),
+        tonic::Code::ResourceExhausted
+    );
+    let _other = watch(&b, &eb.id)
+        .await
+        .expect("another tenant still watches");
+    drop(s1);
+    // The server notices the closed stream and gives the slot back.
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match watch(&a, &ea.id).await {
+            Ok(_) => break,
+            Err(st) if st.code() == tonic::Code::ResourceExhausted => {
+                assert!(std::time::Instant::now() < end, "slot never given back");
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            Err(st) => panic!("{st:?}"),
+        }
+    }
+}

@@ -85,6 +85,9 @@ pub struct ServiceOpts {
     /// Largest estimated compute of one training iteration (initialisation included), FLOPs.
     #[arg(long, default_value_t = crate::resources::JobLimits::default().max_iteration_flops)]
     pub max_iteration_flops: f64,
+    /// WatchExperiment streams one tenant may hold open at once.
+    #[arg(long, default_value_t = Limits::default().max_watch_streams)]
+    pub max_watch_streams: usize,
 }
 
 /// `coalition serve`
@@ -365,6 +368,7 @@ fn server_config(o: &ServiceOpts, worker_token: String) -> ServerConfig {
                 max_job_memory: o.max_job_memory,
                 max_iteration_flops: o.max_iteration_flops,
             },
+            max_watch_streams: o.max_watch_streams,
             ..Limits::default()
         },
         worker_token,

@@ -2,7 +2,7 @@
 //! tenant's experiments and datasets.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use coalition_proto::v1 as pb;
 use coalition_proto::v1::experiments_server::Experiments;
@@ -13,7 +13,7 @@ use tonic::{Request, Response, Status, Streaming};
 use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
 use crate::error::{Error, Result};
-use crate::state::AppState;
+use crate::state::{AppState, WatchTicket};
 use crate::store::artifacts::Upload;
 use crate::store::{ArtifactKind, NewExperiment};
 
@@ -107,7 +107,7 @@ impl ExperimentsService {
         };
         let e = self.state.store.create_experiment(&tenant.id, new).await?;
         tracing::info!(experiment_id = %e.id, tenant = %tenant.name, "experiment created");
-        self.state.changed();
+        self.state.changed(&e.id);
         convert::experiment(&self.state.store, &e).await
     }
 
@@ -117,11 +117,14 @@ impl ExperimentsService {
         r: pb::WatchExperimentRequest,
     ) -> Result<WatchStream> {
         let tenant = auth::tenant(&self.state, md).await?;
-        self.state.store.experiment(&tenant.id, &r.id).await?;
+        let e = self.state.store.experiment(&tenant.id, &r.id).await?;
+        // Taken before the stream starts, so a tenant over its stream limit gets the
+        // RESOURCE_EXHAUSTED as the call's status; given back when the stream task ends.
+        let ticket = self.state.watchers.open(&tenant.id, &e.id)?;
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         let state = self.state.clone();
         tokio::spawn(async move {
-            if let Err(e) = watch_loop(&state, &tenant.id, r, &tx).await {
+            if let Err(e) = watch_loop(&state, &tenant.id, r, ticket, &tx).await {
                 let _ = tx.send(Err(Status::from(e))).await;
             }
         });
@@ -182,10 +185,13 @@ async fn watch_loop(
     state: &AppState,
     tenant_id: &str,
     r: pb::WatchExperimentRequest,
+    mut ticket: WatchTicket,
     tx: &tokio::sync::mpsc::Sender<std::result::Result<pb::WatchEvent, Status>>,
 ) -> Result<()> {
     use pb::watch_event::Event;
-    let mut changes = state.changes.subscribe();
+    let Some(changes) = ticket.changes.as_mut() else {
+        return Ok(());
+    };
     // Next step to send, per key: each key's points are sent in step order, keys
     // independently, from one snapshot of the store per round.
     let mut cursor: std::collections::HashMap<String, u64> = std::collections::HashMap::new();
@@ -257,9 +263,10 @@ async fn watch_loop(
         if e.state().is_terminal() {
             return Ok(());
         }
+        // Woken only by a change of this experiment (every write to it notifies), so no
+        // polling; a client that goes away ends the loop and gives the ticket back.
         tokio::select! {
-            _ = changes.changed() => {}
-            _ = tokio::time::sleep(Duration::from_millis(1000)) => {}
+            r = changes.changed() => if r.is_err() { return Ok(()) },
             _ = tx.closed() => return Ok(()),
         }
     }
@@ -339,7 +346,7 @@ impl Experiments for ExperimentsService {
                 .cancel(&tenant.id, &req.get_ref().id)
                 .await?;
             tracing::info!(state = %e.state(), "cancel");
-            self.state.changed();
+            self.state.changed(&e.id);
             convert::experiment(&self.state.store, &e).await
         }
         .await;

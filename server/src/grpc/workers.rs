@@ -56,7 +56,7 @@ impl WorkersService {
         };
         let e = &lease.experiment;
         tracing::info!(experiment_id = %e.id, worker = %r.worker_id, attempt = e.attempt, "leased");
-        self.state.changed();
+        self.state.changed(&e.id);
         let ckpt = self
             .state
             .store
@@ -134,7 +134,7 @@ impl WorkersService {
             .store_checkpoint(&h.experiment_id, &h.lease_token, kind, h.step, file)
             .await?;
         tracing::info!(experiment_id = %h.experiment_id, kind = %kind, step = h.step, "artifact stored");
-        self.state.changed();
+        self.state.changed(&h.experiment_id);
         Ok(convert::checkpoint(&c))
     }
 }
@@ -166,7 +166,7 @@ impl Workers for WorkersService {
                 .queue
                 .heartbeat(&r.experiment_id, &r.lease_token, r.env_steps)
                 .await?;
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::HeartbeatResponse {
                 cancel_requested: cancel,
             })
@@ -198,7 +198,7 @@ impl Workers for WorkersService {
                 .store
                 .report_metrics(&r.experiment_id, &r.lease_token, &points)
                 .await?;
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::ReportMetricsResponse { accepted: n as u32 })
         }
         .await;
@@ -299,7 +299,7 @@ impl Workers for WorkersService {
                 .finish(&r.experiment_id, &r.lease_token, r.env_steps)
                 .await?;
             tracing::info!(state = %s, "finished");
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::FinishResponse {
                 state: convert::state_to_pb(s) as i32,
             })
@@ -326,7 +326,7 @@ impl Workers for WorkersService {
             if s == ExperimentState::Failed {
                 tracing::error!(error = %r.error, "experiment failed");
             }
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::FailResponse {
                 state: convert::state_to_pb(s) as i32,
             })
