@@ -1,6 +1,7 @@
 //! Checks an uploaded demonstration dataset before it is stored: the worker's own reader
 //! (`coalition_worker::demo::Dataset`) must accept it whole — magic, version, length,
-//! checksum, header, and the observation layout its header declares.
+//! checksum, header, and the observation layout its header declares — and every number in it
+//! must be finite (a NaN or ±inf would only surface as a diverged training run).
 
 use std::path::Path;
 
@@ -28,5 +29,79 @@ pub fn validate(path: &Path) -> Result<String> {
     if d.is_empty() {
         return Err(bad("it holds no (observation, action) pairs".into()));
     }
+    for (what, values, width) in [
+        ("observation", d.observations(), d.obs_dim()),
+        ("action", d.actions(), d.act_dim()),
+    ] {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(bad(format!(
+                "{what} row {} column {} is {}; every value must be a finite number",
+                i / width.max(1),
+                i % width.max(1),
+                values[i]
+            )));
+        }
+    }
     Ok(d.obs_layout().describe())
+}
+
+#[cfg(test)]
+mod tests {
+    use coalition_worker::demo::{Dataset, EpisodeMeta};
+    use coalition_worker::sim::SimConfig;
+
+    use super::*;
+
+    fn file_with(poison: Option<(bool, usize, f32)>) -> tempfile::NamedTempFile {
+        let cfg = SimConfig::default();
+        let d = coalition_worker::sim::ObsLayout::from_config(&cfg).dim();
+        let rows = 3;
+        let mut obs = vec![0.25f32; rows * d];
+        let mut act = vec![0.5f32; rows * 5];
+        if let Some((in_obs, i, v)) = poison {
+            if in_obs { obs[i] = v } else { act[i] = v }
+        }
+        let ep = EpisodeMeta {
+            scenario: None,
+            seed: 1,
+            start: 0,
+            len: rows as u64,
+            success: true,
+            episode_return: 1.0,
+            collisions: 0,
+            bad_targets: 0,
+            uav_airborne_steps: 0,
+        };
+        let ds = Dataset::new(cfg, "test", vec![ep], vec![], obs, act).unwrap();
+        let f = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(f.path(), ds.to_bytes()).unwrap();
+        f
+    }
+
+    /// Issue 13 (5): NaN/±inf passed validation and failed only when a worker trained on
+    /// them ("training diverged: losses/bc_loss is NaN at iteration 0").
+    #[test]
+    fn non_finite_values_are_refused_naming_row_and_column() {
+        validate(file_with(None).path()).expect("a finite dataset passes");
+        let d = SimConfig::default();
+        let dim = coalition_worker::sim::ObsLayout::from_config(&d).dim();
+        for (in_obs, i, v, want) in [
+            (true, dim + 7, f32::NAN, "observation row 1 column 7 is NaN"),
+            (true, 0, f32::INFINITY, "observation row 0 column 0 is inf"),
+            (
+                false,
+                11,
+                f32::NEG_INFINITY,
+                "action row 2 column 1 is -inf",
+            ),
+        ] {
+            match validate(file_with(Some((in_obs, i, v))).path()) {
+                Err(Error::InvalidArgument { field, message }) => {
+                    assert_eq!(field, "data");
+                    assert!(message.contains(want), "{message}");
+                }
+                other => panic!("{want}: expected a refusal, got {other:?}"),
+            }
+        }
+    }
 }

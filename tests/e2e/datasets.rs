@@ -118,3 +118,38 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
         st.message()
     );
 }
+
+/// Issue 13 (5): a dataset holding a NaN passed every upload check and failed only when a
+/// worker trained on it; now the upload itself is refused, naming where the value is.
+#[tokio::test]
+async fn a_dataset_with_a_nan_is_refused_at_upload() {
+    use coalition_worker::demo::{Dataset, EpisodeMeta};
+    use coalition_worker::sim::{ObsLayout, SimConfig};
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("nan", 1, 10)).await;
+    let cfg = SimConfig::default();
+    let dim = ObsLayout::from_config(&cfg).dim();
+    let mut obs = vec![0.1f32; 2 * dim];
+    obs[dim + 3] = f32::NAN;
+    let ep = EpisodeMeta {
+        scenario: None,
+        seed: 0,
+        start: 0,
+        len: 2,
+        success: true,
+        episode_return: 0.0,
+        collisions: 0,
+        bad_targets: 0,
+        uav_airborne_steps: 0,
+    };
+    let ds = Dataset::new(cfg, "e2e", vec![ep], vec![], obs, vec![0.0; 10]).unwrap();
+    let path = s.dir.path().join("nan.coaldemo");
+    std::fs::write(&path, ds.to_bytes()).unwrap();
+    let st = client_code(c.upload_dataset("nan", &path).await);
+    assert_eq!(st.code(), tonic::Code::InvalidArgument, "{st:?}");
+    assert!(
+        st.message().contains("observation row 1 column 3 is NaN"),
+        "{}",
+        st.message()
+    );
+}
