@@ -334,3 +334,65 @@ async fn create_is_idempotent_and_listing_pages_through_everything() {
     assert_eq!(spec.beta, Some(0.1));
     assert_eq!(spec.env.unwrap().reward.unwrap().uav_step, Some(-0.6));
 }
+
+/// Issue 13 (6): on an experiment with history the watch started with metric points, not with
+/// the experiment that `experiments.proto` says is sent first.
+#[tokio::test]
+async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("order", 1, 10)).await;
+    let e = c
+        .create(create_req("o", tiny_spec("o", 1, 32, 0)))
+        .await
+        .unwrap();
+    // A worker (this test, with the worker token) leases it and reports some history.
+    let mut w = s.workers(WORKER_TOKEN).await;
+    let job = w
+        .lease(pb::LeaseRequest {
+            worker_id: "w-order".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .job
+        .expect("a job");
+    assert_eq!(job.experiment_id, e.id);
+    let points = (1..=5)
+        .map(|i| pb::MetricPoint {
+            key: "charts/episodic_return".into(),
+            step: i * 10,
+            value: i as f64,
+        })
+        .collect();
+    w.report_metrics(pb::ReportMetricsRequest {
+        experiment_id: e.id.clone(),
+        lease_token: job.lease_token.clone(),
+        points,
+    })
+    .await
+    .unwrap();
+    let mut stream = c
+        .raw
+        .clone()
+        .watch_experiment(pb::WatchExperimentRequest {
+            id: e.id.clone(),
+            from_step: 0,
+            keys: vec![],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let first = stream.message().await.unwrap().unwrap();
+    match first.event {
+        Some(pb::watch_event::Event::Experiment(x)) => {
+            assert_eq!(x.id, e.id);
+            assert_eq!(x.state(), pb::ExperimentState::Running);
+        }
+        other => panic!("the first event must be the experiment, got {other:?}"),
+    }
+    let second = stream.message().await.unwrap().unwrap();
+    match second.event {
+        Some(pb::watch_event::Event::Metrics(b)) => assert_eq!(b.points.len(), 5),
+        other => panic!("then the history, got {other:?}"),
+    }
+}

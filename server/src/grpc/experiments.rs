@@ -200,6 +200,20 @@ async fn watch_loop(
     loop {
         changes.borrow_and_update();
         let e = state.store.experiment(tenant_id, &r.id).await?;
+        // The contract (experiments.proto): the experiment is sent first, then its history.
+        // Later rounds send it after their metrics and checkpoints, so the terminal state is
+        // the stream's last event.
+        if last.is_none() {
+            last = Some((e.state.clone(), e.env_steps, e.attempt, e.cancel_requested));
+            let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
+            if tx
+                .send(Ok(pb::WatchEvent { event: Some(ev) }))
+                .await
+                .is_err()
+            {
+                return Ok(());
+            }
+        }
         let from = cursor
             .values()
             .copied()
