@@ -59,5 +59,18 @@ impl Error {
     }
 }
 
+/// Refuses text outside 1 to `max` characters. Characters are counted as Unicode scalar values,
+/// not UTF-8 bytes: "1–128 characters" admits 128 `é`s (256 bytes).
+pub fn check_chars(field: impl Into<String>, text: &str, max: usize) -> Result<()> {
+    let n = text.chars().count();
+    if n == 0 || n > max {
+        return Err(Error::invalid(
+            field,
+            format!("must be 1 to {max} characters (got {n})"),
+        ));
+    }
+    Ok(())
+}
+
 /// The crate's result type.
 pub type Result<T, E = Error> = std::result::Result<T, E>;

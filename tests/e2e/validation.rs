@@ -343,3 +343,70 @@ async fn specs_no_worker_can_run_are_refused_at_submit_with_the_estimate() {
         .await
         .unwrap();
 }
+
+/// Issue 13 (7): "1–128 characters" was counted in UTF-8 bytes, so 100 two-byte characters
+/// were refused. Each limit now counts characters: at the limit in `é` passes, one more fails.
+#[tokio::test]
+async fn length_limits_count_characters_not_bytes() {
+    use pb::upload_dataset_request::Part;
+    let s = spawn_server(ServeOpts::default()).await;
+    let e = |n: usize| "é".repeat(n);
+    // Tenant names: 1–64 characters.
+    let c = s.client(&s.tenant(&e(64), 1, 10)).await;
+    // request_id 1–128, tags 1–64.
+    let req = pb::CreateExperimentRequest {
+        tags: vec![e(64)],
+        ..create_req(&e(128), tiny_spec("x", 1, 32, 0))
+    };
+    c.create(req).await.expect("128 two-byte characters fit");
+    for (field, req) in [
+        ("request_id", create_req(&e(129), tiny_spec("x", 1, 32, 0))),
+        (
+            "tags[0]",
+            pb::CreateExperimentRequest {
+                tags: vec![e(65)],
+                ..create_req("t", tiny_spec("x", 1, 32, 0))
+            },
+        ),
+    ] {
+        let st = client_code(c.create(req).await);
+        assert!(
+            st.code() == tonic::Code::InvalidArgument
+                && st.message().contains(&format!("`{field}`")),
+            "{field}: {st:?}"
+        );
+    }
+    // Dataset names 1–128: a 128-character name gets past the name check (and is refused for
+    // its bytes), a 129-character one is refused for the name.
+    for (n, field) in [(128, "sha256"), (129, "header.name")] {
+        let msgs = vec![
+            pb::UploadDatasetRequest {
+                part: Some(Part::Header(pb::DatasetHeader {
+                    name: e(n),
+                    size_bytes: 4,
+                    sha256: sha256_hex(b"other"),
+                })),
+            },
+            pb::UploadDatasetRequest {
+                part: Some(Part::Data(b"abcd".to_vec())),
+            },
+        ];
+        let st = c
+            .raw
+            .clone()
+            .upload_dataset(tokio_stream::iter(msgs))
+            .await
+            .unwrap_err();
+        assert!(st.message().contains(&format!("`{field}`")), "{n}: {st:?}");
+    }
+    // Worker ids 1–128.
+    let mut w = s.workers(WORKER_TOKEN).await;
+    w.lease(pb::LeaseRequest { worker_id: e(128) })
+        .await
+        .expect("128 two-byte characters fit");
+    let st = w
+        .lease(pb::LeaseRequest { worker_id: e(129) })
+        .await
+        .unwrap_err();
+    assert!(st.message().contains("`worker_id`"), "{st:?}");
+}

@@ -12,7 +12,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, check_chars};
 use crate::state::{AppState, WatchTicket};
 use crate::store::artifacts::Upload;
 use crate::store::{ArtifactKind, NewExperiment};
@@ -44,9 +44,7 @@ impl ExperimentsService {
         r: pb::CreateExperimentRequest,
     ) -> Result<pb::Experiment> {
         let tenant = auth::tenant(&self.state, md).await?;
-        if r.request_id.is_empty() || r.request_id.len() > 128 {
-            return Err(Error::invalid("request_id", "must be 1 to 128 characters"));
-        }
+        check_chars("request_id", &r.request_id, 128)?;
         if !(-100..=100).contains(&r.priority) {
             return Err(Error::invalid(
                 "priority",
@@ -60,12 +58,7 @@ impl ExperimentsService {
             ));
         }
         for (i, t) in r.tags.iter().enumerate() {
-            if t.is_empty() || t.len() > 64 {
-                return Err(Error::invalid(
-                    format!("tags[{i}]"),
-                    "must be 1 to 64 characters",
-                ));
-            }
+            check_chars(format!("tags[{i}]"), t, 64)?;
         }
         let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
         // Within every documented range is not enough: refuse what no worker of this server
@@ -149,9 +142,7 @@ impl ExperimentsService {
                 ));
             }
         };
-        if header.name.is_empty() || header.name.len() > 128 {
-            return Err(Error::invalid("header.name", "must be 1 to 128 characters"));
-        }
+        check_chars("header.name", &header.name, 128)?;
         let mut up = Upload::begin(
             &self.state.store,
             header.size_bytes,

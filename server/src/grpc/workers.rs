@@ -47,9 +47,7 @@ impl WorkersService {
         r: pb::LeaseRequest,
     ) -> Result<pb::LeaseResponse> {
         auth::worker(&self.state, md)?;
-        if r.worker_id.is_empty() || r.worker_id.len() > 128 {
-            return Err(Error::invalid("worker_id", "must be 1 to 128 characters"));
-        }
+        crate::error::check_chars("worker_id", &r.worker_id, 128)?;
         self.state.telemetry.worker_seen(&r.worker_id);
         let Some(lease) = self.state.queue.claim(&r.worker_id).await? else {
             return Ok(pb::LeaseResponse { job: None });

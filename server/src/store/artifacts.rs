@@ -375,9 +375,7 @@ impl Store {
         obs_layout: &str,
         file: Verified,
     ) -> Result<Dataset> {
-        if name.is_empty() || name.len() > 128 {
-            return Err(Error::invalid("name", "must be 1 to 128 characters"));
-        }
+        crate::error::check_chars("name", name, 128)?;
         let id = new_id("ds");
         let rel = format!("datasets/{id}.bin");
         let abs = self.data_dir().join(&rel);

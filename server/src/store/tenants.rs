@@ -50,9 +50,7 @@ impl Default for Quotas {
 impl Store {
     /// Creates a tenant and its first API key.
     pub async fn create_tenant(&self, name: &str, quotas: Quotas) -> Result<ApiKey> {
-        if name.is_empty() || name.len() > 64 {
-            return Err(Error::invalid("name", "must be 1 to 64 characters"));
-        }
+        crate::error::check_chars("name", name, 64)?;
         let now = self.now_ms();
         let id = new_id("ten");
         let mut tx = self.writer.begin().await?;
