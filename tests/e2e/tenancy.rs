@@ -299,3 +299,69 @@ async fn a_tenant_can_hold_only_its_limit_of_watch_streams() {
         }
     }
 }
+
+/// Issue 13 (8): bad query parameters were answered by axum as text/plain
+/// (`?page_size=-1`, `abc`), not as the documented JSON error naming the parameter.
+#[tokio::test]
+async fn bad_rest_query_parameters_answer_the_documented_json_error() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let key = s.tenant("rest", 1, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("r", tiny_spec("r", 1, 32, 0)))
+        .await
+        .unwrap();
+    let auth = format!("Bearer {key}");
+    let m = format!("/api/v1/experiments/{}/metrics", e.id);
+    let cases = [
+        ("/api/v1/experiments?page_size=-1".to_string(), "page_size"),
+        ("/api/v1/experiments?page_size=abc".to_string(), "page_size"),
+        (
+            "/api/v1/experiments?page_size=99999999999".to_string(),
+            "page_size",
+        ),
+        ("/api/v1/experiments?state=bogus".to_string(), "state"),
+        (
+            "/api/v1/experiments?page_token=zz".to_string(),
+            "page_token",
+        ),
+        (format!("{m}?since_step=-3"), "since_step"),
+        (format!("{m}?max_points=x"), "max_points"),
+        (format!("{m}?max_points=1"), "max_points"),
+    ];
+    for (path, field) in cases {
+        let r = s.get(&path, &[("Authorization", &auth)]).await;
+        assert_eq!(r.status, 400, "{path}: {}", r.text());
+        assert_eq!(
+            r.header("content-type"),
+            Some("application/json"),
+            "{path}: {}",
+            r.text()
+        );
+        let v = r.json();
+        assert_eq!(v["error"]["code"], "invalid_argument", "{path}: {v}");
+        assert!(
+            v["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains(&format!("`{field}`")),
+            "{path}: {v}"
+        );
+    }
+    // Good values still work.
+    let ok = s
+        .get(
+            "/api/v1/experiments?page_size=5&state=queued",
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(ok.status, 200, "{}", ok.text());
+    assert_eq!(ok.json()["experiments"].as_array().unwrap().len(), 1);
+    let ok = s
+        .get(
+            &format!("{m}?since_step=0&max_points=10"),
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(ok.status, 200, "{}", ok.text());
+}

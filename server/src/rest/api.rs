@@ -1,18 +1,20 @@
 //! The JSON API under `/api/v1`: experiments, metric series (optionally down-sampled),
 //! checkpoints, datasets, and the policy download with HTTP Range support.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use axum::Json;
 use axum::body::Body;
-use axum::extract::{Path, Query, State};
+use axum::extract::{FromRequestParts, Path, Query, State};
+use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncSeekExt};
 
 use super::auth;
-use super::error::ApiResult;
+use super::error::{ApiError, ApiResult};
 use crate::error::Error;
 use crate::state::AppState;
 use crate::store::{self, ArtifactKind, ExperimentState};
@@ -93,34 +95,67 @@ pub fn progress(e: &store::Experiment) -> f64 {
     }
 }
 
-/// `?state=&page_size=&page_token=`
-#[derive(Debug, Deserialize)]
-pub struct ListQuery {
-    state: Option<String>,
-    page_size: Option<u32>,
-    page_token: Option<String>,
+/// A request's query parameters as text; each handler parses the ones it reads, so a bad value
+/// is refused with the documented JSON error naming the parameter (axum's typed `Query`
+/// answered text/plain for `?page_size=-1` or `abc`).
+#[derive(Debug)]
+pub struct Params(HashMap<String, String>);
+
+impl<S: Send + Sync> FromRequestParts<S> for Params {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match Query::<HashMap<String, String>>::from_request_parts(parts, state).await {
+            Ok(Query(m)) => Ok(Params(m)),
+            Err(e) => Err(ApiError(Error::invalid("query", e.body_text()))),
+        }
+    }
+}
+
+impl Params {
+    /// A text parameter, if given.
+    fn text(&self, name: &str) -> Option<&str> {
+        self.0.get(name).map(String::as_str)
+    }
+
+    /// A whole-number parameter in `[0, max]`, if given.
+    fn number<T: TryFrom<u64>>(&self, name: &str, max: u64) -> Result<Option<T>, ApiError> {
+        let Some(v) = self.text(name) else {
+            return Ok(None);
+        };
+        let bad = || {
+            let range = if max >= u32::MAX as u64 {
+                "a non-negative whole number".to_string()
+            } else {
+                format!("a whole number in [0, {max}]")
+            };
+            ApiError(Error::invalid(name, format!("must be {range} (got `{v}`)")))
+        };
+        let n: u64 = v.trim().parse().map_err(|_| bad())?;
+        if n > max {
+            return Err(bad());
+        }
+        T::try_from(n).map(Some).map_err(|_| bad())
+    }
 }
 
 /// `GET /api/v1/experiments`
 pub async fn list_experiments(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
-    Query(q): Query<ListQuery>,
+    q: Params,
 ) -> ApiResult<Json<serde_json::Value>> {
     let t = auth::tenant(&s, &headers).await?;
     let state = q
-        .state
-        .as_deref()
+        .text("state")
+        .filter(|v| !v.is_empty())
         .map(str::parse::<ExperimentState>)
         .transpose()?;
+    // Larger sizes are capped to 100 by the store, as over gRPC.
+    let page_size: u32 = q.number("page_size", u32::MAX as u64)?.unwrap_or(0);
     let page = s
         .store
-        .list_experiments(
-            &t.id,
-            state,
-            q.page_size.unwrap_or(0),
-            q.page_token.as_deref(),
-        )
+        .list_experiments(&t.id, state, page_size, q.text("page_token"))
         .await?;
     let mut list = Vec::with_capacity(page.experiments.len());
     for e in &page.experiments {
@@ -142,14 +177,6 @@ pub async fn get_experiment(
     Ok(Json(ExperimentJson::load(&s.store, &e).await?))
 }
 
-/// `?keys=a,b&since_step=&max_points=`
-#[derive(Debug, Deserialize)]
-pub struct MetricsQuery {
-    keys: Option<String>,
-    since_step: Option<u64>,
-    max_points: Option<usize>,
-}
-
 /// One series as JSON.
 #[derive(Debug, Serialize)]
 pub struct SeriesJson {
@@ -164,13 +191,12 @@ pub async fn metrics(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
-    Query(q): Query<MetricsQuery>,
+    q: Params,
 ) -> ApiResult<Json<serde_json::Value>> {
     let t = auth::tenant(&s, &headers).await?;
     let e = s.store.experiment(&t.id, &id).await?;
     let keys: Vec<String> = q
-        .keys
-        .as_deref()
+        .text("keys")
         .map(|k| {
             k.split(',')
                 .map(str::trim)
@@ -179,8 +205,9 @@ pub async fn metrics(
                 .collect()
         })
         .unwrap_or_default();
-    let since = q.since_step.unwrap_or(0);
-    let series = match q.max_points {
+    let since: u64 = q.number("since_step", i64::MAX as u64)?.unwrap_or(0);
+    let max_points: Option<usize> = q.number("max_points", u64::MAX)?;
+    let series = match max_points {
         Some(m) => s.store.series_downsampled(&e.id, &keys, since, m).await?,
         None => s.store.series(&e.id, &keys, since, None).await?,
     };
