@@ -12,6 +12,7 @@ pub mod client;
 pub mod datasets;
 pub mod error;
 pub mod grpc;
+pub mod load;
 pub mod queue;
 pub mod resources;
 pub mod rest;

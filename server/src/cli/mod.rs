@@ -38,6 +38,8 @@ pub enum BenchCommand {
     Train(train_cmds::BenchTrainArgs),
     /// Service: queue claims/s, metric ingest points/s, REST series latency, download MB/s.
     Service(service_cmds::BenchServiceArgs),
+    /// Load: N clients calling a mix of the public API for S seconds; calls/s, p50/p99, errors.
+    Load(service_cmds::BenchLoadArgs),
 }
 
 /// Runs one parsed command line.
@@ -49,5 +51,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Sim(a)) => sim_cmds::bench(a),
         Command::Bench(BenchCommand::Train(a)) => train_cmds::bench(a),
         Command::Bench(BenchCommand::Service(a)) => service_cmds::bench(a),
+        Command::Bench(BenchCommand::Load(a)) => service_cmds::bench_load(a),
     }
 }

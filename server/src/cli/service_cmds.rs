@@ -821,3 +821,77 @@ pub fn bench(a: BenchServiceArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `coalition bench load`
+#[derive(Args, Debug)]
+pub struct BenchLoadArgs {
+    /// Concurrent clients, each on its own connection.
+    #[arg(long, default_value_t = 200)]
+    pub clients: usize,
+    /// Seconds of load (after seeding).
+    #[arg(long, default_value_t = 20)]
+    pub seconds: u64,
+    /// A running server to load (default: one started in-process on a temporary directory).
+    #[arg(long, requires = "key")]
+    pub server: Option<String>,
+    /// API key for `--server`.
+    #[arg(long, env = "COALITION_KEY", hide_env_values = true)]
+    pub key: Option<String>,
+    /// Watch streams a second tenant holds open on one experiment during the run (in-process:
+    /// an experiment changed 20 times a second).
+    #[arg(long, default_value_t = 0)]
+    pub watch_streams: usize,
+    /// API key of the second tenant, for `--watch-streams` against `--server`.
+    #[arg(long)]
+    pub watch_key: Option<String>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `coalition bench load`.
+pub fn bench_load(a: BenchLoadArgs) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let cfg = crate::load::LoadConfig {
+        clients: a.clients,
+        duration: Duration::from_secs(a.seconds.max(1)),
+        target: a.server.zip(a.key),
+        watch_streams: a.watch_streams,
+        watch_key: a.watch_key,
+    };
+    let r = rt.block_on(crate::load::run(cfg))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!(
+        "{} clients, {:.1} s, {}; {} watch streams of another tenant ({:.0} changes/s of the watched experiment)",
+        r.clients, r.seconds, r.target, r.watch_streams, r.watched_changes_per_s
+    );
+    println!(
+        "{:<18} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "call", "calls", "calls/s", "p50 ms", "p99 ms", "errors"
+    );
+    for o in &r.ops {
+        println!(
+            "{:<18} {:>9} {:>9.1} {:>9.2} {:>9.2} {:>7}",
+            o.call, o.calls, o.calls_per_s, o.p50_ms, o.p99_ms, o.errors
+        );
+        if let Some(e) = &o.first_error {
+            println!("{:<18} first error: {e}", "");
+        }
+    }
+    println!(
+        "{:<18} {:>9} {:>9.1} {:>9} {:>9} {:>7}",
+        "total",
+        r.ops.iter().map(|o| o.calls).sum::<u64>(),
+        r.total_calls_per_s,
+        "",
+        "",
+        r.total_errors
+    );
+    Ok(())
+}
