@@ -1,5 +1,8 @@
 //! Store types → protobuf messages (the other direction of the spec is in [`super::spec`]).
 
+use std::collections::HashMap;
+use std::sync::{Arc, LazyLock, Mutex};
+
 use coalition_proto::v1 as pb;
 use coalition_worker::rl::ExperimentConfig;
 
@@ -35,38 +38,67 @@ pub fn state_from_pb(v: i32) -> Result<Option<ExperimentState>> {
 
 /// The protobuf form of an experiment, with its artifact summary.
 pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Experiment> {
-    let (ckpt, policy): (Option<i64>, i64) = sqlx::query_as(
-        "SELECT MAX(CASE WHEN kind = 'checkpoint' THEN step END),
-                COALESCE(MAX(kind = 'policy'), 0)
-         FROM checkpoints WHERE experiment_id = ?",
-    )
-    .bind(&e.id)
-    .fetch_one(store.pool())
-    .await?;
+    let mut v = experiments(store, std::slice::from_ref(e)).await?;
+    v.pop()
+        .ok_or_else(|| crate::error::Error::Internal("experiment vanished".into()))
+}
+
+/// The protobuf form of many experiments (a list page): their summaries in one statement,
+/// their specs from the cache.
+pub async fn experiments(store: &Store, es: &[store::Experiment]) -> Result<Vec<pb::Experiment>> {
+    let ids: Vec<String> = es.iter().map(|e| e.id.clone()).collect();
+    let mut summaries = store.summaries(&ids).await?;
+    Ok(es
+        .iter()
+        .map(|e| {
+            let sum = summaries.remove(&e.id).unwrap_or_default();
+            pb::Experiment {
+                id: e.id.clone(),
+                name: e.name.clone(),
+                state: state_to_pb(e.state()) as i32,
+                spec: spec_of(e),
+                spec_toml: e.spec_toml.clone(),
+                priority: e.priority as i32,
+                tags: e.tags(),
+                attempt: e.attempt as u32,
+                max_attempts: e.max_attempts as u32,
+                env_steps: e.env_steps as u64,
+                budget_env_steps: e.budget_env_steps as u64,
+                error: e.error.clone().unwrap_or_default(),
+                cancel_requested: e.cancel_requested,
+                created_unix_ms: e.created_at,
+                started_unix_ms: e.started_at.unwrap_or(0),
+                finished_unix_ms: e.finished_at.unwrap_or(0),
+                checkpoint_step: sum.checkpoint_step.unwrap_or(0) as u64,
+                has_policy: sum.has_policy,
+                latest_eval: sum.latest_eval.map(evaluation),
+            }
+        })
+        .collect())
+}
+
+/// Parsed specs by experiment id. A spec never changes after CreateExperiment, and parsing
+/// its TOML and mapping it field by field was most of the CPU of a list page under load.
+static SPECS: LazyLock<Mutex<HashMap<String, Arc<pb::ExperimentSpec>>>> =
+    LazyLock::new(Default::default);
+
+/// Entries kept before the cache starts over (a few KiB each).
+const SPEC_CACHE_ENTRIES: usize = 4096;
+
+fn spec_of(e: &store::Experiment) -> Option<pb::ExperimentSpec> {
+    let lock = || SPECS.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(s) = lock().get(&e.id) {
+        return Some(pb::ExperimentSpec::clone(s));
+    }
     let spec = toml::from_str::<ExperimentConfig>(&e.spec_toml)
         .ok()
-        .map(|c| spec_from_config(&c, e.dataset_id.as_deref()));
-    Ok(pb::Experiment {
-        id: e.id.clone(),
-        name: e.name.clone(),
-        state: state_to_pb(e.state()) as i32,
-        spec,
-        spec_toml: e.spec_toml.clone(),
-        priority: e.priority as i32,
-        tags: e.tags(),
-        attempt: e.attempt as u32,
-        max_attempts: e.max_attempts as u32,
-        env_steps: e.env_steps as u64,
-        budget_env_steps: e.budget_env_steps as u64,
-        error: e.error.clone().unwrap_or_default(),
-        cancel_requested: e.cancel_requested,
-        created_unix_ms: e.created_at,
-        started_unix_ms: e.started_at.unwrap_or(0),
-        finished_unix_ms: e.finished_at.unwrap_or(0),
-        checkpoint_step: ckpt.unwrap_or(0) as u64,
-        has_policy: policy != 0,
-        latest_eval: store.latest_evaluation(&e.id).await?.map(evaluation),
-    })
+        .map(|c| spec_from_config(&c, e.dataset_id.as_deref()))?;
+    let mut cache = lock();
+    if cache.len() >= SPEC_CACHE_ENTRIES {
+        cache.clear();
+    }
+    cache.insert(e.id.clone(), Arc::new(spec.clone()));
+    Some(spec)
 }
 
 /// The protobuf form of an evaluation.

@@ -324,10 +324,7 @@ impl Experiments for ExperimentsService {
                 .store
                 .list_experiments(&tenant.id, state, r.page_size, Some(&r.page_token))
                 .await?;
-            let mut experiments = Vec::with_capacity(page.experiments.len());
-            for e in &page.experiments {
-                experiments.push(convert::experiment(&self.state.store, e).await?);
-            }
+            let experiments = convert::experiments(&self.state.store, &page.experiments).await?;
             Ok(pb::ListExperimentsResponse {
                 experiments,
                 next_page_token: page.next_page_token.unwrap_or_default(),

@@ -2,6 +2,7 @@
 //! resumed run overwrites a (key, step) instead of duplicating it) and series queries, raw or
 //! down-sampled in SQL keeping each bucket's extremes.
 
+use std::collections::HashMap;
 use std::sync::LazyLock;
 
 use coalition_worker::rl::keys;
@@ -42,6 +43,17 @@ pub struct Evaluation {
     pub mean_return: f64,
     /// Mean episode length, steps.
     pub mean_steps: f64,
+}
+
+/// An experiment's artifact and evaluation summary (list views).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Summary {
+    /// Step of the latest checkpoint.
+    pub checkpoint_step: Option<i64>,
+    /// A policy is stored.
+    pub has_policy: bool,
+    /// The latest complete evaluation.
+    pub latest_eval: Option<Evaluation>,
 }
 
 /// The keys [`Evaluation`] is read from, in its field order.
@@ -194,6 +206,85 @@ impl Store {
             mean_return,
             mean_steps,
         }))
+    }
+
+    /// What list views show of each experiment besides its row — latest checkpoint step,
+    /// whether a policy is stored, latest evaluation — for many experiments in one statement
+    /// (index seeks per experiment), instead of two queries per listed item.
+    pub async fn summaries(&self, ids: &[String]) -> Result<HashMap<String, Summary>> {
+        let mut out = HashMap::with_capacity(ids.len());
+        // SQLite allows 32766 parameters; pages are at most 100 ids, GetExperiment one.
+        for chunk in ids.chunks(500) {
+            // Numbered, because the key parameters appear before the ids in the text.
+            let marks = (1..=chunk.len())
+                .map(|i| format!("?{i}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            let latest = |k: usize| {
+                format!(
+                    "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ?{k}
+                       ORDER BY step DESC LIMIT 1),
+                     (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = ?{k}
+                       ORDER BY step DESC LIMIT 1)"
+                )
+            };
+            let n = chunk.len();
+            let sql = format!(
+                "SELECT e.id,
+                    (SELECT MAX(step) FROM checkpoints
+                       WHERE experiment_id = e.id AND kind = 'checkpoint'),
+                    EXISTS (SELECT 1 FROM checkpoints WHERE experiment_id = e.id AND kind = 'policy'),
+                    {}, {}, {}
+                 FROM experiments e WHERE e.id IN ({marks})",
+                latest(n + 1),
+                latest(n + 2),
+                latest(n + 3)
+            );
+            type Row = (
+                String,
+                Option<i64>,
+                bool,
+                Option<i64>,
+                Option<f64>,
+                Option<i64>,
+                Option<f64>,
+                Option<i64>,
+                Option<f64>,
+            );
+            let mut q = sqlx::query_as::<_, Row>(sqlx::AssertSqlSafe(sql));
+            for id in chunk {
+                q = q.bind(id);
+            }
+            for k in EVAL_KEYS {
+                q = q.bind(k);
+            }
+            for (id, ckpt, policy, s0, v0, s1, v1, s2, v2) in q.fetch_all(&self.pool).await? {
+                // The trainer writes the three keys at one step; anything else is not one
+                // evaluation (as in `latest_evaluation`).
+                let eval = match (s0, v0, s1, v1, s2, v2) {
+                    (Some(s0), Some(c), Some(s1), Some(r), Some(s2), Some(l))
+                        if s0 == s1 && s0 == s2 =>
+                    {
+                        Some(Evaluation {
+                            step: s0 as u64,
+                            completion_rate: c,
+                            mean_return: r,
+                            mean_steps: l,
+                        })
+                    }
+                    _ => None,
+                };
+                out.insert(
+                    id,
+                    Summary {
+                        checkpoint_step: ckpt,
+                        has_policy: policy,
+                        latest_eval: eval,
+                    },
+                );
+            }
+        }
+        Ok(out)
     }
 
     /// The metric keys an experiment has, sorted.

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 
 pub use artifacts::{ArtifactKind, Checkpoint, Dataset};
 pub use experiments::{Experiment, ExperimentState, NewExperiment, Page};
-pub use metrics::{Evaluation, MetricPoint, Series};
+pub use metrics::{Evaluation, MetricPoint, Series, Summary};
 pub use tenants::{ApiKey, Tenant};
 
 /// Milliseconds since the Unix epoch, from a source tests can control.

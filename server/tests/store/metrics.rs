@@ -90,6 +90,36 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys() {
         .await
         .unwrap();
     assert_eq!(t.store().latest_evaluation(&id).await.unwrap(), None);
+    // The list views' one-statement summaries agree, for several experiments at once.
+    let b = tenant(&t, "b", 1, 10).await;
+    let other = submit(&t, &b, "2", 0).await;
+    let l2 = t.queue.claim("w2").await.unwrap().unwrap();
+    let mut batch = vec![];
+    for k in [
+        "eval/completion_rate",
+        "eval/episodic_return",
+        "eval/episodic_length",
+    ] {
+        batch.extend(pts(k, [5], |_| 0.5));
+    }
+    t.store()
+        .report_metrics(&other, &l2.token, &batch)
+        .await
+        .unwrap();
+    let sums = t
+        .store()
+        .summaries(&[id.clone(), other.clone(), "exp_missing".into()])
+        .await
+        .unwrap();
+    assert_eq!(sums.len(), 2);
+    assert_eq!(sums[&id].latest_eval, None, "half-written evaluation");
+    assert_eq!(
+        sums[&other].latest_eval,
+        t.store().latest_evaluation(&other).await.unwrap()
+    );
+    assert_eq!(sums[&other].latest_eval.unwrap().step, 5);
+    assert_eq!(sums[&other].checkpoint_step, None);
+    assert!(!sums[&other].has_policy);
 }
 
 #[tokio::test]
