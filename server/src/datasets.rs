@@ -12,7 +12,11 @@ use crate::error::{Error, Result};
 /// Refuses a file that is not a complete, uncorrupted dataset; returns the description of the
 /// observation layout it was recorded for.
 pub fn validate(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path)?;
+    validate_bytes(&std::fs::read(path)?)
+}
+
+/// [`validate`] of a file's bytes.
+pub fn validate_bytes(bytes: &[u8]) -> Result<String> {
     let bad =
         |why: String| Error::invalid("data", format!("not a usable demonstration dataset: {why}"));
     // The header says which layout the file claims; the full reader then checks everything
@@ -25,7 +29,7 @@ pub fn validate(path: &Path) -> Result<String> {
         .get(20..20usize.saturating_add(hlen))
         .ok_or_else(|| bad("truncated header".into()))
         .and_then(|h| serde_json::from_slice(h).map_err(|e| bad(format!("header: {e}"))))?;
-    let d = Dataset::from_bytes(&bytes, &header.obs_layout).map_err(|e| bad(e.to_string()))?;
+    let d = Dataset::from_bytes(bytes, &header.obs_layout).map_err(|e| bad(e.to_string()))?;
     if d.is_empty() {
         return Err(bad("it holds no (observation, action) pairs".into()));
     }
