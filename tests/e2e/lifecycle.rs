@@ -191,6 +191,32 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
         part.header("content-range").unwrap(),
         format!("bytes 10-99/{}", bytes.len())
     );
+    // If-Range (issue 13, 9): the current ETag keeps the range; any other validator gets the
+    // whole file with 200, as RFC 9110 says.
+    let etag = format!("\"{}\"", policy.sha256);
+    for (validator, status) in [
+        (etag.as_str(), 206),
+        ("\"0000\"", 200),
+        ("Tue, 15 Dec 2026 05:00:00 GMT", 200),
+    ] {
+        let r = s
+            .get(
+                &format!("/api/v1/experiments/{}/policy", e.id),
+                &[
+                    ("Authorization", &auth),
+                    ("Range", "bytes=10-99"),
+                    ("If-Range", validator),
+                ],
+            )
+            .await;
+        assert_eq!(r.status, status, "If-Range {validator}");
+        let want = if status == 206 {
+            &bytes[10..100]
+        } else {
+            &bytes[..]
+        };
+        assert_eq!(r.body, want.to_vec(), "If-Range {validator}");
+    }
     // Resuming a download from an offset returns the rest.
     let mut tail = c
         .raw

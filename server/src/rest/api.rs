@@ -314,7 +314,17 @@ pub async fn policy(
         .await?
         .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
     let size = p.size_bytes as u64;
-    let range = headers.get(header::RANGE).and_then(|v| v.to_str().ok());
+    let etag = format!("\"{}\"", p.sha256);
+    // RFC 9110 §13.1.5: a Range under an If-Range that does not match the current
+    // representation (a strong ETag compare; we send no Last-Modified, so a date never
+    // matches) is ignored, and the whole file is sent with 200.
+    let if_range_holds = headers
+        .get(header::IF_RANGE)
+        .is_none_or(|v| v.to_str().is_ok_and(|v| v.trim() == etag));
+    let range = headers
+        .get(header::RANGE)
+        .and_then(|v| v.to_str().ok())
+        .filter(|_| if_range_holds);
     let (status, start, end) = match range {
         None => (StatusCode::OK, 0, size.saturating_sub(1)),
         Some(r) => match parse_range(r, size) {
@@ -347,7 +357,7 @@ pub async fn policy(
     set(h, header::CONTENT_TYPE, "application/octet-stream".into());
     set(h, header::CONTENT_LENGTH, len.to_string());
     set(h, header::ACCEPT_RANGES, "bytes".into());
-    set(h, header::ETAG, format!("\"{}\"", p.sha256));
+    set(h, header::ETAG, etag);
     set(
         h,
         header::CONTENT_DISPOSITION,
