@@ -365,3 +365,23 @@ async fn bad_rest_query_parameters_answer_the_documented_json_error() {
         .await;
     assert_eq!(ok.status, 200, "{}", ok.text());
 }
+
+/// Issue 13 (9): the HTML pages sent no Content-Security-Policy or X-Frame-Options.
+#[tokio::test]
+async fn dashboard_pages_forbid_framing_and_scripts() {
+    let s = spawn_server(ServeOpts::default()).await;
+    for path in ["/login", "/", "/healthz"] {
+        let r = s.get(path, &[]).await;
+        assert_eq!(r.header("x-frame-options"), Some("DENY"), "{path}");
+        let csp = r.header("content-security-policy").unwrap_or_default();
+        assert!(
+            csp.contains("default-src 'none'") && csp.contains("frame-ancestors 'none'"),
+            "{path}: {csp}"
+        );
+        assert_eq!(
+            r.header("x-content-type-options"),
+            Some("nosniff"),
+            "{path}"
+        );
+    }
+}

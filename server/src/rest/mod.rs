@@ -41,7 +41,33 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/metrics", get(ops::metrics))
         .route("/openapi.json", get(ops::openapi))
         .layer(middleware::from_fn_with_state(state.clone(), observe))
+        .layer(middleware::map_response(security_headers))
         .with_state(state)
+}
+
+/// The dashboard's pages hold no script and are never framed: a strict Content-Security-Policy
+/// (inline styles only, images and forms from this origin), no framing, no MIME sniffing, no
+/// referrer leaking experiment ids. Set on every response, JSON included (harmless there).
+async fn security_headers(mut resp: Response) -> Response {
+    use axum::http::{HeaderValue, header};
+    let h = resp.headers_mut();
+    h.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(
+            "default-src 'none'; style-src 'unsafe-inline'; img-src 'self'; \
+             form-action 'self'; frame-ancestors 'none'; base-uri 'none'",
+        ),
+    );
+    h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    resp
 }
 
 /// Counts every request and its latency by matched route and status.
