@@ -23,7 +23,12 @@ struct Histogram {
 pub struct Telemetry {
     requests: Mutex<BTreeMap<(String, String, String), Histogram>>,
     workers: Mutex<HashMap<String, Instant>>,
+    /// Roll-call size at which the next sweep of stale ids runs.
+    prune_at: std::sync::atomic::AtomicUsize,
 }
+
+/// A worker id not heard from for this long is forgotten (workers call in every lease/4).
+pub const FORGET_WORKER_AFTER: Duration = Duration::from_secs(600);
 
 impl Telemetry {
     /// Records one request of `api` (`grpc`/`http`) to `route` that ended with `code`.
@@ -44,8 +49,26 @@ impl Telemetry {
 
     /// Notes that `worker_id` called in.
     pub fn worker_seen(&self, worker_id: &str) {
+        self.worker_seen_at(worker_id, Instant::now());
+    }
+
+    /// [`Telemetry::worker_seen`] at a given time (tests). Ids not heard from for
+    /// [`FORGET_WORKER_AFTER`] are dropped, so made-up or long-gone worker ids neither stay in
+    /// the roll-call nor grow it for ever.
+    pub fn worker_seen_at(&self, worker_id: &str, at: Instant) {
         let mut w = self.workers.lock().unwrap_or_else(|e| e.into_inner());
-        w.insert(worker_id.to_string(), Instant::now());
+        w.insert(worker_id.to_string(), at);
+        // Amortised: a sweep only when the map has doubled since the last one.
+        if w.len() >= self.prune_at.load(std::sync::atomic::Ordering::Relaxed) {
+            w.retain(|_, t| t.elapsed() <= FORGET_WORKER_AFTER);
+            self.prune_at
+                .store((2 * w.len()).max(64), std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    /// Worker ids currently remembered.
+    pub fn known_workers(&self) -> usize {
+        self.workers.lock().unwrap_or_else(|e| e.into_inner()).len()
     }
 
     /// Workers heard from within `window`.
@@ -104,5 +127,27 @@ impl Telemetry {
                 h.count
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 13 (9): 2,000 made-up worker ids stayed in the roll-call for ever.
+    #[test]
+    fn stale_worker_ids_are_forgotten() {
+        let t = Telemetry::default();
+        let long_ago = Instant::now()
+            .checked_sub(FORGET_WORKER_AFTER + Duration::from_secs(1))
+            .expect("the clock is past the forget interval");
+        for i in 0..2000 {
+            t.worker_seen_at(&format!("fake-{i}"), long_ago);
+        }
+        for i in 0..70 {
+            t.worker_seen(&format!("real-{i}"));
+        }
+        assert!(t.known_workers() <= 140, "{}", t.known_workers());
+        assert_eq!(t.live_workers(Duration::from_secs(60)), 70);
     }
 }
