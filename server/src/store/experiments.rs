@@ -164,14 +164,6 @@ impl Experiment {
     }
 }
 
-/// A listed row and its rowid (the paging key's tie-breaker).
-#[derive(Debug, FromRow)]
-struct RowWithSeq {
-    seq: i64,
-    #[sqlx(flatten)]
-    experiment: Experiment,
-}
-
 /// A page of experiments.
 #[derive(Debug, Clone)]
 pub struct Page {
@@ -181,15 +173,21 @@ pub struct Page {
     pub next_page_token: Option<String>,
 }
 
-fn encode_token(created_at: i64, rowid: i64) -> String {
-    hex::encode(format!("{created_at}:{rowid}"))
+/// A page token names the last experiment of the page (its id, hex-encoded behind a version
+/// tag). Its position is looked up within the caller's own experiments, so a token is bound to
+/// its tenant (another tenant's is refused) and reveals nothing an id does not: the earlier
+/// `hex(created_at:rowid)` gave away the service-wide row count.
+fn encode_token(experiment_id: &str) -> String {
+    format!("p1{}", hex::encode(experiment_id))
 }
 
-fn decode_token(t: &str) -> Result<(i64, i64)> {
-    let bad = || Error::invalid("page_token", "is not a token this server issued");
-    let raw = String::from_utf8(hex::decode(t).map_err(|_| bad())?).map_err(|_| bad())?;
-    let (a, b) = raw.split_once(':').ok_or_else(bad)?;
-    Ok((a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?))
+fn bad_token() -> Error {
+    Error::invalid("page_token", "is not a token this server issued to you")
+}
+
+fn decode_token(t: &str) -> Result<String> {
+    let raw = t.strip_prefix("p1").ok_or_else(bad_token)?;
+    String::from_utf8(hex::decode(raw).map_err(|_| bad_token())?).map_err(|_| bad_token())
 }
 
 impl Store {
@@ -314,12 +312,22 @@ impl Store {
             }
         };
         let (after_ts, after_row) = match page_token.filter(|t| !t.is_empty()) {
-            Some(t) => decode_token(t)?,
+            Some(t) => {
+                let last = decode_token(t)?;
+                let pos: Option<(i64, i64)> = sqlx::query_as(
+                    "SELECT created_at, rowid FROM experiments WHERE id = ? AND tenant_id = ?",
+                )
+                .bind(&last)
+                .bind(tenant_id)
+                .fetch_optional(&self.pool)
+                .await?;
+                pos.ok_or_else(bad_token)?
+            }
             None => (i64::MAX, i64::MAX),
         };
         // Keyset paging on (created_at, rowid): stable under inserts, ties in insertion order.
-        let mut rows: Vec<RowWithSeq> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT rowid AS seq, {COLUMNS} FROM experiments
+        let mut rows: Vec<Experiment> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS} FROM experiments
              WHERE tenant_id = ?1 AND (?2 IS NULL OR state = ?2)
                AND (created_at < ?3 OR (created_at = ?3 AND rowid < ?4))
              ORDER BY created_at DESC, rowid DESC LIMIT ?5"
@@ -333,13 +341,12 @@ impl Store {
         .await?;
         let next_page_token = if rows.len() > size as usize {
             rows.truncate(size as usize);
-            rows.last()
-                .map(|r| encode_token(r.experiment.created_at, r.seq))
+            rows.last().map(|r| encode_token(&r.id))
         } else {
             None
         };
         Ok(Page {
-            experiments: rows.into_iter().map(|r| r.experiment).collect(),
+            experiments: rows,
             next_page_token,
         })
     }

@@ -103,6 +103,24 @@ async fn listing_pages_through_every_experiment_once_newest_first() {
     assert_eq!(seen, ids);
     let bad = t.store().list_experiments(&a, None, 20, Some("zz")).await;
     assert!(matches!(bad, Err(Error::InvalidArgument { ref field, .. }) if field == "page_token"));
+    // Issue 13 (9): a page token is bound to its tenant and names no service-wide counter.
+    let first = t
+        .store()
+        .list_experiments(&a, None, 20, None)
+        .await
+        .unwrap();
+    let tok = first.next_page_token.unwrap();
+    let foreign = t.store().list_experiments(&b, None, 20, Some(&tok)).await;
+    assert!(
+        matches!(foreign, Err(Error::InvalidArgument { ref field, .. }) if field == "page_token"),
+        "{foreign:?}"
+    );
+    // It holds the page's last id (random) and nothing else, e.g. no row count.
+    let last_of_page = first.experiments.last().unwrap();
+    assert_eq!(
+        String::from_utf8(hex::decode(&tok[2..]).unwrap()).unwrap(),
+        last_of_page.id
+    );
     let queued = t
         .store()
         .list_experiments(&a, Some(ExperimentState::Running), 20, None)
