@@ -410,3 +410,21 @@ async fn length_limits_count_characters_not_bytes() {
         .unwrap_err();
     assert!(st.message().contains("`worker_id`"), "{st:?}");
 }
+
+/// Issue 13 (9): a request message over the 16 MiB limit was answered OUT_OF_RANGE; a size
+/// bound is RESOURCE_EXHAUSTED in gRPC (as the quotas and upload limits answer).
+#[tokio::test]
+async fn an_oversize_message_answers_resource_exhausted() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("big", 1, 10)).await;
+    let req = pb::CreateExperimentRequest {
+        tags: vec!["x".repeat(1 << 20); 17],
+        ..create_req("big", tiny_spec("big", 1, 32, 0))
+    };
+    let st = client_code(c.create(req).await);
+    assert_eq!(st.code(), tonic::Code::ResourceExhausted, "{st:?}");
+    // The connection still serves normal calls.
+    c.create(create_req("small", tiny_spec("s", 1, 32, 0)))
+        .await
+        .unwrap();
+}

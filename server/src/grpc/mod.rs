@@ -39,6 +39,26 @@ fn observe<T>(
     r
 }
 
+/// tonic answers a request message over [`MAX_MESSAGE`] with OUT_OF_RANGE; the limit is a
+/// resource bound, which gRPC spells RESOURCE_EXHAUSTED (as the quotas and upload limits do).
+fn oversize_is_exhausted(
+    mut resp: tonic::codegen::http::Response<tonic::body::Body>,
+) -> tonic::codegen::http::Response<tonic::body::Body> {
+    let h = resp.headers_mut();
+    let out_of_range = h.get("grpc-status").is_some_and(|v| v == "11");
+    let too_large = h.get("grpc-message").is_some_and(|m| {
+        let m = String::from_utf8_lossy(m.as_bytes()).replace("%20", " ");
+        m.contains("message length too large")
+    });
+    if out_of_range && too_large {
+        h.insert(
+            "grpc-status",
+            tonic::codegen::http::HeaderValue::from_static("8"),
+        );
+    }
+    resp
+}
+
 /// Largest gRPC message accepted (metric batches; file chunks are 1 MiB).
 const MAX_MESSAGE: usize = 16 << 20;
 
@@ -79,6 +99,7 @@ pub async fn serve(
         .max_decoding_message_size(MAX_MESSAGE);
     let mut router = Server::builder()
         .tcp_nodelay(true)
+        .layer(tower::util::MapResponseLayer::new(oversize_is_exhausted))
         .add_service(health_service)
         .add_service(experiments)
         .add_service(workers);
