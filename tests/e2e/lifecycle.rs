@@ -422,3 +422,55 @@ async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
         other => panic!("then the history, got {other:?}"),
     }
 }
+
+/// Issue 13 (9): ±inf metric values were `null` over REST (serde_json's rendering) but `inf`
+/// over gRPC; REST now sends the strings "Infinity" / "-Infinity".
+#[tokio::test]
+async fn infinite_metric_values_are_the_same_over_rest_and_grpc() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let key = s.tenant("inf", 1, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("i", tiny_spec("i", 1, 32, 0)))
+        .await
+        .unwrap();
+    let mut w = s.workers(WORKER_TOKEN).await;
+    let job = w
+        .lease(pb::LeaseRequest {
+            worker_id: "w-inf".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .job
+        .unwrap();
+    let values = [f64::INFINITY, f64::NEG_INFINITY, 1.5];
+    w.report_metrics(pb::ReportMetricsRequest {
+        experiment_id: e.id.clone(),
+        lease_token: job.lease_token,
+        points: values
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| pb::MetricPoint {
+                key: "losses/x".into(),
+                step: i as u64,
+                value,
+            })
+            .collect(),
+    })
+    .await
+    .unwrap();
+    let g = c.metrics(&e.id, &["losses/x".into()]).await.unwrap();
+    assert_eq!(g[0].values, values.to_vec());
+    let r = s
+        .get(
+            &format!("/api/v1/experiments/{}/metrics?keys=losses/x", e.id),
+            &[("Authorization", &format!("Bearer {key}"))],
+        )
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        r.json()["series"][0]["values"],
+        serde_json::json!(["Infinity", "-Infinity", 1.5])
+    );
+}

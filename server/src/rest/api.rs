@@ -182,7 +182,25 @@ pub async fn get_experiment(
 pub struct SeriesJson {
     key: String,
     steps: Vec<u64>,
+    #[serde(serialize_with = "numbers_or_infinity")]
     values: Vec<f64>,
+}
+
+/// JSON has no infinity, and serde_json writes ±inf as `null` — which gRPC clients see as the
+/// value itself and REST clients could not tell from a missing one. Infinite values go out as
+/// the strings `"Infinity"` / `"-Infinity"` (what JavaScript's `Number()` reads); NaN is
+/// refused at ingest, so every other value is a finite number.
+fn numbers_or_infinity<S: serde::Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeSeq;
+    let mut seq = s.serialize_seq(Some(v.len()))?;
+    for x in v {
+        if x.is_infinite() {
+            seq.serialize_element(if *x > 0.0 { "Infinity" } else { "-Infinity" })?;
+        } else {
+            seq.serialize_element(x)?;
+        }
+    }
+    seq.end()
 }
 
 /// `GET /api/v1/experiments/{id}/metrics`: every point, or at most `max_points` per key

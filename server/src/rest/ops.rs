@@ -81,7 +81,7 @@ pub const OPENAPI: &str = r##"{
       "Evaluation": {"type": "object", "properties": {"step": {"type": "integer"},
         "completion_rate": {"type": "number"}, "mean_return": {"type": "number"}, "mean_steps": {"type": "number"}}},
       "Series": {"type": "object", "properties": {"key": {"type": "string"},
-        "steps": {"type": "array", "items": {"type": "integer"}}, "values": {"type": "array", "items": {"type": "number"}}}},
+        "steps": {"type": "array", "items": {"type": "integer"}}, "values": {"type": "array", "items": {"oneOf": [{"type": "number"}, {"type": "string", "enum": ["Infinity", "-Infinity"]}]}}}},
       "Checkpoint": {"type": "object", "properties": {"id": {"type": "string"}, "kind": {"type": "string", "enum": ["checkpoint", "policy"]},
         "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}}
     }
