@@ -11,7 +11,8 @@
 //! | queued    | `Lease` (claim)                              | running   | `scheduled_at ≤ now`, tenant below `max_running`; `attempt + 1`, new lease token, expiry `now + ttl` |
 //! | queued    | `CancelExperiment`                           | cancelled | at once |
 //! | running   | `Heartbeat`                                  | running   | lease extended to `now + ttl`; answers `cancel_requested` |
-//! | running   | `CancelExperiment`                           | running   | sets `cancel_requested`; the worker stops at its next heartbeat |
+//! | running   | `CancelExperiment`                           | running   | sets `cancel_requested` (and its time); the worker stops at its next heartbeat |
+//! | running   | cancel asked one lease period ago (rescuer)  | cancelled | the worker did not stop (e.g. stuck in initialisation): lease revoked, slot freed |
 //! | running   | `Finish`, no cancel asked                    | succeeded | the policy must be stored |
 //! | running   | `Finish`, cancel asked                       | cancelled | the last checkpoint is kept |
 //! | running   | `Fail` retryable, `attempt < max_attempts`    | queued    | `scheduled_at = now + backoff(attempt)` |
@@ -65,14 +66,16 @@ pub struct Lease {
 }
 
 /// What the rescuer did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Rescued {
     /// Re-queued for another attempt.
     pub requeued: u64,
     /// Failed: attempts used up.
     pub failed: u64,
-    /// Cancelled: a cancel was pending.
+    /// Cancelled: a cancel was pending (lease expired, or the cancel not honoured in time).
     pub cancelled: u64,
+    /// Every experiment it changed (their watchers are woken).
+    pub ids: Vec<String>,
 }
 
 /// The queue operations over a [`Store`].
@@ -248,7 +251,8 @@ impl Queue {
         .rows_affected();
         if done == 0 {
             let asked = sqlx::query(
-                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1
+                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1,
+                     cancel_requested_at = COALESCE(cancel_requested_at, ?1)
                  WHERE id = ?2 AND tenant_id = ?3 AND state = 'running'",
             )
             .bind(now)
@@ -273,44 +277,61 @@ impl Queue {
     pub async fn rescue(&self) -> Result<Rescued> {
         let now = self.store.now_ms();
         let mut tx = self.store.writer().begin_with("BEGIN IMMEDIATE").await?;
-        let cancelled = sqlx::query(
+        // A cancel not honoured within one lease period (the worker heartbeats but does not
+        // stop): the lease is revoked, so the job and its tenant's running slot are free.
+        let mut cancelled: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
-                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested",
+                 finished_at = ?1, updated_at = ?1,
+                 error = 'cancel not acknowledged by worker ' || COALESCE(worker_id, '?')
+                         || ' within one lease period; lease revoked'
+             WHERE state = 'running' AND cancel_requested AND cancel_requested_at + ?2 < ?1
+             RETURNING id",
         )
         .bind(now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let failed = sqlx::query(
+        .bind(self.ttl_ms())
+        .fetch_all(&mut *tx)
+        .await?;
+        cancelled.extend(
+            sqlx::query_scalar::<_, String>(
+                "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
+                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
+             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested
+             RETURNING id",
+            )
+            .bind(now)
+            .fetch_all(&mut *tx)
+            .await?,
+        );
+        let failed: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'failed', lease_token = NULL, lease_expires_at = NULL,
                  finished_at = ?1, updated_at = ?1,
                  error = 'lease expired on attempt ' || attempt || ' of ' || max_attempts
                          || ' (worker ' || COALESCE(worker_id, '?') || ' stopped heartbeating); no attempts left'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts",
+             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts
+             RETURNING id",
         )
         .bind(now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let requeued = sqlx::query(
+        .fetch_all(&mut *tx)
+        .await?;
+        let requeued: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'queued', lease_token = NULL, lease_expires_at = NULL,
                  scheduled_at = ?1 + MIN(?2 << MIN(attempt - 1, 20), ?3), updated_at = ?1,
                  error = 'lease expired on attempt ' || attempt || ' (worker '
                          || COALESCE(worker_id, '?') || ' stopped heartbeating); re-queued'
-             WHERE state = 'running' AND lease_expires_at < ?1",
+             WHERE state = 'running' AND lease_expires_at < ?1
+             RETURNING id",
         )
         .bind(now)
         .bind(self.cfg.backoff_base.as_millis() as i64)
         .bind(self.cfg.backoff_max.as_millis() as i64)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
+        .fetch_all(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(Rescued {
-            requeued,
-            failed,
-            cancelled,
+            requeued: requeued.len() as u64,
+            failed: failed.len() as u64,
+            cancelled: cancelled.len() as u64,
+            ids: [requeued, failed, cancelled].concat(),
         })
     }
 }

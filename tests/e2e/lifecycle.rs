@@ -191,6 +191,32 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
         part.header("content-range").unwrap(),
         format!("bytes 10-99/{}", bytes.len())
     );
+    // If-Range (issue 13, 9): the current ETag keeps the range; any other validator gets the
+    // whole file with 200, as RFC 9110 says.
+    let etag = format!("\"{}\"", policy.sha256);
+    for (validator, status) in [
+        (etag.as_str(), 206),
+        ("\"0000\"", 200),
+        ("Tue, 15 Dec 2026 05:00:00 GMT", 200),
+    ] {
+        let r = s
+            .get(
+                &format!("/api/v1/experiments/{}/policy", e.id),
+                &[
+                    ("Authorization", &auth),
+                    ("Range", "bytes=10-99"),
+                    ("If-Range", validator),
+                ],
+            )
+            .await;
+        assert_eq!(r.status, status, "If-Range {validator}");
+        let want = if status == 206 {
+            &bytes[10..100]
+        } else {
+            &bytes[..]
+        };
+        assert_eq!(r.body, want.to_vec(), "If-Range {validator}");
+    }
     // Resuming a download from an offset returns the rest.
     let mut tail = c
         .raw
@@ -333,4 +359,118 @@ async fn create_is_idempotent_and_listing_pages_through_everything() {
     let spec = e.spec.unwrap();
     assert_eq!(spec.beta, Some(0.1));
     assert_eq!(spec.env.unwrap().reward.unwrap().uav_step, Some(-0.6));
+}
+
+/// Issue 13 (6): on an experiment with history the watch started with metric points, not with
+/// the experiment that `experiments.proto` says is sent first.
+#[tokio::test]
+async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("order", 1, 10)).await;
+    let e = c
+        .create(create_req("o", tiny_spec("o", 1, 32, 0)))
+        .await
+        .unwrap();
+    // A worker (this test, with the worker token) leases it and reports some history.
+    let mut w = s.workers(WORKER_TOKEN).await;
+    let job = w
+        .lease(pb::LeaseRequest {
+            worker_id: "w-order".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .job
+        .expect("a job");
+    assert_eq!(job.experiment_id, e.id);
+    let points = (1..=5)
+        .map(|i| pb::MetricPoint {
+            key: "charts/episodic_return".into(),
+            step: i * 10,
+            value: i as f64,
+        })
+        .collect();
+    w.report_metrics(pb::ReportMetricsRequest {
+        experiment_id: e.id.clone(),
+        lease_token: job.lease_token.clone(),
+        points,
+    })
+    .await
+    .unwrap();
+    let mut stream = c
+        .raw
+        .clone()
+        .watch_experiment(pb::WatchExperimentRequest {
+            id: e.id.clone(),
+            from_step: 0,
+            keys: vec![],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let first = stream.message().await.unwrap().unwrap();
+    match first.event {
+        Some(pb::watch_event::Event::Experiment(x)) => {
+            assert_eq!(x.id, e.id);
+            assert_eq!(x.state(), pb::ExperimentState::Running);
+        }
+        other => panic!("the first event must be the experiment, got {other:?}"),
+    }
+    let second = stream.message().await.unwrap().unwrap();
+    match second.event {
+        Some(pb::watch_event::Event::Metrics(b)) => assert_eq!(b.points.len(), 5),
+        other => panic!("then the history, got {other:?}"),
+    }
+}
+
+/// Issue 13 (9): ±inf metric values were `null` over REST (serde_json's rendering) but `inf`
+/// over gRPC; REST now sends the strings "Infinity" / "-Infinity".
+#[tokio::test]
+async fn infinite_metric_values_are_the_same_over_rest_and_grpc() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let key = s.tenant("inf", 1, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("i", tiny_spec("i", 1, 32, 0)))
+        .await
+        .unwrap();
+    let mut w = s.workers(WORKER_TOKEN).await;
+    let job = w
+        .lease(pb::LeaseRequest {
+            worker_id: "w-inf".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .job
+        .unwrap();
+    let values = [f64::INFINITY, f64::NEG_INFINITY, 1.5];
+    w.report_metrics(pb::ReportMetricsRequest {
+        experiment_id: e.id.clone(),
+        lease_token: job.lease_token,
+        points: values
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| pb::MetricPoint {
+                key: "losses/x".into(),
+                step: i as u64,
+                value,
+            })
+            .collect(),
+    })
+    .await
+    .unwrap();
+    let g = c.metrics(&e.id, &["losses/x".into()]).await.unwrap();
+    assert_eq!(g[0].values, values.to_vec());
+    let r = s
+        .get(
+            &format!("/api/v1/experiments/{}/metrics?keys=losses/x", e.id),
+            &[("Authorization", &format!("Bearer {key}"))],
+        )
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        r.json()["series"][0]["values"],
+        serde_json::json!(["Infinity", "-Infinity", 1.5])
+    );
 }

@@ -192,3 +192,196 @@ async fn health_and_reflection_answer_generic_grpc_tools() {
         );
     }
 }
+
+/// Issue 13 (1): stock `grpcio-reflection` and many tools speak only
+/// `grpc.reflection.v1alpha`; a v1-only server answered them UNIMPLEMENTED.
+#[tokio::test]
+async fn reflection_v1alpha_lists_services_and_resolves_symbols() {
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
+    let s = spawn_server(ServeOpts::default()).await;
+    let ch = tonic::transport::Endpoint::from_shared(s.grpc.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut refl = ServerReflectionClient::new(ch);
+    let reqs = vec![
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        },
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::FileContainingSymbol(
+                "coalition.v1.Experiments".into(),
+            )),
+        },
+    ];
+    let mut resp = refl
+        .server_reflection_info(tokio_stream::iter(reqs))
+        .await
+        .expect("v1alpha reflection must be served")
+        .into_inner();
+    let m = resp.message().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(l)) = m.message_response else {
+        panic!("no service list: {m:?}");
+    };
+    let names: Vec<String> = l.service.into_iter().map(|s| s.name).collect();
+    for want in [
+        "coalition.v1.Experiments",
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+        "grpc.reflection.v1alpha.ServerReflection",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
+    let m = resp.message().await.unwrap().unwrap();
+    let Some(MessageResponse::FileDescriptorResponse(f)) = m.message_response else {
+        panic!("no file descriptor: {m:?}");
+    };
+    assert!(!f.file_descriptor_proto.is_empty());
+}
+
+/// Issue 13 (4): nothing limited how many WatchExperiment streams one tenant held open (each
+/// cost the server a task and store queries on every change). Over the limit the call answers
+/// RESOURCE_EXHAUSTED; other tenants are unaffected; a closed stream gives its slot back.
+#[tokio::test]
+async fn a_tenant_can_hold_only_its_limit_of_watch_streams() {
+    let s = spawn_server(ServeOpts {
+        extra: vec!["--max-watch-streams".into(), "2".into()],
+        ..Default::default()
+    })
+    .await;
+    let a = s.client(&s.tenant("wa", 1, 10)).await;
+    let b = s.client(&s.tenant("wb", 1, 10)).await;
+    let ea = a
+        .create(create_req("a", tiny_spec("a", 1, 32, 0)))
+        .await
+        .unwrap();
+    let eb = b
+        .create(create_req("b", tiny_spec("b", 1, 32, 0)))
+        .await
+        .unwrap();
+    let watch = |c: &coalition_server::client::Client, id: &str| {
+        let mut raw = c.raw.clone();
+        let req = pb::WatchExperimentRequest {
+            id: id.to_string(),
+            from_step: 0,
+            keys: vec![],
+        };
+        async move { raw.watch_experiment(req).await.map(|r| r.into_inner()) }
+    };
+    let s1 = watch(&a, &ea.id).await.unwrap();
+    let _s2 = watch(&a, &ea.id).await.unwrap();
+    assert_eq!(
+        code(watch(&a, &ea.id).await),
+        tonic::Code::ResourceExhausted
+    );
+    let _other = watch(&b, &eb.id)
+        .await
+        .expect("another tenant still watches");
+    drop(s1);
+    // The server notices the closed stream and gives the slot back.
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match watch(&a, &ea.id).await {
+            Ok(_) => break,
+            Err(st) if st.code() == tonic::Code::ResourceExhausted => {
+                assert!(std::time::Instant::now() < end, "slot never given back");
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            Err(st) => panic!("{st:?}"),
+        }
+    }
+}
+
+/// Issue 13 (8): bad query parameters were answered by axum as text/plain
+/// (`?page_size=-1`, `abc`), not as the documented JSON error naming the parameter.
+#[tokio::test]
+async fn bad_rest_query_parameters_answer_the_documented_json_error() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let key = s.tenant("rest", 1, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("r", tiny_spec("r", 1, 32, 0)))
+        .await
+        .unwrap();
+    let auth = format!("Bearer {key}");
+    let m = format!("/api/v1/experiments/{}/metrics", e.id);
+    let cases = [
+        ("/api/v1/experiments?page_size=-1".to_string(), "page_size"),
+        ("/api/v1/experiments?page_size=abc".to_string(), "page_size"),
+        (
+            "/api/v1/experiments?page_size=99999999999".to_string(),
+            "page_size",
+        ),
+        ("/api/v1/experiments?state=bogus".to_string(), "state"),
+        (
+            "/api/v1/experiments?page_token=zz".to_string(),
+            "page_token",
+        ),
+        (format!("{m}?since_step=-3"), "since_step"),
+        (format!("{m}?max_points=x"), "max_points"),
+        (format!("{m}?max_points=1"), "max_points"),
+    ];
+    for (path, field) in cases {
+        let r = s.get(&path, &[("Authorization", &auth)]).await;
+        assert_eq!(r.status, 400, "{path}: {}", r.text());
+        assert_eq!(
+            r.header("content-type"),
+            Some("application/json"),
+            "{path}: {}",
+            r.text()
+        );
+        let v = r.json();
+        assert_eq!(v["error"]["code"], "invalid_argument", "{path}: {v}");
+        assert!(
+            v["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains(&format!("`{field}`")),
+            "{path}: {v}"
+        );
+    }
+    // Good values still work.
+    let ok = s
+        .get(
+            "/api/v1/experiments?page_size=5&state=queued",
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(ok.status, 200, "{}", ok.text());
+    assert_eq!(ok.json()["experiments"].as_array().unwrap().len(), 1);
+    let ok = s
+        .get(
+            &format!("{m}?since_step=0&max_points=10"),
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(ok.status, 200, "{}", ok.text());
+}
+
+/// Issue 13 (9): the HTML pages sent no Content-Security-Policy or X-Frame-Options.
+#[tokio::test]
+async fn dashboard_pages_forbid_framing_and_scripts() {
+    let s = spawn_server(ServeOpts::default()).await;
+    for path in ["/login", "/", "/healthz"] {
+        let r = s.get(path, &[]).await;
+        assert_eq!(r.header("x-frame-options"), Some("DENY"), "{path}");
+        let csp = r.header("content-security-policy").unwrap_or_default();
+        assert!(
+            csp.contains("default-src 'none'") && csp.contains("frame-ancestors 'none'"),
+            "{path}: {csp}"
+        );
+        assert_eq!(
+            r.header("x-content-type-options"),
+            Some("nosniff"),
+            "{path}"
+        );
+    }
+}

@@ -273,11 +273,158 @@ async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
         .unwrap()
         .into_inner();
     assert!(listed.datasets.is_empty());
-    assert_eq!(std::fs::read_dir(s.data().join("tmp")).unwrap().count(), 0);
+    assert_eq!(upload_files(&s.data().join("tmp")), Vec::<String>::new());
     assert_eq!(
         std::fs::read_dir(s.data().join("datasets"))
             .unwrap()
             .count(),
         0
     );
+}
+
+/// Files under `tmp/` other than the per-process lock files: uploads in progress or left over.
+fn upload_files(dir: &std::path::Path) -> Vec<String> {
+    let mut out = vec![];
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if e.file_type().unwrap().is_dir() {
+            out.extend(upload_files(&e.path()));
+        } else if !name.ends_with(".lock") {
+            out.push(name);
+        }
+    }
+    out
+}
+
+/// Issue 13 (3): specs within every documented range that no worker can run were queued; the
+/// worker aborted on a 13.76 TB allocation on all three attempts, or sat for hours in the
+/// initialisation of a 16 × 8192 network. The resource model refuses them at submit, naming
+/// the field and the estimate; `--max-job-memory` sets the bound.
+#[tokio::test]
+async fn specs_no_worker_can_run_are_refused_at_submit_with_the_estimate() {
+    let s = spawn_server(ServeOpts {
+        extra: vec!["--max-job-memory".into(), "256M".into()],
+        ..Default::default()
+    })
+    .await;
+    let c = s.client(&s.tenant("res", 1, 100)).await;
+    let mut huge_rollout = tiny_spec("r", 1, 32, 0);
+    ppo(&mut huge_rollout).rollout_steps = Some(1_000_000);
+    huge_rollout.num_worlds = Some(1024);
+    env(&mut huge_rollout).coalitions = Some(16);
+    let mut huge_net = tiny_spec("n", 1, 32, 0);
+    huge_net.networks.as_mut().unwrap().policy = Some(pb::MlpSpec {
+        layers: Some(16),
+        units: Some(8192),
+    });
+    // Within the default 4 GiB but not within this server's 256 MiB: 1024 worlds' allowance.
+    let mut many_worlds = tiny_spec("w", 1, 32, 0);
+    many_worlds.num_worlds = Some(1024);
+    for (i, (field, spec)) in [
+        ("ppo.rollout_steps", huge_rollout),
+        ("networks.policy.units", huge_net),
+        ("num_worlds", many_worlds),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let st = client_code(c.create(create_req(&format!("big{i}"), spec)).await);
+        assert_eq!(st.code(), tonic::Code::InvalidArgument, "{field}: {st:?}");
+        assert!(
+            st.message().contains(&format!("`{field}`"))
+                && st.message().contains("estimated")
+                && st.message().contains("--max-job-memory"),
+            "{field}: {}",
+            st.message()
+        );
+    }
+    // A small spec still goes through.
+    c.create(create_req("small", tiny_spec("s", 1, 32, 0)))
+        .await
+        .unwrap();
+}
+
+/// Issue 13 (7): "1–128 characters" was counted in UTF-8 bytes, so 100 two-byte characters
+/// were refused. Each limit now counts characters: at the limit in `é` passes, one more fails.
+#[tokio::test]
+async fn length_limits_count_characters_not_bytes() {
+    use pb::upload_dataset_request::Part;
+    let s = spawn_server(ServeOpts::default()).await;
+    let e = |n: usize| "é".repeat(n);
+    // Tenant names: 1–64 characters.
+    let c = s.client(&s.tenant(&e(64), 1, 10)).await;
+    // request_id 1–128, tags 1–64.
+    let req = pb::CreateExperimentRequest {
+        tags: vec![e(64)],
+        ..create_req(&e(128), tiny_spec("x", 1, 32, 0))
+    };
+    c.create(req).await.expect("128 two-byte characters fit");
+    for (field, req) in [
+        ("request_id", create_req(&e(129), tiny_spec("x", 1, 32, 0))),
+        (
+            "tags[0]",
+            pb::CreateExperimentRequest {
+                tags: vec![e(65)],
+                ..create_req("t", tiny_spec("x", 1, 32, 0))
+            },
+        ),
+    ] {
+        let st = client_code(c.create(req).await);
+        assert!(
+            st.code() == tonic::Code::InvalidArgument
+                && st.message().contains(&format!("`{field}`")),
+            "{field}: {st:?}"
+        );
+    }
+    // Dataset names 1–128: a 128-character name gets past the name check (and is refused for
+    // its bytes), a 129-character one is refused for the name.
+    for (n, field) in [(128, "sha256"), (129, "header.name")] {
+        let msgs = vec![
+            pb::UploadDatasetRequest {
+                part: Some(Part::Header(pb::DatasetHeader {
+                    name: e(n),
+                    size_bytes: 4,
+                    sha256: sha256_hex(b"other"),
+                })),
+            },
+            pb::UploadDatasetRequest {
+                part: Some(Part::Data(b"abcd".to_vec())),
+            },
+        ];
+        let st = c
+            .raw
+            .clone()
+            .upload_dataset(tokio_stream::iter(msgs))
+            .await
+            .unwrap_err();
+        assert!(st.message().contains(&format!("`{field}`")), "{n}: {st:?}");
+    }
+    // Worker ids 1–128.
+    let mut w = s.workers(WORKER_TOKEN).await;
+    w.lease(pb::LeaseRequest { worker_id: e(128) })
+        .await
+        .expect("128 two-byte characters fit");
+    let st = w
+        .lease(pb::LeaseRequest { worker_id: e(129) })
+        .await
+        .unwrap_err();
+    assert!(st.message().contains("`worker_id`"), "{st:?}");
+}
+
+/// Issue 13 (9): a request message over the 16 MiB limit was answered OUT_OF_RANGE; a size
+/// bound is RESOURCE_EXHAUSTED in gRPC (as the quotas and upload limits answer).
+#[tokio::test]
+async fn an_oversize_message_answers_resource_exhausted() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("big", 1, 10)).await;
+    let req = pb::CreateExperimentRequest {
+        tags: vec!["x".repeat(1 << 20); 17],
+        ..create_req("big", tiny_spec("big", 1, 32, 0))
+    };
+    let st = client_code(c.create(req).await);
+    assert_eq!(st.code(), tonic::Code::ResourceExhausted, "{st:?}");
+    // The connection still serves normal calls.
+    c.create(create_req("small", tiny_spec("s", 1, 32, 0)))
+        .await
+        .unwrap();
 }

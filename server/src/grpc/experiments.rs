@@ -2,7 +2,7 @@
 //! tenant's experiments and datasets.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use coalition_proto::v1 as pb;
 use coalition_proto::v1::experiments_server::Experiments;
@@ -12,8 +12,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
-use crate::error::{Error, Result};
-use crate::state::AppState;
+use crate::error::{Error, Result, check_chars};
+use crate::state::{AppState, WatchTicket};
 use crate::store::artifacts::Upload;
 use crate::store::{ArtifactKind, NewExperiment};
 
@@ -44,9 +44,7 @@ impl ExperimentsService {
         r: pb::CreateExperimentRequest,
     ) -> Result<pb::Experiment> {
         let tenant = auth::tenant(&self.state, md).await?;
-        if r.request_id.is_empty() || r.request_id.len() > 128 {
-            return Err(Error::invalid("request_id", "must be 1 to 128 characters"));
-        }
+        check_chars("request_id", &r.request_id, 128)?;
         if !(-100..=100).contains(&r.priority) {
             return Err(Error::invalid(
                 "priority",
@@ -60,14 +58,12 @@ impl ExperimentsService {
             ));
         }
         for (i, t) in r.tags.iter().enumerate() {
-            if t.is_empty() || t.len() > 64 {
-                return Err(Error::invalid(
-                    format!("tags[{i}]"),
-                    "must be 1 to 64 characters",
-                ));
-            }
+            check_chars(format!("tags[{i}]"), t, 64)?;
         }
         let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
+        // Within every documented range is not enough: refuse what no worker of this server
+        // could hold or finish an iteration of, before it is queued.
+        crate::resources::Estimate::of(&parsed.config).check(&self.state.limits.job)?;
         if let Some(ds) = &parsed.dataset_id {
             let d = self
                 .state
@@ -104,7 +100,7 @@ impl ExperimentsService {
         };
         let e = self.state.store.create_experiment(&tenant.id, new).await?;
         tracing::info!(experiment_id = %e.id, tenant = %tenant.name, "experiment created");
-        self.state.changed();
+        self.state.changed(&e.id);
         convert::experiment(&self.state.store, &e).await
     }
 
@@ -114,11 +110,14 @@ impl ExperimentsService {
         r: pb::WatchExperimentRequest,
     ) -> Result<WatchStream> {
         let tenant = auth::tenant(&self.state, md).await?;
-        self.state.store.experiment(&tenant.id, &r.id).await?;
+        let e = self.state.store.experiment(&tenant.id, &r.id).await?;
+        // Taken before the stream starts, so a tenant over its stream limit gets the
+        // RESOURCE_EXHAUSTED as the call's status; given back when the stream task ends.
+        let ticket = self.state.watchers.open(&tenant.id, &e.id)?;
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         let state = self.state.clone();
         tokio::spawn(async move {
-            if let Err(e) = watch_loop(&state, &tenant.id, r, &tx).await {
+            if let Err(e) = watch_loop(&state, &tenant.id, r, ticket, &tx).await {
                 let _ = tx.send(Err(Status::from(e))).await;
             }
         });
@@ -143,9 +142,7 @@ impl ExperimentsService {
                 ));
             }
         };
-        if header.name.is_empty() || header.name.len() > 128 {
-            return Err(Error::invalid("header.name", "must be 1 to 128 characters"));
-        }
+        check_chars("header.name", &header.name, 128)?;
         let mut up = Upload::begin(
             &self.state.store,
             header.size_bytes,
@@ -179,10 +176,13 @@ async fn watch_loop(
     state: &AppState,
     tenant_id: &str,
     r: pb::WatchExperimentRequest,
+    mut ticket: WatchTicket,
     tx: &tokio::sync::mpsc::Sender<std::result::Result<pb::WatchEvent, Status>>,
 ) -> Result<()> {
     use pb::watch_event::Event;
-    let mut changes = state.changes.subscribe();
+    let Some(changes) = ticket.changes.as_mut() else {
+        return Ok(());
+    };
     // Next step to send, per key: each key's points are sent in step order, keys
     // independently, from one snapshot of the store per round.
     let mut cursor: std::collections::HashMap<String, u64> = std::collections::HashMap::new();
@@ -191,6 +191,20 @@ async fn watch_loop(
     loop {
         changes.borrow_and_update();
         let e = state.store.experiment(tenant_id, &r.id).await?;
+        // The contract (experiments.proto): the experiment is sent first, then its history.
+        // Later rounds send it after their metrics and checkpoints, so the terminal state is
+        // the stream's last event.
+        if last.is_none() {
+            last = Some((e.state.clone(), e.env_steps, e.attempt, e.cancel_requested));
+            let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
+            if tx
+                .send(Ok(pb::WatchEvent { event: Some(ev) }))
+                .await
+                .is_err()
+            {
+                return Ok(());
+            }
+        }
         let from = cursor
             .values()
             .copied()
@@ -254,9 +268,10 @@ async fn watch_loop(
         if e.state().is_terminal() {
             return Ok(());
         }
+        // Woken only by a change of this experiment (every write to it notifies), so no
+        // polling; a client that goes away ends the loop and gives the ticket back.
         tokio::select! {
-            _ = changes.changed() => {}
-            _ = tokio::time::sleep(Duration::from_millis(1000)) => {}
+            r = changes.changed() => if r.is_err() { return Ok(()) },
             _ = tx.closed() => return Ok(()),
         }
     }
@@ -309,10 +324,7 @@ impl Experiments for ExperimentsService {
                 .store
                 .list_experiments(&tenant.id, state, r.page_size, Some(&r.page_token))
                 .await?;
-            let mut experiments = Vec::with_capacity(page.experiments.len());
-            for e in &page.experiments {
-                experiments.push(convert::experiment(&self.state.store, e).await?);
-            }
+            let experiments = convert::experiments(&self.state.store, &page.experiments).await?;
             Ok(pb::ListExperimentsResponse {
                 experiments,
                 next_page_token: page.next_page_token.unwrap_or_default(),
@@ -336,7 +348,7 @@ impl Experiments for ExperimentsService {
                 .cancel(&tenant.id, &req.get_ref().id)
                 .await?;
             tracing::info!(state = %e.state(), "cancel");
-            self.state.changed();
+            self.state.changed(&e.id);
             convert::experiment(&self.state.store, &e).await
         }
         .await;

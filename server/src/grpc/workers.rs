@@ -47,16 +47,14 @@ impl WorkersService {
         r: pb::LeaseRequest,
     ) -> Result<pb::LeaseResponse> {
         auth::worker(&self.state, md)?;
-        if r.worker_id.is_empty() || r.worker_id.len() > 128 {
-            return Err(Error::invalid("worker_id", "must be 1 to 128 characters"));
-        }
+        crate::error::check_chars("worker_id", &r.worker_id, 128)?;
         self.state.telemetry.worker_seen(&r.worker_id);
         let Some(lease) = self.state.queue.claim(&r.worker_id).await? else {
             return Ok(pb::LeaseResponse { job: None });
         };
         let e = &lease.experiment;
         tracing::info!(experiment_id = %e.id, worker = %r.worker_id, attempt = e.attempt, "leased");
-        self.state.changed();
+        self.state.changed(&e.id);
         let ckpt = self
             .state
             .store
@@ -134,7 +132,7 @@ impl WorkersService {
             .store_checkpoint(&h.experiment_id, &h.lease_token, kind, h.step, file)
             .await?;
         tracing::info!(experiment_id = %h.experiment_id, kind = %kind, step = h.step, "artifact stored");
-        self.state.changed();
+        self.state.changed(&h.experiment_id);
         Ok(convert::checkpoint(&c))
     }
 }
@@ -166,7 +164,7 @@ impl Workers for WorkersService {
                 .queue
                 .heartbeat(&r.experiment_id, &r.lease_token, r.env_steps)
                 .await?;
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::HeartbeatResponse {
                 cancel_requested: cancel,
             })
@@ -198,7 +196,7 @@ impl Workers for WorkersService {
                 .store
                 .report_metrics(&r.experiment_id, &r.lease_token, &points)
                 .await?;
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::ReportMetricsResponse { accepted: n as u32 })
         }
         .await;
@@ -299,7 +297,7 @@ impl Workers for WorkersService {
                 .finish(&r.experiment_id, &r.lease_token, r.env_steps)
                 .await?;
             tracing::info!(state = %s, "finished");
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::FinishResponse {
                 state: convert::state_to_pb(s) as i32,
             })
@@ -326,7 +324,7 @@ impl Workers for WorkersService {
             if s == ExperimentState::Failed {
                 tracing::error!(error = %r.error, "experiment failed");
             }
-            self.state.changed();
+            self.state.changed(&r.experiment_id);
             Ok(pb::FailResponse {
                 state: convert::state_to_pb(s) as i32,
             })
