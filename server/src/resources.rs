@@ -172,6 +172,14 @@ impl Estimate {
                 amount: episodes as f64 * c.env.max_steps as f64 * ((d + a) * 4) as f64,
             });
         }
+        if c.bc.dagger_rows > 0 {
+            // The ring of labelled rows, and the normalised copy every iteration's BC loss reads.
+            memory.push(Term {
+                what: "DAgger's labelled rows",
+                field: "bc.dagger_rows".into(),
+                amount: 2.0 * c.bc.dagger_rows as f64 * ((d + a) * 4) as f64,
+            });
+        }
         // Compute: a forward pass costs 2 FLOPs per parameter and row, forward + backward 6.
         let mut compute = vec![];
         if with_rl {
@@ -378,7 +386,11 @@ mod tests {
     #[test]
     fn the_shipped_specs_and_the_default_fit_the_default_limits() {
         let limits = JobLimits::default();
-        for path in ["../specs/quick.toml", "../specs/paper.toml"] {
+        for path in [
+            "../specs/quick.toml",
+            "../specs/paper.toml",
+            "../specs/random-hint.toml",
+        ] {
             let text = std::fs::read_to_string(path).unwrap();
             let c = ExperimentConfig::from_toml_str(&text).unwrap();
             let e = Estimate::of(&c);
@@ -428,6 +440,15 @@ mod tests {
             "{field}"
         );
         assert!(msg.contains("--max-iteration-flops"), "{msg}");
+    }
+
+    #[test]
+    fn dagger_rows_count_towards_the_memory_and_are_named() {
+        let mut c = ExperimentConfig::default();
+        c.bc.regularization = 1.0;
+        c.bc.dagger_rows = 10_000_000;
+        let (field, msg) = field_of(Estimate::of(&c).check(&JobLimits::default()));
+        assert_eq!(field, "bc.dagger_rows", "{msg}");
     }
 
     #[test]

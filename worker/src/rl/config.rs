@@ -384,7 +384,7 @@ impl ExperimentConfig {
 
     /// Checks every field; the error names the first offending one and its allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.name.is_empty() || self.name.len() > 128 {
+        if self.name.is_empty() || self.name.chars().count() > 128 {
             return Err(ConfigError::new(
                 "name",
                 "must be 1 to 128 characters (got an empty or longer name)",

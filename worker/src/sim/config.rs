@@ -333,7 +333,10 @@ pub struct SensorParams {
     /// A route-hint sensor, not in the paper: 3 more observation floats, the direction (unit
     /// x, y) in which the route to the current target's stand point leaves the UGV and its
     /// remaining length / 25 m (capped at 4) — what a warehouse robot's map-based planner
-    /// gives. The paper's agents navigate from rays and positions alone. Default false.
+    /// gives. The paper's agents navigate from rays and positions alone. Default false (left
+    /// out of the serialised form then, so configs without it hash as before and their
+    /// datasets stay valid).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub route_hint: bool,
 }
 

@@ -34,6 +34,33 @@ fn defaults_are_valid_and_documented_values() {
 }
 
 #[test]
+fn the_name_limit_counts_characters_not_bytes() {
+    // 100 two-byte characters (200 bytes) are within "1 to 128 characters"; 129 are not.
+    let mut c = ExperimentConfig {
+        name: "é".repeat(100),
+        ..Default::default()
+    };
+    c.validate().unwrap();
+    c.name = "é".repeat(129);
+    assert_eq!(field_of(&c), "name");
+}
+
+#[test]
+fn dagger_rows_need_a_bc_loss() {
+    let mut c = ExperimentConfig::default();
+    c.bc.dagger_rows = 1000;
+    // IADRL without the BC term has no loss to feed the labels to.
+    assert_eq!(field_of(&c), "bc.dagger_rows");
+    c.bc.regularization = 1.0;
+    c.validate().unwrap();
+    c.algorithm = coalition_worker::rl::Algorithm::Ppo;
+    c.bc.regularization = 0.0;
+    assert_eq!(field_of(&c), "bc.dagger_rows");
+    c.algorithm = coalition_worker::rl::Algorithm::Bc;
+    c.validate().unwrap();
+}
+
+#[test]
 fn bad_values_name_their_field() {
     let mut c = ExperimentConfig::default();
     c.ppo.clip_coef = 0.0;

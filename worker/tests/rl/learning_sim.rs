@@ -196,3 +196,50 @@ fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
         );
     }
 }
+
+/// Random targets (one low, one high, anywhere on the rack faces; random spawn) with BC, DAgger
+/// and the route-hint sensor: exactly `specs/random-hint.toml` but for the seed.
+///
+/// **Seeds.** 31, 32 and 33 were fixed before any of them was run; the spec was run on seeds
+/// 1–3 (deterministic completion 0.70 / 0.74 / 0.76 over 50 episodes, BENCHMARKS.md). Each must
+/// reach deterministic completion ≥ 0.5 over 20 episodes (the untrained policy: 0).
+#[test]
+fn bc_with_dagger_and_the_route_hint_reaches_random_targets_on_unchosen_seeds() {
+    let base =
+        ExperimentConfig::from_toml_str(include_str!("../../../specs/random-hint.toml")).unwrap();
+    let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
+    let train = |seed: u64| {
+        let c = ExperimentConfig {
+            seed,
+            ..base.clone()
+        };
+        let mut t = Trainer::for_sim(c, expert.clone()).unwrap();
+        let untrained = t.evaluate(20, 99, false).unwrap().summary;
+        while !t.is_done() {
+            t.run_iteration(&mut NullSink).unwrap();
+        }
+        let trained = t.evaluate(20, 99, false).unwrap().summary;
+        eprintln!(
+            "sim BC + DAgger + route hint, random targets, seed {seed}: deterministic \
+             completion {:.2} → {:.2}, targets reached {:.2} → {:.2}, steps {:.0} → {:.0}",
+            untrained.completion_rate,
+            trained.completion_rate,
+            untrained.targets_reached_fraction,
+            trained.targets_reached_fraction,
+            untrained.mean_steps,
+            trained.mean_steps,
+        );
+        assert_eq!(untrained.completion_rate, 0.0, "seed {seed}: {untrained:?}");
+        (seed, trained.completion_rate)
+    };
+    let results: Vec<(u64, f64)> = std::thread::scope(|s| {
+        let runs: Vec<_> = [31, 32, 33].map(|seed| s.spawn(move || train(seed))).into();
+        runs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for &(seed, det) in &results {
+        assert!(
+            det >= 0.5,
+            "seed {seed}: deterministic {det}; all: {results:?}"
+        );
+    }
+}

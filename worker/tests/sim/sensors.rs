@@ -84,3 +84,44 @@ fn rays_see_only_own_unreached_targets() {
     let (_, class) = ray(&obs[d..d + l.ugv_proprio_offset()], 2);
     assert_eq!(class, Some(3));
 }
+
+#[test]
+fn the_route_hint_leads_the_ugv_to_its_target() {
+    // Driving along the hint alone (velocity command towards it) reaches a low target in
+    // another zone; the hint's length falls on the way, and the layout grows by 3 floats.
+    let mut cfg = SimConfig {
+        targets: TargetSelection::Fixed {
+            positions: vec![[-12.0, 19.0, 0.8]],
+        },
+        ..quiet_cfg()
+    };
+    let plain = ObsLayout::from_config(&cfg).dim();
+    cfg.sensors.route_hint = true;
+    let l = ObsLayout::from_config(&cfg);
+    assert_eq!(l.dim(), plain + 3);
+    let (mut s, mut obs) = sim(cfg, 6);
+    s.world_mut(0).teleport_ugv(0, 18.0, -2.6);
+    step(&mut s, &mut obs, &[0.0; 5]);
+    let h = l.route_hint_offset();
+    let first_left = obs[h + 2];
+    assert!(first_left > 1.0, "≈ 45 m of route / 25 m, got {first_left}");
+    for t in 0..3000 {
+        let (ux, uy) = (obs[h], obs[h + 1]);
+        assert!(
+            ((ux * ux + uy * uy).sqrt() - 1.0).abs() < 1e-4,
+            "unit direction at {t}"
+        );
+        let p = s.world(0).coalition_state(0);
+        // Velocity command 1.5 m/s along the hint, over a 0.5 s response.
+        let a = [0, 1].map(|i| ((1.5 * obs[h + i] - p.ugv_vel[i]) / 2.0).clamp(-1.0, 1.0));
+        let r = step(&mut s, &mut obs, &[a[0], a[1], 0.0, 0.0, -1.0]);
+        if r.terminated[0] {
+            assert!(t > 200, "reached after {t} steps");
+            return;
+        }
+    }
+    panic!(
+        "the hint never led to the target; last hint {:?}",
+        &obs[h..h + 3]
+    );
+}
