@@ -30,8 +30,11 @@ const FINAL_APPROACH: f32 = 1.5;
 /// exploration noise alone, so riding docked for hundreds of steps was never learned.
 const DOCKED_A_Z: f32 = -1.0;
 
-/// Time over which the UGV and the UAV correct a velocity error, s.
-const RESPONSE_TIME: f32 = 0.5;
+/// Time over which the UGV corrects a velocity error, s.
+const UGV_RESPONSE_TIME: f32 = 0.5;
+/// The UAV's, s: shorter, for at 0.5 s its descent overshot the dock (it came down too fast
+/// to be caught, sat on the floor until its battery ran out, and was picked up).
+const UAV_RESPONSE_TIME: f32 = 0.1;
 /// Cost fields kept per demonstrator (one per recent goal).
 const CACHED_FIELDS: usize = 8;
 
@@ -67,7 +70,7 @@ impl Demonstrator {
         // Velocity errors are corrected over a response time, not in one control step: a
         // proportional action a learner can imitate, where a one-step (dead-beat) controller
         // is nearly bang-bang in the velocity error.
-        let tau = RESPONSE_TIME;
+        let (tau, uav_tau) = (UGV_RESPONSE_TIME, UAV_RESPONSE_TIME);
         let (g_acc, a_acc) = (world.config().ugv.max_accel, world.config().uav.max_accel);
         let next = targets.iter().position(|t| !t.reached).map(|k| targets[k]);
         let hold = brake(&st, g_acc, tau);
@@ -79,8 +82,8 @@ impl Demonstrator {
         if !st.docked {
             // Airborne: the UGV holds; the UAV scans the current high target or comes home.
             let u = match next.filter(|t| t.high) {
-                Some(t) => self.scan(&st, &t, a_acc, tau),
-                None => home(&st, a_acc, tau),
+                Some(t) => self.scan(&st, &t, a_acc, uav_tau),
+                None => home(&st, a_acc, uav_tau),
             };
             return [hold[0], hold[1], u[0], u[1], u[2]];
         }

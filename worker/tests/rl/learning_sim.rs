@@ -201,7 +201,7 @@ fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
 /// and the route-hint sensor: exactly `specs/random-hint.toml` but for the seed.
 ///
 /// **Seeds.** 31, 32 and 33 were fixed before any of them was run; the spec was run on seeds
-/// 1–3 (deterministic completion 0.70 / 0.74 / 0.76 over 50 episodes, BENCHMARKS.md). Each must
+/// 1–3 (deterministic completion 0.66 / 0.82 / 0.78 over 50 episodes, BENCHMARKS.md). Each must
 /// reach deterministic completion ≥ 0.5 over 20 episodes (the untrained policy: 0).
 #[test]
 fn bc_with_dagger_and_the_route_hint_reaches_random_targets_on_unchosen_seeds() {
