@@ -12,6 +12,7 @@
 use crate::sim::navigation::{self, CostField, NavGrid};
 use crate::sim::warehouse::Warehouse;
 use crate::sim::{CoalitionState, Target, World};
+use std::sync::Arc;
 
 /// Stand-off of the hovering UAV from a rack face, m.
 const UAV_STANDOFF: f32 = 0.5;
@@ -43,7 +44,7 @@ const CACHED_FIELDS: usize = 8;
 /// reached (DAgger, `bc.dagger_rows`): nothing depends on how the episode got there.
 #[derive(Clone, Debug, Default)]
 pub struct Demonstrator {
-    warehouse: Option<(Warehouse, NavGrid)>,
+    warehouse: Option<(Warehouse, Arc<NavGrid>)>,
     fields: Vec<CostField>,
 }
 
@@ -61,7 +62,7 @@ impl Demonstrator {
             .is_none_or(|(w, _)| w.layout() != world.warehouse().layout())
         {
             let wh = world.warehouse().clone();
-            let grid = NavGrid::new(&wh);
+            let grid = NavGrid::shared(&wh);
             self.warehouse = Some((wh, grid));
             self.fields.clear();
         }

@@ -15,6 +15,7 @@ use super::episode::Target;
 use super::warehouse::{HALF_SIZE, RackFace, Warehouse};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+use std::sync::{Arc, Mutex};
 
 /// Grid cell side, m.
 const CELL: f32 = 0.25;
@@ -138,6 +139,19 @@ impl NavGrid {
             }
         }
         Self { clearance }
+    }
+
+    /// The grid of `wh`'s layout, built once per process: every world and every
+    /// demonstrator (one per agent when labelling for DAgger) shares it.
+    pub fn shared(wh: &Warehouse) -> Arc<NavGrid> {
+        static GRIDS: Mutex<Vec<(super::config::Layout, Arc<NavGrid>)>> = Mutex::new(Vec::new());
+        let mut grids = GRIDS.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, g)) = grids.iter().find(|(l, _)| *l == wh.layout()) {
+            return g.clone();
+        }
+        let g = Arc::new(NavGrid::new(wh));
+        grids.push((wh.layout(), g.clone()));
+        g
     }
 
     fn free(&self, k: usize) -> bool {

@@ -148,7 +148,7 @@ impl World {
             nav: None,
         };
         if w.cfg.sensors.route_hint {
-            w.nav = Some(Arc::new(NavGrid::new(&w.warehouse)));
+            w.nav = Some(NavGrid::shared(&w.warehouse));
         }
         w.reset(seed);
         w
