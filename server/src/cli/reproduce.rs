@@ -99,9 +99,11 @@ pub fn task_config(alg: rl::Algorithm, quick: bool) -> ExperimentConfig {
     c.algorithm = alg;
     c.name = format!("reproduce-task-{}", alg.name());
     if !matches!(alg, rl::Algorithm::Iadrl | rl::Algorithm::Gail) {
-        // PPO has no demonstrations and BC is nothing but the fit to them.
+        // PPO has no demonstrations and BC is nothing but the fit to them (τ_E alone: DAgger
+        // would make it another algorithm).
         c.bc.pretrain_updates = 0;
         c.bc.regularization = 0.0;
+        c.bc.dagger_rows = 0;
     }
     c.checkpoint_interval = 0;
     if quick {
@@ -570,20 +572,21 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
     let _ = writeln!(
         s,
         "## The Fig. 12 two-target task, trained on itself\n\n\
-         The comparison above never reaches a target, so its completion claims are untested. Here each algorithm trains on the Fig. 12 task alone — one high target at (−5, −5, 5) above one low target at (−5, −5, 1), a fixed start in the aisle, one coalition, {} worlds, networks 2 × 64, `max_steps` {} — from `specs/quick.toml` with only the algorithm changed: τ_E is {} demonstrator episodes of this task, IADRL (β = {}) and GAIL start from a BC warm start of {} updates and keep a BC term of weight {} in their PPO loss, PPO and BC do neither (PPO has no demonstrations; BC is only the fit to them); {} env steps each, seed {}. *Training* columns are the last 20 % of iterations (stochastic policy, the paper's measure); *eval* is the deterministic policy, 20 episodes.\n",
+         The comparison above never reaches a target, so its completion claims are untested. Here each algorithm trains on the Fig. 12 task alone — one high target at (−5, −5, 5) above one low target at (−5, −5, 1), a fixed start in the aisle, one coalition, {} worlds, networks 2 × 64, `max_steps` {} — from `specs/quick.toml` with only the algorithm changed: τ_E is {} demonstrator episodes of this task, IADRL (β = {}) and GAIL start from a BC warm start of {} updates and keep a BC term of weight {} in their PPO loss, over τ_E and the latest {} states of their own that the demonstrator labelled (DAgger), PPO and BC do neither (PPO has no demonstrations; BC is only the fit to them); {} env steps each, seed {}. *Training* columns are the last 20 % of iterations (stochastic policy, the paper's measure); *eval* is the deterministic policy, 20 episodes.\n",
         cfg.num_worlds,
         cfg.env.max_steps,
         cfg.dataset.episodes_per_scenario,
         cfg.beta,
         cfg.bc.pretrain_updates,
         cfg.bc.regularization,
+        cfg.bc.dagger_rows,
         cfg.budget_env_steps,
         cfg.seed
     );
     let _ = writeln!(
         s,
         "Departures of IADRL's spec on this task from the defaults (the paper's values where it \
-         gives one); the per-seed ablation of `bc.regularization`, the worlds and the budget is \
+         gives one); the per-seed ablation of `bc.regularization`, `bc.dagger_rows`, the worlds and the budget is \
          in BENCHMARKS.md (\"Every seed of `specs/quick.toml`\"):\n\n{}",
         departures_table(&task_config(rl::Algorithm::Iadrl, quick))
     );

@@ -102,14 +102,6 @@ pub struct IterationSummary {
     pub done: bool,
 }
 
-/// The rows every BC loss samples, observations normalised: τ_E's `expert_rows` first (all
-/// that the discriminator sees), then DAgger's labelled rollout states.
-struct BcRows {
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    expert_rows: usize,
-}
-
 /// The rollout buffer of one iteration (`T × N` rows).
 struct Rollout {
     obs: Vec<f32>,
@@ -433,20 +425,13 @@ impl Trainer {
                 if self.dagger.is_some() {
                     self.dagger_probe(&mut metrics)?;
                 }
-                // τ_E (and DAgger's rows) normalised once per iteration (the statistics are
-                // fixed after the rollout) for D and for the PPO loss's BC term.
-                let bc_rows = if self.expert.is_some() {
-                    Some(self.bc_rows()?)
-                } else {
-                    None
-                };
                 // Line 4: D by ascending eq. (3); then eq. (5), (6) relabel the rollout.
                 let beta = self.cfg.effective_beta();
-                if self.disc.is_some()
-                    && let Some(rows) = &bc_rows
-                {
-                    let e_obs = &rows.obs[..rows.expert_rows * self.obs_dim];
-                    let r_im = self.discriminator_update(&ro, e_obs, &mut metrics)?;
+                if self.disc.is_some() && self.expert.is_some() {
+                    // τ_E normalised once per iteration: the statistics are fixed after the
+                    // rollout.
+                    let e_obs = self.normalized_expert_obs()?;
+                    let r_im = self.discriminator_update(&ro, &e_obs, &mut metrics)?;
                     let m = r_im.iter().map(|&r| r as f64).sum::<f64>() / r_im.len() as f64;
                     metrics.push((
                         keys::REWARD_IMITATION.into(),
@@ -468,7 +453,7 @@ impl Trainer {
                     }
                 }
                 // Lines 5–6: critic (eq. 7 on GAE returns) and policy (eq. 8).
-                self.ppo_update(&ro, bc_rows.as_ref(), &mut metrics)?;
+                self.ppo_update(&ro, &mut metrics)?;
             }
         }
 
@@ -769,11 +754,10 @@ impl Trainer {
     }
 
     /// Algorithm 1 lines 5–6: GAE, then epochs × minibatches of the PPO loss.
-    /// `bc_rows` (τ_E and DAgger's rows) feed only the BC term (`bc.regularization`).
+    /// τ_E and DAgger's rows feed only the BC term (`bc.regularization`).
     fn ppo_update(
         &mut self,
         ro: &Rollout,
-        bc_rows: Option<&BcRows>,
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<(), TrainError> {
         let (n, d, a) = (self.agents, self.obs_dim, self.act_dim);
@@ -794,7 +778,7 @@ impl Trainer {
         let mut perm: Vec<usize> = (0..rows).collect();
         let it = self.iteration;
         let bc_coef = self.cfg.bc.regularization;
-        let bc_rows = bc_rows.filter(|_| bc_coef > 0.0);
+        let bc_term = bc_coef > 0.0 && self.expert.is_some();
         let mut acc = [0f64; 6];
         let mut k = 0.0;
         for _ in 0..p.update_epochs {
@@ -820,12 +804,11 @@ impl Trainer {
                 if p.norm_adv {
                     ppo::normalize_advantages(&mut ad);
                 }
-                let expert = match bc_rows {
-                    Some(rows) => {
-                        let (xo, xa, _) = self.expert_batch(rows, b)?;
-                        Some((xo, xa, bc_coef))
-                    }
-                    None => None,
+                let expert = if bc_term {
+                    let (xo, xa, _) = self.expert_batch(b)?;
+                    Some((xo, xa, bc_coef))
+                } else {
+                    None
                 };
                 let dev = &Device::Cpu;
                 let mbt = ppo::Minibatch {
@@ -875,43 +858,50 @@ impl Trainer {
         Ok(())
     }
 
-    /// The rows every BC loss samples, observations normalised: τ_E, then DAgger's.
-    fn bc_rows(&self) -> Result<BcRows, TrainError> {
-        let expert = self
-            .expert
+    fn demonstrations(&self) -> Result<&ExpertData, TrainError> {
+        self.expert
             .as_ref()
-            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let mut obs = expert.obs.clone();
-        let mut actions = expert.actions.clone();
-        if let Some(dagger) = &self.dagger {
-            let (o, a) = dagger.rows();
-            obs.extend_from_slice(o);
-            actions.extend_from_slice(a);
-        }
-        self.obs_norm.normalize(&mut obs);
-        Ok(BcRows {
-            obs,
-            actions,
-            expert_rows: expert.len(),
-        })
+            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))
     }
 
-    /// A random minibatch of `b` rows of `rows`: normalised observations `[b, obs]` and the
-    /// expert actions (as a tensor `[b, act]` and as a vector).
-    fn expert_batch(
-        &mut self,
-        rows: &BcRows,
-        b: usize,
-    ) -> Result<(Tensor, Tensor, Vec<f32>), TrainError> {
+    /// τ_E's observations, normalised (what D sees as the expert's).
+    fn normalized_expert_obs(&self) -> Result<Vec<f32>, TrainError> {
+        let mut obs = self.demonstrations()?.obs.clone();
+        self.obs_norm.normalize(&mut obs);
+        Ok(obs)
+    }
+
+    /// How many rows the BC losses sample: τ_E's, then DAgger's labelled rollout states.
+    fn bc_row_count(&self) -> Result<usize, TrainError> {
+        Ok(self.demonstrations()?.len() + self.dagger.as_ref().map_or(0, |g| g.len()))
+    }
+
+    /// A random minibatch of `b` of the BC rows (τ_E, then DAgger's): normalised observations
+    /// `[b, obs]` and the expert actions (as a tensor `[b, act]` and as a vector). Only the
+    /// minibatch is normalised: DAgger's rows run to hundreds of thousands, and copying and
+    /// normalising all of them every iteration took half of a training run's time.
+    fn expert_batch(&mut self, b: usize) -> Result<(Tensor, Tensor, Vec<f32>), TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
-        let m = rows.actions.len() / a;
+        let m = self.bc_row_count()?;
+        let expert = self.expert.as_ref().expect("bc_row_count checked it");
+        let (dagger_obs, dagger_actions) = self
+            .dagger
+            .as_ref()
+            .map_or((&[][..], &[][..]), |g| g.rows());
+        let e = expert.len();
         let mut xo = Vec::with_capacity(b * d);
         let mut xa = Vec::with_capacity(b * a);
         for _ in 0..b {
             let r = self.rng.below(m);
-            xo.extend_from_slice(&rows.obs[r * d..(r + 1) * d]);
-            xa.extend_from_slice(&rows.actions[r * a..(r + 1) * a]);
+            let (obs, actions, k) = if r < e {
+                (&expert.obs[..], &expert.actions[..], r)
+            } else {
+                (dagger_obs, dagger_actions, r - e)
+            };
+            xo.extend_from_slice(&obs[k * d..(k + 1) * d]);
+            xa.extend_from_slice(&actions[k * a..(k + 1) * a]);
         }
+        self.obs_norm.normalize(&mut xo);
         let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
         let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
         Ok((xo, xa_t, xa))
@@ -924,8 +914,7 @@ impl Trainer {
     /// fresh, as without a warm start.
     fn pretrain(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
         let updates = self.cfg.bc.pretrain_updates;
-        let rows = self.bc_rows()?;
-        let b = self.cfg.bc.batch_size.min(rows.expert_rows);
+        let b = self.cfg.bc.batch_size.min(self.demonstrations()?.len());
         let mut opt = AdamW::for_vars(
             &self.policy.net.vars(),
             self.cfg.bc.learning_rate,
@@ -934,7 +923,7 @@ impl Trainer {
         );
         let mut mse = 0.0;
         for _ in 0..updates {
-            let (xo, xa, _) = self.expert_batch(&rows, b)?;
+            let (xo, xa, _) = self.expert_batch(b)?;
             let loss = (self.policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
             mse = check_finite(keys::BC_PRETRAIN_MSE, loss.to_scalar::<f32>()? as f64, 0)?;
             let grads = loss.backward()?;
@@ -950,17 +939,12 @@ impl Trainer {
 
     /// BC: `updates_per_iteration` minibatch steps of the negative log-likelihood on τ_E.
     fn bc_update(&mut self, metrics: &mut Vec<(String, f64)>) -> Result<(), TrainError> {
-        let rows = self.bc_rows()?;
-        let b = self
-            .cfg
-            .bc
-            .batch_size
-            .min(rows.actions.len() / self.act_dim);
+        let b = self.cfg.bc.batch_size.min(self.bc_row_count()?);
         let bcfg = self.cfg.bc.clone();
         let it = self.iteration;
         let (mut loss_acc, mut mse_acc) = (0.0, 0.0);
         for _ in 0..bcfg.updates_per_iteration {
-            let (xo, xa_t, xa) = self.expert_batch(&rows, b)?;
+            let (xo, xa_t, xa) = self.expert_batch(b)?;
             let mean = self.policy.net.forward(&xo)?;
             let loss = bc::bc_loss(&mean, self.policy.log_std.as_tensor(), &xa_t)?;
             let lv = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, it)?;
@@ -981,12 +965,8 @@ impl Trainer {
 
     /// Action MSE of the deterministic policy on all of τ_E (the BC learning test's figure).
     pub fn expert_action_mse(&self) -> Result<f64, TrainError> {
-        let expert = self
-            .expert
-            .as_ref()
-            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let mut e_obs = expert.obs.clone();
-        self.obs_norm.normalize(&mut e_obs);
+        let expert = self.demonstrations()?;
+        let e_obs = self.normalized_expert_obs()?;
         let means = self.policy.means(&e_obs, expert.len())?;
         Ok(bc::action_mse(&means, &expert.actions))
     }
