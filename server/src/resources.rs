@@ -390,6 +390,7 @@ mod tests {
             "../specs/quick.toml",
             "../specs/paper.toml",
             "../specs/random-hint.toml",
+            "../specs/paper-dagger.toml",
         ] {
             let text = std::fs::read_to_string(path).unwrap();
             let c = ExperimentConfig::from_toml_str(&text).unwrap();

@@ -1,64 +1,292 @@
-//! `coalition reproduce`: the paper's comparison (IADRL, PPO, GAIL, BC; 5 coalitions, random
-//! targets, one budget and seed) and the Fig. 12 two-target task trained on itself, written up
-//! as `REPRODUCTION.md` with plots, each claim of the paper marked held or not.
+//! `coalition reproduce`: the paper's comparison (IADRL, PPO, GAIL, BC on the paper's setting
+//! with the departures of `specs/paper-dagger.toml`, several seeds), one ablation per departure,
+//! the Fig. 12 path test and the `complex` layout with the comparison's own IADRL policies, and
+//! the Fig. 12 task trained on itself — written up as `REPRODUCTION.md` with plots, each claim
+//! of the paper marked from the numbers of the run that wrote it.
 
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use coalition_worker::rl::{self, EpisodeSummary, ExperimentConfig, keys, plot};
-use coalition_worker::sim::Layout;
 
 use super::train_cmds::{
-    METRICS, POLICY, ReproduceArgs, eval_policy, path_test_svg, path_test_trials, read_metrics,
-    smooth, train_dir,
+    METRICS, POLICY, ReproduceArgs, path_test_svg, path_test_trials, read_metrics, smooth,
 };
 
-/// The comparison's shared config: 5 coalitions, one budget and seed for all four algorithms.
-pub fn reproduce_config(quick: bool) -> ExperimentConfig {
-    let mut c = ExperimentConfig::default();
-    c.env.coalitions = 5;
-    c.seed = 1;
+/// Training processes run at once: one per core of the 2-core machine the budget was sized on.
+const PARALLEL_RUNS: usize = 2;
+/// Evaluation seed of every deterministic evaluation: no training run uses it.
+const EVAL_SEED: u64 = 999;
+
+/// The comparison's spec: `specs/paper-dagger.toml`, or a cut of it that fits ≤ 5 min.
+pub fn comparison_config(quick: bool) -> ExperimentConfig {
+    let mut c = ExperimentConfig::from_toml_str(include_str!("../../../specs/paper-dagger.toml"))
+        .expect("specs/paper-dagger.toml is validated by the tests");
     c.checkpoint_interval = 0;
     if quick {
-        // ≤ 5 minutes for all four runs on 2 cores: small networks, short episodes.
-        c.env.max_steps = 1200;
-        for m in [
-            &mut c.networks.policy,
-            &mut c.networks.critic,
-            &mut c.networks.discriminator,
-        ] {
-            m.layers = 2;
-            m.units = 64;
-        }
-        c.num_worlds = 2;
-        c.ppo.rollout_steps = 256;
-        c.ppo.num_minibatches = 8;
-        c.ppo.update_epochs = 4;
-        c.ppo.learning_rate = 1e-3;
-        c.discriminator.num_minibatches = 8;
         c.budget_env_steps = 250_000;
-        c.eval_interval = 10;
-        c.eval_episodes = 10;
-        c.dataset.episodes_per_scenario = 5;
-    } else {
-        // The paper's networks (3 × 512, D 2 × 128) and ML-Agents' PPO defaults; the budget
-        // was sized for ≈ 1 hour on 2 cores before the trainer's speed-ups — the whole run,
-        // the Fig. 12 task part included, now takes ≈ 21 min at one thread.
-        c.budget_env_steps = 600_000;
-        c.eval_interval = 10;
-        c.eval_episodes = 10;
+        c.eval_interval = 0;
     }
     c
 }
 
-struct RunResult {
-    alg: rl::Algorithm,
+/// Training seeds of the comparison (none chosen for its result: the first ones).
+fn seeds(quick: bool) -> Vec<u64> {
+    if quick { vec![1] } else { vec![1, 2, 3] }
+}
+
+/// Deterministic evaluation episodes per layout.
+fn eval_episodes(quick: bool) -> usize {
+    if quick { 20 } else { 100 }
+}
+
+/// `base` as `alg` runs it: IADRL and GAIL keep every demonstration term; PPO has no
+/// demonstrations; BC is the paper's baseline, the fit to τ_E alone (DAgger would make it
+/// another algorithm).
+pub fn for_algorithm(base: &ExperimentConfig, alg: rl::Algorithm) -> ExperimentConfig {
+    let mut c = base.clone();
+    c.algorithm = alg;
+    c.name = format!("{}-{}", base.name, alg.name());
+    if !alg.uses_discriminator() {
+        c.bc.pretrain_updates = 0;
+        c.bc.regularization = 0.0;
+        c.bc.dagger_rows = 0;
+    }
+    c
+}
+
+/// `specs/paper.toml`: the paper's setting as the paper specifies it.
+fn paper_spec() -> ExperimentConfig {
+    ExperimentConfig::from_toml_str(include_str!("../../../specs/paper.toml"))
+        .expect("specs/paper.toml is validated by the tests")
+}
+
+/// One ablation per departure of `base` from what the paper specifies: IADRL, `base`'s budget
+/// and first seed, that one departure reverted to the paper's value; and the paper's setting as
+/// specified (`specs/paper.toml`) on the same budget. `(name, what changed, config)`.
+fn ablations(base: &ExperimentConfig) -> Vec<(&'static str, &'static str, ExperimentConfig)> {
+    let paper = paper_spec();
+    let with = |name: &str, f: &dyn Fn(&mut ExperimentConfig)| {
+        let mut c = base.clone();
+        f(&mut c);
+        c.name = format!("{}-{name}", base.name);
+        c
+    };
+    let mut spec = paper_spec();
+    spec.budget_env_steps = base.budget_env_steps;
+    spec.seed = base.seed;
+    spec.eval_interval = base.eval_interval;
+    spec.checkpoint_interval = 0;
+    spec.name = format!("{}-paper", base.name);
+    vec![
+        (
+            "no-route-hint",
+            "`env.sensors.route_hint = false`",
+            with("no-route-hint", &|c| c.env.sensors.route_hint = false),
+        ),
+        (
+            "no-dagger",
+            "`bc.dagger_rows = 0` (the BC term sees τ_E only)",
+            with("no-dagger", &|c| c.bc.dagger_rows = 0),
+        ),
+        (
+            "no-bc-term",
+            "`bc.regularization = 0` (no BC term in the PPO loss; DAgger's labels then go unused)",
+            with("no-bc-term", &|c| {
+                c.bc.regularization = 0.0;
+                c.bc.dagger_rows = 0;
+            }),
+        ),
+        (
+            "no-warm-start",
+            "`bc.pretrain_updates = 0`",
+            with("no-warm-start", &|c| c.bc.pretrain_updates = 0),
+        ),
+        (
+            "learned-sigma",
+            "σ learned from log σ₀ = 0 (`ppo.init_log_std = 0`, `final_log_std` unset)",
+            with("learned-sigma", &|c| {
+                c.ppo.init_log_std = paper.ppo.init_log_std;
+                c.ppo.final_log_std = paper.ppo.final_log_std;
+            }),
+        ),
+        (
+            "paper-networks",
+            "the paper's networks: policy and critic 3 × 512, D 2 × 128",
+            with("paper-networks", &|c| c.networks = paper.networks.clone()),
+        ),
+        (
+            "paper",
+            "every departure reverted: `specs/paper.toml` (the paper's networks, ML-Agents' PPO settings, no hint, no BC terms), same budget",
+            spec,
+        ),
+    ]
+}
+
+/// One training run and its deterministic evaluations.
+struct Job {
+    label: String,
+    cfg: ExperimentConfig,
+    dir: PathBuf,
+    episodes: usize,
+    /// Also evaluate on the `complex` layout.
+    complex: bool,
+}
+
+/// What a [`Job`] produced.
+struct Outcome {
     metrics: Metrics,
     eval: EpisodeSummary,
-    complex: EpisodeSummary,
-    path: EpisodeSummary,
-    path_pattern: (usize, usize),
+    complex: Option<EpisodeSummary>,
     seconds: f64,
+}
+
+impl Outcome {
+    /// Mean over the last 20 % of iterations of a training metric (NaN when never logged).
+    fn tail(&self, key: &str) -> f64 {
+        last_mean(&self.metrics, key, 0.2).map_or(f64::NAN, |v| v.0)
+    }
+}
+
+/// Runs `jobs`, [`PARALLEL_RUNS`] at a time, each as `coalition train` and `coalition eval`
+/// child processes on one compute thread: separate processes, so that each has its own thread
+/// pool, and one failure names its run. Outcomes in the order of `jobs`.
+fn run_jobs(jobs: &[Job]) -> anyhow::Result<Vec<Outcome>> {
+    let exe = std::env::current_exe()?;
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<anyhow::Result<Outcome>>>> =
+        Mutex::new(jobs.iter().map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..PARALLEL_RUNS {
+            s.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(job) = jobs.get(k) else { break };
+                    let r = run_job(&exe, job);
+                    results.lock().expect("no panics while held")[k] = Some(r);
+                }
+            });
+        }
+    });
+    let results = results.into_inner().expect("no panics while held");
+    jobs.iter()
+        .zip(results)
+        .map(|(j, r)| {
+            r.unwrap_or_else(|| Err(anyhow::anyhow!("not run")))
+                .map_err(|e| e.context(format!("run {}", j.label)))
+        })
+        .collect()
+}
+
+fn run_job(exe: &Path, job: &Job) -> anyhow::Result<Outcome> {
+    // A fresh run every time: the report describes one uninterrupted run per job.
+    let _ = fs::remove_dir_all(&job.dir);
+    fs::create_dir_all(&job.dir)?;
+    let spec = job.dir.join("spec.toml");
+    fs::write(&spec, job.cfg.to_toml_string())?;
+    eprintln!("== {} ({} env steps)", job.label, job.cfg.budget_env_steps);
+    let started = std::time::Instant::now();
+    let log = fs::File::create(job.dir.join("train.log"))?;
+    let status = Command::new(exe)
+        .args(["train", "--quiet", "--config"])
+        .arg(&spec)
+        .arg("--out")
+        .arg(&job.dir)
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .status()?;
+    anyhow::ensure!(
+        status.success(),
+        "training failed ({status}); see {}",
+        job.dir.join("train.log").display()
+    );
+    let seconds = started.elapsed().as_secs_f64();
+    let policy = job.dir.join(POLICY);
+    let eval = |layout: &str| -> anyhow::Result<EpisodeSummary> {
+        let out = Command::new(exe)
+            .arg("eval")
+            .arg("--policy")
+            .arg(&policy)
+            .args(["--layout", layout, "--json", "--episodes"])
+            .arg(job.episodes.to_string())
+            .arg("--seed")
+            .arg(EVAL_SEED.to_string())
+            .env("RAYON_NUM_THREADS", "1")
+            .output()?;
+        anyhow::ensure!(
+            out.status.success(),
+            "evaluation on {layout} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Ok(serde_json::from_slice(&out.stdout)?)
+    };
+    Ok(Outcome {
+        metrics: read_metrics(&job.dir.join(METRICS))?,
+        eval: eval("simple")?,
+        complex: if job.complex {
+            Some(eval("complex")?)
+        } else {
+            None
+        },
+        seconds,
+    })
+}
+
+/// Mean and the half-width of its 95 % confidence interval (Student's t) over seeds; the
+/// half-width is NaN for one seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Interval {
+    mean: f64,
+    half: f64,
+}
+
+impl Interval {
+    fn of(xs: &[f64]) -> Self {
+        let n = xs.len();
+        let mean = xs.iter().sum::<f64>() / n.max(1) as f64;
+        if n < 2 {
+            return Self {
+                mean,
+                half: f64::NAN,
+            };
+        }
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        // Two-sided 97.5 % quantiles of Student's t for 1–10 degrees of freedom.
+        const T: [f64; 10] = [
+            12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+        ];
+        let t = T.get(n - 2).copied().unwrap_or(1.96);
+        Self {
+            mean,
+            half: t * (var / n as f64).sqrt(),
+        }
+    }
+    fn lo(&self) -> f64 {
+        if self.half.is_nan() {
+            self.mean
+        } else {
+            self.mean - self.half
+        }
+    }
+    fn hi(&self) -> f64 {
+        if self.half.is_nan() {
+            self.mean
+        } else {
+            self.mean + self.half
+        }
+    }
+    /// `0.93 ± 0.05`, or `0.93` for one seed; `{p}` digits.
+    fn show(&self, p: usize) -> String {
+        if self.half.is_nan() {
+            format!("{:.p$}", self.mean)
+        } else {
+            format!("{:.p$} ± {:.p$}", self.mean, self.half)
+        }
+    }
 }
 
 /// Trials (of the recorded path test) whose UAV first rides ≥ 2 m docked and later flies.
@@ -94,17 +322,9 @@ fn last_mean(m: &Metrics, key: &str, frac: f64) -> Option<(f64, f64)> {
 /// The Fig. 12 two-target task as shipped in `specs/quick.toml` (fixed start, τ_E recorded on
 /// the task, BC warm start for the algorithms that learn from τ_E), with `alg` swapped in.
 pub fn task_config(alg: rl::Algorithm, quick: bool) -> ExperimentConfig {
-    let mut c = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml"))
+    let quick_spec = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml"))
         .expect("specs/quick.toml is validated by the tests");
-    c.algorithm = alg;
-    c.name = format!("reproduce-task-{}", alg.name());
-    if !matches!(alg, rl::Algorithm::Iadrl | rl::Algorithm::Gail) {
-        // PPO has no demonstrations and BC is nothing but the fit to them (τ_E alone: DAgger
-        // would make it another algorithm).
-        c.bc.pretrain_updates = 0;
-        c.bc.regularization = 0.0;
-        c.bc.dagger_rows = 0;
-    }
+    let mut c = for_algorithm(&quick_spec, alg);
     c.checkpoint_interval = 0;
     if quick {
         // Enough for IADRL's first 95 % (≈ 100–150k env steps, BENCHMARKS.md) within 5 min.
@@ -133,45 +353,29 @@ fn curves<'a>(
 /// One algorithm trained on the Fig. 12 task itself.
 struct TaskResult {
     alg: rl::Algorithm,
-    metrics: Metrics,
-    /// Deterministic policy on the task, 20 episodes.
-    eval: EpisodeSummary,
+    run: Outcome,
+    /// Trials of the path test whose UAV rode ≥ 2 m docked, then flew; trials.
     path_pattern: (usize, usize),
-    seconds: f64,
 }
 
-fn run_task(alg: rl::Algorithm, quick: bool, out: &Path) -> anyhow::Result<TaskResult> {
-    let cfg = task_config(alg, quick);
-    let dir = out.join("runs").join(format!("task_{}", alg.name()));
-    let _ = fs::remove_dir_all(&dir);
-    eprintln!(
-        "== task {} ({} env steps)",
-        alg.name(),
-        cfg.budget_env_steps
-    );
-    let outcome = train_dir(&cfg, &dir, false)?;
-    let policy = dir.join(POLICY);
-    let (eval, _) = eval_policy(&policy, None, None, None, 20, 77, false)?;
-    let (svg, _) = path_test_svg(
-        &policy,
-        &format!("Fig. 12 task, trained on it: {}", alg.name().to_uppercase()),
-    )?;
-    fs::write(
-        out.join("plots")
-            .join(format!("fig12_task_paths_{}.svg", alg.name())),
-        svg,
-    )?;
-    Ok(TaskResult {
-        alg,
-        metrics: read_metrics(&dir.join(METRICS))?,
-        eval: eval.summary,
-        path_pattern: ride_then_fly(&policy)?,
-        seconds: outcome.seconds,
-    })
+/// One IADRL policy of the comparison in the Fig. 12 path test.
+struct PathResult {
+    seed: u64,
+    /// Trials that reached both targets.
+    both: usize,
+    /// Trials whose UAV rode ≥ 2 m docked before its first flight; trials.
+    ride_then_fly: (usize, usize),
+}
+
+/// The comparison's run of `alg` on `seed`.
+struct Run {
+    alg: rl::Algorithm,
+    seed: u64,
+    out: Outcome,
 }
 
 pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
-    let base = reproduce_config(a.quick);
+    let base = comparison_config(a.quick);
     let started = std::time::Instant::now();
     fs::create_dir_all(a.out.join("plots"))?;
     let algs = [
@@ -180,58 +384,140 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
         rl::Algorithm::Gail,
         rl::Algorithm::Bc,
     ];
-    let mut runs = Vec::new();
-    for alg in algs {
-        let mut cfg = base.clone();
-        cfg.algorithm = alg;
-        cfg.name = format!("reproduce-{}", alg.name());
-        let dir = a.out.join("runs").join(alg.name());
-        // A fresh run every time: the report describes one uninterrupted run per algorithm.
-        let _ = fs::remove_dir_all(&dir);
-        eprintln!("== {} ({} env steps)", alg.name(), cfg.budget_env_steps);
-        let out = train_dir(&cfg, &dir, false)?;
-        let policy = dir.join(POLICY);
-        let metrics = read_metrics(&dir.join(METRICS))?;
-        let (eval, _) = eval_policy(&policy, Some(Layout::Simple), None, None, 20, 77, false)?;
-        let (complex, _) = eval_policy(&policy, Some(Layout::Complex), None, None, 20, 77, false)?;
-        let (svg, path) =
-            path_test_svg(&policy, &format!("Fig. 12, {}", alg.name().to_uppercase()))?;
-        fs::write(
-            a.out
-                .join("plots")
-                .join(format!("fig12_paths_{}.svg", alg.name())),
-            svg,
-        )?;
-        let path_pattern = ride_then_fly(&policy)?;
-        runs.push(RunResult {
-            alg,
-            metrics,
-            eval: eval.summary,
-            complex: complex.summary,
-            path,
-            path_pattern,
-            seconds: out.seconds,
+    let episodes = eval_episodes(a.quick);
+    // The comparison, the ablations and the Fig. 12 task, longest first so that the two
+    // processes finish together.
+    let mut jobs = Vec::new();
+    let ablations = if a.quick {
+        Vec::new()
+    } else {
+        ablations(&base)
+    };
+    for (name, _, cfg) in &ablations {
+        jobs.push(Job {
+            label: format!("ablation {name}"),
+            cfg: cfg.clone(),
+            dir: a.out.join("runs").join(format!("ablation_{name}")),
+            episodes,
+            complex: false,
         });
+    }
+    for &seed in &seeds(a.quick) {
+        for alg in algs {
+            let mut cfg = for_algorithm(&base, alg);
+            cfg.seed = seed;
+            jobs.push(Job {
+                label: format!("{} seed {seed}", alg.name()),
+                cfg,
+                dir: a
+                    .out
+                    .join("runs")
+                    .join(format!("{}_seed{seed}", alg.name())),
+                episodes,
+                complex: true,
+            });
+        }
+    }
+    for alg in algs {
+        jobs.push(Job {
+            label: format!("task {}", alg.name()),
+            cfg: task_config(alg, a.quick),
+            dir: a.out.join("runs").join(format!("task_{}", alg.name())),
+            episodes: 20,
+            complex: false,
+        });
+    }
+    let mut outcomes = run_jobs(&jobs)?.into_iter();
+    let mut ablated = Vec::new();
+    for (name, what, _) in &ablations {
+        ablated.push((*name, *what, outcomes.next().expect("one per job")));
+    }
+    let mut runs = Vec::new();
+    for &seed in &seeds(a.quick) {
+        for alg in algs {
+            let out = outcomes.next().expect("one per job");
+            runs.push(Run { alg, seed, out });
+        }
     }
     let mut task = Vec::new();
     for alg in algs {
-        task.push(run_task(alg, a.quick, &a.out)?);
+        let run = outcomes.next().expect("one per job");
+        let policy = a
+            .out
+            .join("runs")
+            .join(format!("task_{}", alg.name()))
+            .join(POLICY);
+        let (svg, _) = path_test_svg(
+            &policy,
+            &format!("Fig. 12 task, trained on it: {}", alg.name().to_uppercase()),
+        )?;
+        fs::write(
+            a.out
+                .join("plots")
+                .join(format!("fig12_task_paths_{}.svg", alg.name())),
+            svg,
+        )?;
+        task.push(TaskResult {
+            alg,
+            run,
+            path_pattern: ride_then_fly(&policy)?,
+        });
     }
-    let task_curves = curves(
-        task.iter().map(|r| (r.alg, &r.metrics)),
-        keys::COMPLETION_RATE,
+    // The Fig. 12 path test with each IADRL policy of the comparison (trained on random targets,
+    // never on this task).
+    let mut paths = Vec::new();
+    for r in runs.iter().filter(|r| r.alg == rl::Algorithm::Iadrl) {
+        let policy = a
+            .out
+            .join("runs")
+            .join(format!("iadrl_seed{}", r.seed))
+            .join(POLICY);
+        let (svg, summary) = path_test_svg(
+            &policy,
+            &format!(
+                "Fig. 12, IADRL trained on the paper's setting, seed {}",
+                r.seed
+            ),
+        )?;
+        fs::write(
+            a.out
+                .join("plots")
+                .join(format!("fig12_paths_iadrl_seed{}.svg", r.seed)),
+            svg,
+        )?;
+        paths.push(PathResult {
+            seed: r.seed,
+            both: (summary.completion_rate * summary.episodes as f64).round() as usize,
+            ride_then_fly: ride_then_fly(&policy)?,
+        });
+    }
+    write_plots(&a.out, &runs, &task)?;
+    let mut md = report(
+        &base,
+        a.quick,
+        &runs,
+        &paths,
+        started.elapsed().as_secs_f64(),
     );
-    fs::write(
-        a.out.join("plots").join("fig08_task_completion.svg"),
-        plot::line_chart(
-            "Fig. 12 task, trained on it: completion rate",
-            "env steps",
-            "completion",
-            &task_curves,
-        ),
-    )?;
-    // Figures 5, 8, 9, 10, 11 (curves of training episodes, smoothed over 5 iterations).
-    let curve = |key: &str| curves(runs.iter().map(|r| (r.alg, &r.metrics)), key);
+    md.push_str(&ablation_report(&base, &runs, &ablated));
+    md.push_str(&task_report(a.quick, &task));
+    fs::write(a.out.join("REPRODUCTION.md"), md)?;
+    println!("{}", a.out.join("REPRODUCTION.md").display());
+    Ok(())
+}
+
+/// Figures 5, 8, 9, 10, 11 (first seed's training curves, smoothed over 5 iterations) and the
+/// Fig. 12 task's completion curves.
+fn write_plots(out: &Path, runs: &[Run], task: &[TaskResult]) -> anyhow::Result<()> {
+    let first = runs.first().map_or(0, |r| r.seed);
+    let curve = |key: &str| {
+        curves(
+            runs.iter()
+                .filter(|r| r.seed == first)
+                .map(|r| (r.alg, &r.out.metrics)),
+            key,
+        )
+    };
     let figs: Vec<(&str, &str, &str, Vec<plot::Series>)> = vec![
         (
             "fig05_return.svg",
@@ -257,14 +543,26 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
             "collisions",
             curve(keys::COLLISIONS_TOTAL),
         ),
+        (
+            "fig08_task_completion.svg",
+            "Fig. 12 task, trained on it: completion rate",
+            "completion",
+            curves(
+                task.iter().map(|r| (r.alg, &r.run.metrics)),
+                keys::COMPLETION_RATE,
+            ),
+        ),
     ];
     for (f, t, y, s) in figs {
         fs::write(
-            a.out.join("plots").join(f),
+            out.join("plots").join(f),
             plot::line_chart(t, "env steps", y, &s),
         )?;
     }
-    if let Some(r) = runs.iter().find(|r| r.alg == rl::Algorithm::Iadrl) {
+    if let Some(r) = runs
+        .iter()
+        .find(|r| r.alg == rl::Algorithm::Iadrl && r.seed == first)
+    {
         let s: Vec<plot::Series> = [
             (keys::COLLISIONS_TOTAL, "total"),
             (keys::COLLISIONS_UGV, "UGV"),
@@ -272,14 +570,14 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
         ]
         .iter()
         .filter_map(|(k, l)| {
-            r.metrics.get(*k).map(|p| plot::Series {
+            r.out.metrics.get(*k).map(|p| plot::Series {
                 label: l.to_string(),
                 points: smooth(p, 5),
             })
         })
         .collect();
         fs::write(
-            a.out.join("plots").join("fig11_collisions_ugv_uav.svg"),
+            out.join("plots").join("fig11_collisions_ugv_uav.svg"),
             plot::line_chart(
                 "Fig. 11: IADRL collisions, UGV vs UAV",
                 "env steps",
@@ -288,10 +586,6 @@ pub fn reproduce(a: &ReproduceArgs) -> anyhow::Result<()> {
             ),
         )?;
     }
-    let mut md = report(&base, a.quick, &runs, started.elapsed().as_secs_f64());
-    md.push_str(&task_report(a.quick, &task));
-    fs::write(a.out.join("REPRODUCTION.md"), md)?;
-    println!("{}", a.out.join("REPRODUCTION.md").display());
     Ok(())
 }
 
@@ -299,19 +593,42 @@ fn yes(b: bool) -> &'static str {
     if b { "**held**" } else { "**did not hold**" }
 }
 
-fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -> String {
+/// A claim's verdict from intervals: held, refuted, or neither at this number of seeds.
+fn verdict(held: bool, refuted: bool, seeds: usize) -> String {
+    match (held, refuted) {
+        (true, _) => "**held**".into(),
+        (false, true) => "**did not hold**".into(),
+        (false, false) => format!("**not resolved** by the 95 % intervals of {seeds} seed(s)"),
+    }
+}
+
+/// The comparison: per seed, over seeds, and each claim of the paper.
+fn report(
+    base: &ExperimentConfig,
+    quick: bool,
+    runs: &[Run],
+    paths: &[PathResult],
+    secs: f64,
+) -> String {
     use std::fmt::Write as _;
-    let get = |alg: rl::Algorithm| runs.iter().find(|r| r.alg == alg);
+    let seeds: Vec<u64> = seeds(quick);
+    let n = seeds.len();
     let mut s = String::new();
-    let _ = writeln!(s, "# Reproduction of the IADRL paper's comparison\n");
     let _ = writeln!(
         s,
-        "Generated by `coalition reproduce{} --out DIR` (this file is its output, not edited). \
-         {} coalitions, layout `simple`, targets {} per coalition, `max_steps` {}, networks policy {}×{}, critic {}×{}, D {}×{}, \
-         budget **{} env steps per algorithm** (the paper trained far longer), seed {}, τ_E: {} scripted demonstrations per Fig. 4 scenario. \
-         Wall clock for all four runs and their evaluations: {:.0} s on this machine (2 cores shared with other builds).\n",
+        "# Reproduction of the IADRL paper's comparison
+"
+    );
+    let _ = writeln!(
+        s,
+        "Generated by `coalition reproduce{} --out DIR` (this file is its output, not edited), in {:.0} s on this machine, {PARALLEL_RUNS} training processes at a time. \
+         The paper's setting with the departures of `specs/paper-dagger.toml`: {} coalitions per world, {} worlds, layout `simple`, targets {} per coalition (random, as are the spawns), `max_steps` {}, networks policy {}×{}, critic {}×{}, D {}×{}, β = {}, \
+         budget **{} env steps per run**, training seeds {:?} (the first ones, none chosen for its result), τ_E: {} scripted demonstrations per Fig. 4 scenario. \
+         Every evaluation: the deterministic policy, {} episodes on evaluation seed {EVAL_SEED} (never used in training).\n",
         if quick { " --quick" } else { "" },
+        secs,
         base.env.coalitions,
+        base.num_worlds,
         base.env.targets.num_targets(),
         base.env.max_steps,
         base.networks.policy.layers,
@@ -320,195 +637,288 @@ fn report(base: &ExperimentConfig, quick: bool, runs: &[RunResult], secs: f64) -
         base.networks.critic.units,
         base.networks.discriminator.layers,
         base.networks.discriminator.units,
+        base.beta,
         base.budget_env_steps,
-        base.seed,
+        seeds,
         base.dataset.episodes_per_scenario,
-        secs
+        eval_episodes(quick),
     );
     let _ = writeln!(
         s,
-        "Fields of this comparison's spec (IADRL's; the others differ only in `algorithm`) that \
-         differ from the spec defaults — the paper's values where it gives one:\n\n{}",
-        departures_table(base)
+        "Fields of IADRL's spec that differ from `specs/paper.toml`, the paper's setting as the paper gives it (where the paper is silent, the spec defaults: DESIGN.md §4). GAIL differs only in `algorithm`; PPO and BC run without `bc.pretrain_updates`, `bc.regularization` and `bc.dagger_rows` (PPO has no demonstrations; BC is the paper's fit to τ_E alone). Each departure from what the paper specifies is ablated below.\n\n{}",
+        departures_table(&paper_spec(), "`specs/paper.toml`", base)
     );
-    let _ = writeln!(s, "## Final figures\n");
+    let row = |label: String, r: &Outcome| {
+        let c = r.complex.clone().unwrap_or_default();
+        format!(
+            "| {label} | {:.2} | {:.1} | {:.0} | {:.2} | {:.0} | {:.1} | {:.2} / {:.2} | {:.2} | {:.0} | {:.0} s |",
+            r.tail(keys::COMPLETION_RATE),
+            r.tail(keys::EPISODIC_RETURN),
+            r.tail(keys::EPISODIC_LENGTH),
+            r.eval.completion_rate,
+            r.eval.mean_steps,
+            r.eval.mean_return,
+            r.eval.collisions_ugv,
+            r.eval.collisions_uav,
+            c.completion_rate,
+            c.mean_steps,
+            r.seconds
+        )
+    };
+    let header = "| run | train completion | train return | train steps | eval completion | eval steps | eval return | eval collisions UGV / UAV | complex completion | complex steps | run time |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
     let _ = writeln!(
         s,
-        "Training columns: mean over the last 20 % of iterations (± std across those iterations). Evaluation: the deterministic policy, 20 episodes, same layout, fresh seeds; `complex`: the same policy on the Fig. 13 layout.\n"
+        "## Every run\n\n*Train* columns: the last 20 % of iterations (stochastic policy, the paper's measure). *Eval*: the deterministic policy; *complex*: the same policy on the Fig. 13 layout. Steps count every episode, a timed-out one as `max_steps`.\n\n{header}"
     );
-    let _ = writeln!(
-        s,
-        "| algorithm | train return | train completion | train steps | eval completion | eval return | eval steps | eval collisions UGV / UAV | eval UAV airborne steps | complex completion | complex steps | complex collisions | run time |"
-    );
-    let _ = writeln!(
-        s,
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
-    );
-    let f =
-        |v: Option<(f64, f64)>| v.map_or("–".to_string(), |(m, sd)| format!("{m:.2} ± {sd:.2}"));
     for r in runs {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.0} | {:.2} / {:.2} | {:.0} | {:.2} | {:.0} | {:.2} | {:.0} s |",
-            r.alg.name().to_uppercase(),
-            f(last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2)),
-            f(last_mean(&r.metrics, keys::COMPLETION_RATE, 0.2)),
-            f(last_mean(&r.metrics, keys::EPISODIC_LENGTH, 0.2)),
-            r.eval.completion_rate,
-            r.eval.mean_return,
-            r.eval.mean_steps,
-            r.eval.collisions_ugv,
-            r.eval.collisions_uav,
-            r.eval.airborne_steps,
-            r.complex.completion_rate,
-            r.complex.mean_steps,
-            r.complex.collisions_ugv + r.complex.collisions_uav,
-            r.seconds
+            "{}",
+            row(
+                format!("{} seed {}", r.alg.name().to_uppercase(), r.seed),
+                &r.out
+            )
         );
     }
-    let _ = writeln!(
-        s,
-        "\nPlots: [Fig. 5](plots/fig05_return.svg), [Fig. 8](plots/fig08_completion.svg), [Fig. 9](plots/fig09_steps.svg), [Fig. 10](plots/fig10_collisions.svg), [Fig. 11](plots/fig11_collisions_ugv_uav.svg), Fig. 12: [IADRL](plots/fig12_paths_iadrl.svg), [GAIL](plots/fig12_paths_gail.svg), [BC](plots/fig12_paths_bc.svg), [PPO](plots/fig12_paths_ppo.svg).\n"
-    );
-    let _ = writeln!(
-        s,
-        "![Fig. 5](plots/fig05_return.svg)\n\n![Fig. 8](plots/fig08_completion.svg)\n\n![Fig. 12 IADRL](plots/fig12_paths_iadrl.svg)\n"
-    );
-    let _ = writeln!(s, "## The paper's claims, checked against these numbers\n");
-    let (Some(i), Some(p), Some(g), Some(b)) = (
-        get(rl::Algorithm::Iadrl),
-        get(rl::Algorithm::Ppo),
-        get(rl::Algorithm::Gail),
-        get(rl::Algorithm::Bc),
-    ) else {
-        return s;
-    };
-    let ret = |r: &RunResult| last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2);
-    let (ir, pr, gr, br) = (ret(i), ret(p), ret(g), ret(b));
-    let rv = |x: Option<(f64, f64)>| x.map_or(f64::NEG_INFINITY, |v| v.0);
-    let sd = |x: Option<(f64, f64)>| x.map_or(f64::INFINITY, |v| v.1);
-    let highest = rv(ir) >= rv(pr).max(rv(gr)).max(rv(br));
-    let stable = sd(ir) <= sd(gr).min(sd(br));
-    let _ = writeln!(
-        s,
-        "1. *IADRL has the highest and most stable accumulated reward (Fig. 5).* Highest: {} (last-20 % mean return IADRL {:.1}, PPO {:.1}, GAIL {:.1}, BC {:.1}). More stable than GAIL and BC (smaller spread over the last 20 %): {} (± {:.1} vs ± {:.1} / ± {:.1}).",
-        yes(highest),
-        rv(ir),
-        rv(pr),
-        rv(gr),
-        rv(br),
-        yes(stable),
-        sd(ir),
-        sd(gr),
-        sd(br)
-    );
-    let ppo_c = p.eval.completion_rate;
-    let _ = writeln!(
-        s,
-        "2. *PPO's completion rate stays ≈ 0 (Fig. 6).* {}: PPO evaluation completion {:.2} (training, last 20 %: {}).",
-        yes(ppo_c <= 0.05),
-        ppo_c,
-        f(last_mean(&p.metrics, keys::COMPLETION_RATE, 0.2))
-    );
-    let _ = writeln!(
-        s,
-        "3. *IADRL's completion rate converges to 1 (Fig. 8).* {}: evaluation completion {:.2}, training last 20 % {}.",
-        yes(i.eval.completion_rate >= 0.9),
-        i.eval.completion_rate,
-        f(last_mean(&i.metrics, keys::COMPLETION_RATE, 0.2))
-    );
-    let ms = base.env.max_steps as f64;
-    let all_timed_out = [i, g, b].iter().all(|r| r.eval.mean_steps >= ms);
-    let fewest_steps = i.eval.mean_steps <= g.eval.mean_steps.min(b.eval.mean_steps);
-    let _ = writeln!(
-        s,
-        "4. *IADRL needs the fewest steps per episode (Fig. 9).* {}: evaluation mean steps IADRL {:.0}, GAIL {:.0}, BC {:.0} (episodes that time out count {} steps).",
-        if all_timed_out {
-            "**could not be tested** (every evaluation episode of all three timed out)"
-        } else {
-            yes(fewest_steps)
-        },
-        i.eval.mean_steps,
-        g.eval.mean_steps,
-        b.eval.mean_steps,
-        base.env.max_steps
-    );
-    let coll = |r: &RunResult| r.eval.collisions_ugv + r.eval.collisions_uav;
-    let fewest_coll = coll(i) <= coll(g).min(coll(b));
-    let ugv_dom = i.eval.collisions_ugv > i.eval.collisions_uav;
-    let _ = writeln!(
-        s,
-        "5. *IADRL has the fewest collisions, and UGV collisions dominate UAV ones (Figs. 10–11).* Fewest: {} (per episode IADRL {:.2}, GAIL {:.2}, BC {:.2}). UGV ≫ UAV: {} (IADRL UGV {:.2}, UAV {:.2}).",
-        yes(fewest_coll),
-        coll(i),
-        coll(g),
-        coll(b),
-        yes(ugv_dom),
-        i.eval.collisions_ugv,
-        i.eval.collisions_uav
-    );
-    let _ = writeln!(
-        s,
-        "6. *In the two-target path test the UAV rides on the UGV, then flies (Fig. 12).* {}: in {}/{} IADRL trials the UAV rode ≥ 2 m docked before its first flight; {}/5 trials reached both targets (GAIL {:.0}/5, BC {:.0}/5).",
-        yes(i.path_pattern.0 * 2 > i.path_pattern.1 && i.path.completion_rate > 0.5),
-        i.path_pattern.0,
-        i.path_pattern.1,
-        (i.path.completion_rate * 5.0).round(),
-        g.path.completion_rate * 5.0,
-        b.path.completion_rate * 5.0
-    );
-    let drop = i.eval.completion_rate - i.complex.completion_rate;
-    let _ = writeln!(
-        s,
-        "7. *On the complex layout performance drops only slightly, with more steps and collisions (Figs. 14–16).* {}: IADRL completion simple {:.2} → complex {:.2}; steps {:.0} → {:.0}; collisions {:.2} → {:.2}; return {:.1} → {:.1}.",
-        yes(i.eval.completion_rate > 0.5 && drop <= 0.15),
-        i.eval.completion_rate,
-        i.complex.completion_rate,
-        i.eval.mean_steps,
-        i.complex.mean_steps,
-        coll(i),
-        i.complex.collisions_ugv + i.complex.collisions_uav,
-        i.eval.mean_return,
-        i.complex.mean_return
-    );
-    let _ = writeln!(s, "\n## Discussion\n");
-    let none_complete = runs.iter().all(|r| r.eval.completion_rate == 0.0)
-        && runs
+    // Intervals over seeds of one algorithm's figure.
+    let algs = [
+        rl::Algorithm::Iadrl,
+        rl::Algorithm::Ppo,
+        rl::Algorithm::Gail,
+        rl::Algorithm::Bc,
+    ];
+    let over = |alg: rl::Algorithm, f: &dyn Fn(&Outcome) -> f64| {
+        let xs: Vec<f64> = runs
             .iter()
-            .all(|r| last_mean(&r.metrics, keys::COMPLETION_RATE, 0.2).is_none_or(|v| v.0 == 0.0));
-    if none_complete {
-        let _ = writeln!(
-            s,
-            "No algorithm completed a single task at this budget, so every claim about completion, steps to completion and the Fig. 12 route (3, 4, 6, 7) is untested rather than refuted, and claim 2 (PPO ≈ 0) holds only trivially. \
-             Why we think so: the budget is {} env steps per algorithm (about {:.0} episodes of {} steps per coalition), orders of magnitude less than the paper's training; the rewards are the paper's sparse Table 1 values (a target is worth +60, but a random policy in the 50 × 50 m warehouse with four walled sub-zones almost never reaches one); exploration starts at σ = 1 while the demonstrator's accelerations are small (mean square ≈ 0.04), so the discriminator separates policy from expert almost perfectly (D ≈ 0.9 vs 0.1) and `r_im` stays near its floor instead of shaping the route. \
-             What the runs do show: the differences in return come from collisions and UAV flight time (the *eval collisions* and *eval UAV airborne* columns), not from targets, which is why the return ordering (claim 1) and the collision claims (5) can hold while completion is zero. The deterministic evaluation policy moves little, hence its higher returns than the stochastic training episodes. The second part of this file trains the four algorithms on the Fig. 12 task itself, with demonstrations of that task, a fixed start and a BC warm start — what it took here for completion to be measurable.\n",
-            base.budget_env_steps,
-            base.budget_env_steps as f64
-                / base.env.max_steps as f64
-                / base.num_worlds.max(1) as f64
-                / base.env.coalitions.max(1) as f64,
-            base.env.max_steps
-        );
-    } else {
-        let _ = writeln!(
-            s,
-            "Claims marked *did not hold* did not hold in this run at this budget; the per-algorithm figures above are the evidence. The budget ({} env steps per algorithm) is far below the paper's, so late-training claims are the least reliable.\n",
-            base.budget_env_steps
-        );
-    }
+            .filter(|r| r.alg == alg)
+            .map(|r| f(&r.out))
+            .collect();
+        Interval::of(&xs)
+    };
+    let train_c = |r: &Outcome| r.tail(keys::COMPLETION_RATE);
+    let train_r = |r: &Outcome| r.tail(keys::EPISODIC_RETURN);
+    let train_sd =
+        |r: &Outcome| last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2).map_or(f64::NAN, |v| v.1);
+    let eval_c = |r: &Outcome| r.eval.completion_rate;
+    let eval_steps = |r: &Outcome| r.eval.mean_steps;
+    let eval_coll = |r: &Outcome| r.eval.collisions_ugv + r.eval.collisions_uav;
+    let complex_c = |r: &Outcome| r.complex.as_ref().map_or(f64::NAN, |c| c.completion_rate);
+    let complex_steps = |r: &Outcome| r.complex.as_ref().map_or(f64::NAN, |c| c.mean_steps);
     let _ = writeln!(
         s,
-        "Runs behind this file: one seed ({}) per algorithm, the `{}` configuration. Not done: several seeds, and any tuning towards the paper's numbers.\n",
-        base.seed,
-        if quick { "--quick" } else { "full" }
+        "\n## Over seeds\n\nMean ± the half-width of its 95 % confidence interval (Student's t, {n} seed(s); one seed has no interval).\n\n| algorithm | train completion | train return | eval completion | eval steps | eval collisions | complex completion | complex steps |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     );
+    for alg in algs {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            alg.name().to_uppercase(),
+            over(alg, &train_c).show(2),
+            over(alg, &train_r).show(1),
+            over(alg, &eval_c).show(2),
+            over(alg, &eval_steps).show(0),
+            over(alg, &eval_coll).show(2),
+            over(alg, &complex_c).show(2),
+            over(alg, &complex_steps).show(0),
+        );
+    }
+    let first = seeds.first().copied().unwrap_or(1);
+    let _ = writeln!(
+        s,
+        "\nPlots (seed {first}): [Fig. 5](plots/fig05_return.svg), [Fig. 8](plots/fig08_completion.svg), [Fig. 9](plots/fig09_steps.svg), [Fig. 10](plots/fig10_collisions.svg), [Fig. 11](plots/fig11_collisions_ugv_uav.svg), Fig. 12: {}.\n\n![Fig. 5](plots/fig05_return.svg)\n\n![Fig. 8](plots/fig08_completion.svg)\n\n![Fig. 12 IADRL](plots/fig12_paths_iadrl_seed{first}.svg)\n",
+        paths
+            .iter()
+            .map(|p| format!(
+                "[IADRL seed {}](plots/fig12_paths_iadrl_seed{}.svg)",
+                p.seed, p.seed
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let _ = writeln!(
+        s,
+        "## The paper's claims, checked against these numbers\n\nA claim *held* when the 95 % intervals over seeds support it, *did not hold* when they contradict it, and is *not resolved* otherwise.\n"
+    );
+    let (i, p, g, b) = (
+        rl::Algorithm::Iadrl,
+        rl::Algorithm::Ppo,
+        rl::Algorithm::Gail,
+        rl::Algorithm::Bc,
+    );
+    let others = [p, g, b];
+    let (ir, sd) = (over(i, &train_r), over(i, &train_sd));
+    let _ = writeln!(
+        s,
+        "1. *IADRL has the highest accumulated reward (Fig. 5)* (training return, last 20 %): {}: IADRL {}, PPO {}, GAIL {}, BC {}. *And the most stable* (spread of the return over the last 20 %, against GAIL and BC): {}: IADRL ± {}, GAIL ± {}, BC ± {}.",
+        verdict(
+            others.iter().all(|&o| ir.lo() > over(o, &train_r).hi()),
+            others.iter().any(|&o| ir.hi() < over(o, &train_r).lo()),
+            n
+        ),
+        ir.show(1),
+        over(p, &train_r).show(1),
+        over(g, &train_r).show(1),
+        over(b, &train_r).show(1),
+        verdict(
+            [g, b].iter().all(|&o| sd.hi() < over(o, &train_sd).lo()),
+            [g, b].iter().any(|&o| sd.lo() > over(o, &train_sd).hi()),
+            n
+        ),
+        sd.show(1),
+        over(g, &train_sd).show(1),
+        over(b, &train_sd).show(1),
+    );
+    let pc = over(p, &eval_c);
+    let _ = writeln!(
+        s,
+        "2. *PPO's completion rate stays ≈ 0 (Fig. 6)* (≤ 0.05): {}: PPO evaluation completion {}, training {}.",
+        verdict(pc.hi() <= 0.05, pc.lo() > 0.05, n),
+        pc.show(2),
+        over(p, &train_c).show(2)
+    );
+    let (ic, it) = (over(i, &eval_c), over(i, &train_c));
+    let _ = writeln!(
+        s,
+        "3. *IADRL's completion rate converges to 1 (Fig. 8)* (≥ 0.9, training and deterministic): {}: evaluation {}, training {}.",
+        verdict(
+            ic.lo() >= 0.9 && it.lo() >= 0.9,
+            ic.hi() < 0.9 || it.hi() < 0.9,
+            n
+        ),
+        ic.show(2),
+        it.show(2)
+    );
+    let ist = over(i, &eval_steps);
+    let _ = writeln!(
+        s,
+        "4. *IADRL needs the fewest steps per episode (Fig. 9)* (evaluation, against GAIL and BC): {}: IADRL {}, GAIL {}, BC {}, PPO {}.",
+        verdict(
+            [g, b].iter().all(|&o| ist.hi() < over(o, &eval_steps).lo()),
+            [g, b].iter().any(|&o| ist.lo() > over(o, &eval_steps).hi()),
+            n
+        ),
+        ist.show(0),
+        over(g, &eval_steps).show(0),
+        over(b, &eval_steps).show(0),
+        over(p, &eval_steps).show(0)
+    );
+    let ico = over(i, &eval_coll);
+    let (ugv, uav) = (
+        over(i, &|r: &Outcome| r.eval.collisions_ugv),
+        over(i, &|r: &Outcome| r.eval.collisions_uav),
+    );
+    let _ = writeln!(
+        s,
+        "5. *IADRL has the fewest collisions (Fig. 10)* (evaluation, per episode, against GAIL and BC): {}: IADRL {}, GAIL {}, BC {}. *UGV collisions dominate UAV ones (Fig. 11)*: {}: IADRL UGV {}, UAV {}.",
+        verdict(
+            [g, b].iter().all(|&o| ico.hi() < over(o, &eval_coll).lo()),
+            [g, b].iter().any(|&o| ico.lo() > over(o, &eval_coll).hi()),
+            n
+        ),
+        ico.show(2),
+        over(g, &eval_coll).show(2),
+        over(b, &eval_coll).show(2),
+        verdict(ugv.lo() > uav.hi(), ugv.hi() < uav.lo(), n),
+        ugv.show(2),
+        uav.show(2)
+    );
+    let trials = paths.first().map_or(0, |p| p.ride_then_fly.1);
+    let path_ok = !paths.is_empty()
+        && paths
+            .iter()
+            .all(|p| p.both * 5 >= 4 * trials && p.ride_then_fly.0 * 2 > trials);
+    let _ = writeln!(
+        s,
+        "6. *In the two-target path test the UAV rides on the UGV, then flies (Fig. 12)*, with the IADRL policies above (trained on random targets, never on this task; held when every seed reaches both targets in ≥ 4 of {trials} trials and its UAV rides ≥ 2 m docked before its first flight in most): {}: {}.",
+        yes(path_ok),
+        paths
+            .iter()
+            .map(|p| format!(
+                "seed {}: both targets in {}/{trials}, rode then flew in {}/{trials}",
+                p.seed, p.both, p.ride_then_fly.0
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+    let drop = over(i, &|r: &Outcome| eval_c(r) - complex_c(r));
+    let _ = writeln!(
+        s,
+        "7. *On the complex layout performance drops only slightly, with more steps (Figs. 14–16)* (drop in completion ≤ 0.15): {}: IADRL completion simple {} → complex {} (drop {}); steps {} → {}.",
+        verdict(
+            ic.lo() > 0.5 && drop.hi() <= 0.15,
+            ic.hi() <= 0.5 || drop.lo() > 0.15,
+            n
+        ),
+        ic.show(2),
+        over(i, &complex_c).show(2),
+        drop.show(2),
+        ist.show(0),
+        over(i, &complex_steps).show(0)
+    );
+    s.push('\n');
     s
 }
 
-/// Every field of `cfg` whose value differs from the spec defaults (the paper's values where the
-/// paper gives one, DESIGN.md §4), as `(dotted field, default, used)`, sorted: computed from the
-/// two configs, so the report's list of departures cannot drift from what ran.
-pub fn departures(cfg: &ExperimentConfig) -> Vec<(String, String, String)> {
+/// The ablations: IADRL with one departure reverted, against the spec's own run on that seed.
+fn ablation_report(
+    base: &ExperimentConfig,
+    runs: &[Run],
+    ablated: &[(&str, &str, Outcome)],
+) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let Some(spec) = runs
+        .iter()
+        .find(|r| r.alg == rl::Algorithm::Iadrl && r.seed == base.seed)
+    else {
+        return s;
+    };
+    if ablated.is_empty() {
+        return s;
+    }
+    let _ = writeln!(
+        s,
+        "## Ablations: one departure reverted at a time\n\nIADRL, seed {}, {} env steps each — the comparison's budget. *Train*: last 20 % of iterations; *eval*: the deterministic policy, as above.\n\n| run | what is reverted | train completion | eval completion | eval steps | eval return | eval collisions | run time |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        base.seed, base.budget_env_steps
+    );
+    let row = |name: &str, what: &str, r: &Outcome| {
+        format!(
+            "| {name} | {what} | {:.2} | {:.2} | {:.0} | {:.1} | {:.2} | {:.0} s |",
+            r.tail(keys::COMPLETION_RATE),
+            r.eval.completion_rate,
+            r.eval.mean_steps,
+            r.eval.mean_return,
+            r.eval.collisions_ugv + r.eval.collisions_uav,
+            r.seconds
+        )
+    };
+    let _ = writeln!(s, "{}", row("the spec", "nothing", &spec.out));
+    for (name, what, r) in ablated {
+        let _ = writeln!(s, "{}", row(name, what, r));
+    }
+    let _ = writeln!(s);
+    for (name, _, r) in ablated {
+        let _ = writeln!(
+            s,
+            "- `{name}`: deterministic completion {:.2} → {:.2} ({:+.2}), training completion {:.2} → {:.2}.",
+            spec.out.eval.completion_rate,
+            r.eval.completion_rate,
+            r.eval.completion_rate - spec.out.eval.completion_rate,
+            spec.out.tail(keys::COMPLETION_RATE),
+            r.tail(keys::COMPLETION_RATE),
+        );
+    }
+    s.push('\n');
+    s
+}
+
+/// Every field of `cfg` whose value differs from `reference`'s, as `(dotted field, reference,
+/// used)`, sorted: computed from the two configs, so the report's list of departures cannot
+/// drift from what ran.
+pub fn departures(
+    reference: &ExperimentConfig,
+    cfg: &ExperimentConfig,
+) -> Vec<(String, String, String)> {
     fn flatten(
         prefix: &str,
         v: &toml::Value,
@@ -537,7 +947,7 @@ pub fn departures(cfg: &ExperimentConfig) -> Vec<(String, String, String)> {
         }
         out
     };
-    let (default, used) = (table(&ExperimentConfig::default()), table(cfg));
+    let (default, used) = (table(reference), table(cfg));
     let keys: std::collections::BTreeSet<&String> = default.keys().chain(used.keys()).collect();
     let none = || "(unset)".to_string();
     keys.into_iter()
@@ -552,10 +962,10 @@ pub fn departures(cfg: &ExperimentConfig) -> Vec<(String, String, String)> {
         .collect()
 }
 
-/// The departures of `cfg` as a Markdown table.
-fn departures_table(cfg: &ExperimentConfig) -> String {
-    let mut s = String::from("| field | default (paper) | used |\n| --- | --- | --- |\n");
-    for (k, d, u) in departures(cfg) {
+/// The departures of `cfg` from `reference` (named `label` in the header) as a Markdown table.
+fn departures_table(reference: &ExperimentConfig, label: &str, cfg: &ExperimentConfig) -> String {
+    let mut s = format!("| field | {label} | used |\n| --- | --- | --- |\n");
+    for (k, d, u) in departures(reference, cfg) {
         s.push_str(&format!("| `{k}` | `{d}` | `{u}` |\n"));
     }
     s
@@ -572,7 +982,7 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
     let _ = writeln!(
         s,
         "## The Fig. 12 two-target task, trained on itself\n\n\
-         The comparison above never reaches a target, so its completion claims are untested. Here each algorithm trains on the Fig. 12 task alone — one high target at (−5, −5, 5) above one low target at (−5, −5, 1), a fixed start in the aisle, one coalition, {} worlds, networks 2 × 64, `max_steps` {} — from `specs/quick.toml` with only the algorithm changed: τ_E is {} demonstrator episodes of this task, IADRL (β = {}) and GAIL start from a BC warm start of {} updates and keep a BC term of weight {} in their PPO loss, over τ_E and the latest {} states of their own that the demonstrator labelled (DAgger), PPO and BC do neither (PPO has no demonstrations; BC is only the fit to them); {} env steps each, seed {}. *Training* columns are the last 20 % of iterations (stochastic policy, the paper's measure); *eval* is the deterministic policy, 20 episodes.\n",
+         Each algorithm also trains on the Fig. 12 task alone — one high target at (−5, −5, 5) above one low target at (−5, −5, 1), a fixed start in the aisle, one coalition, {} worlds, networks 2 × 64, `max_steps` {} — from `specs/quick.toml` with only the algorithm changed: τ_E is {} demonstrator episodes of this task, IADRL (β = {}) and GAIL start from a BC warm start of {} updates and keep a BC term of weight {} in their PPO loss, over τ_E and the latest {} states of their own that the demonstrator labelled (DAgger), PPO and BC do neither (PPO has no demonstrations; BC is only the fit to them); {} env steps each, seed {}. *Training* columns are the last 20 % of iterations (stochastic policy, the paper's measure); *eval* is the deterministic policy, 20 episodes.\n",
         cfg.num_worlds,
         cfg.env.max_steps,
         cfg.dataset.episodes_per_scenario,
@@ -588,7 +998,11 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
         "Departures of IADRL's spec on this task from the defaults (the paper's values where it \
          gives one); the per-seed ablation of `bc.regularization`, `bc.dagger_rows`, the worlds and the budget is \
          in BENCHMARKS.md (\"Every seed of `specs/quick.toml`\"):\n\n{}",
-        departures_table(&task_config(rl::Algorithm::Iadrl, quick))
+        departures_table(
+            &ExperimentConfig::default(),
+            "default (paper)",
+            &task_config(rl::Algorithm::Iadrl, quick)
+        )
     );
     let _ = writeln!(
         s,
@@ -596,7 +1010,7 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
     );
     let f =
         |v: Option<(f64, f64)>| v.map_or("–".to_string(), |(m, sd)| format!("{m:.2} ± {sd:.2}"));
-    let tail = |r: &TaskResult, k: &str| last_mean(&r.metrics, k, 0.2);
+    let tail = |r: &TaskResult, k: &str| last_mean(&r.run.metrics, k, 0.2);
     for r in task {
         let _ = writeln!(
             s,
@@ -605,12 +1019,12 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
             f(tail(r, keys::COMPLETION_RATE)),
             f(tail(r, keys::EPISODIC_LENGTH)),
             f(tail(r, keys::EPISODIC_RETURN)),
-            r.eval.completion_rate,
-            r.eval.mean_steps,
-            r.eval.collisions_ugv,
-            r.eval.collisions_uav,
+            r.run.eval.completion_rate,
+            r.run.eval.mean_steps,
+            r.run.eval.collisions_ugv,
+            r.run.eval.collisions_uav,
             r.path_pattern.0,
-            r.seconds
+            r.run.seconds
         );
     }
     let _ = writeln!(
@@ -633,17 +1047,17 @@ fn task_report(quick: bool, task: &[TaskResult]) -> String {
     let _ = writeln!(
         s,
         "- *PPO's completion rate stays ≈ 0.* {}: PPO training completion {:.2}, eval {:.2}.",
-        yes(c(p) <= 0.05 && p.eval.completion_rate <= 0.05),
+        yes(c(p) <= 0.05 && p.run.eval.completion_rate <= 0.05),
         c(p),
-        p.eval.completion_rate
+        p.run.eval.completion_rate
     );
     let _ = writeln!(
         s,
         "- *IADRL's completion rate converges to 1.* Training: {} ({:.2}). Deterministic policy: {} ({:.2}; the spec anneals log σ so that the mean action must do the task — with a learned σ it flipped between 0 and 1, BENCHMARKS.md).",
         yes(c(i) >= 0.9),
         c(i),
-        yes(i.eval.completion_rate >= 0.9),
-        i.eval.completion_rate
+        yes(i.run.eval.completion_rate >= 0.9),
+        i.run.eval.completion_rate
     );
     let _ = writeln!(
         s,
@@ -670,8 +1084,9 @@ mod tests {
 
     #[test]
     fn departures_list_exactly_the_fields_that_differ_from_the_defaults() {
-        assert!(departures(&ExperimentConfig::default()).is_empty());
-        let d = departures(&task_config(rl::Algorithm::Iadrl, false));
+        let default = ExperimentConfig::default();
+        assert!(departures(&default, &default).is_empty());
+        let d = departures(&default, &task_config(rl::Algorithm::Iadrl, false));
         let get = |k: &str| {
             d.iter()
                 .find(|x| x.0 == k)
@@ -683,11 +1098,58 @@ mod tests {
         assert_eq!(get("name"), None);
         assert_eq!(get("ppo.gamma"), None, "unchanged fields are not listed");
         // PPO and BC run without the BC terms.
-        let ppo = departures(&task_config(rl::Algorithm::Ppo, false));
+        let ppo = departures(&default, &task_config(rl::Algorithm::Ppo, false));
         assert!(
-            !ppo.iter()
-                .any(|x| x.0 == "bc.pretrain_updates" || x.0 == "bc.regularization"),
+            !ppo.iter().any(|x| x.0 == "bc.pretrain_updates"
+                || x.0 == "bc.regularization"
+                || x.0 == "bc.dagger_rows"),
             "{ppo:?}"
+        );
+    }
+
+    #[test]
+    fn the_comparison_keeps_the_papers_setting_and_each_ablation_reverts_one_departure() {
+        let base = comparison_config(false);
+        assert_eq!(base.env.coalitions, 5);
+        assert_eq!(base.beta, 0.1);
+        assert_eq!(
+            base.dataset,
+            ExperimentConfig::default().dataset,
+            "the paper's τ_E"
+        );
+        for alg in [rl::Algorithm::Ppo, rl::Algorithm::Bc] {
+            let c = for_algorithm(&base, alg);
+            assert_eq!(
+                (c.bc.pretrain_updates, c.bc.regularization, c.bc.dagger_rows),
+                (0, 0.0, 0)
+            );
+            c.validate().unwrap();
+        }
+        let paper = paper_spec();
+        let spec: std::collections::BTreeSet<_> =
+            departures(&paper, &base).into_iter().map(|d| d.0).collect();
+        for (name, _, c) in ablations(&base) {
+            c.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(
+                c.budget_env_steps, base.budget_env_steps,
+                "{name}: same budget"
+            );
+            let left: std::collections::BTreeSet<_> =
+                departures(&paper, &c).into_iter().map(|d| d.0).collect();
+            let reverted: Vec<_> = spec.difference(&left).collect();
+            assert!(!reverted.is_empty(), "{name} reverts nothing");
+        }
+    }
+
+    #[test]
+    fn intervals_use_students_t() {
+        let i = Interval::of(&[1.0, 2.0, 3.0]);
+        assert_eq!(i.mean, 2.0);
+        assert!((i.half - 4.303 * (1.0f64 / 3.0).sqrt()).abs() < 1e-9);
+        let one = Interval::of(&[0.5]);
+        assert_eq!(
+            (one.lo(), one.hi(), one.show(2)),
+            (0.5, 0.5, "0.50".to_string())
         );
     }
 }

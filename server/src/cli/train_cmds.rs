@@ -136,8 +136,6 @@ pub struct TrainOutcome {
     pub env_steps: u64,
     /// Final evaluation.
     pub eval: Option<EpisodeSummary>,
-    /// Wall-clock seconds of this invocation.
-    pub seconds: f64,
 }
 
 /// Forwards records to a JSONL file and remembers the latest training figures for the bar.
@@ -188,7 +186,6 @@ pub fn train_dir(
     dir: &Path,
     progress: bool,
 ) -> anyhow::Result<TrainOutcome> {
-    let started = std::time::Instant::now();
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut trainer = Trainer::new(cfg.clone(), None)?;
     let ck = dir.join(CHECKPOINT);
@@ -263,7 +260,6 @@ pub fn train_dir(
     Ok(TrainOutcome {
         env_steps: trainer.env_steps(),
         eval,
-        seconds: started.elapsed().as_secs_f64(),
     })
 }
 

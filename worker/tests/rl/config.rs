@@ -161,6 +161,10 @@ fn shipped_specs_parse_and_validate() {
     for (name, text) in [
         ("quick", include_str!("../../../specs/quick.toml")),
         ("paper", include_str!("../../../specs/paper.toml")),
+        (
+            "paper-dagger",
+            include_str!("../../../specs/paper-dagger.toml"),
+        ),
     ] {
         let c = ExperimentConfig::from_toml_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(c.name, name);
