@@ -14,7 +14,7 @@
 use super::episode::Target;
 use super::warehouse::{HALF_SIZE, RackFace, Warehouse};
 use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, VecDeque};
 use std::sync::{Arc, Mutex};
 
 /// Grid cell side, m.
@@ -54,10 +54,18 @@ pub fn stand_point(wh: &Warehouse, t: &Target) -> [f32; 2] {
     }
 }
 
-/// Clearance of every floor cell of one warehouse.
-#[derive(Clone, Debug)]
+/// Fields kept per grid: a goal's field is wanted by its world's route hint and by every
+/// demonstrator shadowing an agent bound there (DAgger); 64 fields are 10 MB.
+const CACHED_FIELDS: usize = 64;
+
+/// Clearance of every floor cell of one warehouse, and the latest cost fields made over it.
+#[derive(Debug)]
 pub struct NavGrid {
     clearance: Vec<f32>,
+    /// Cost of crossing each cell per cell length.
+    cell_cost: Vec<f32>,
+    /// The latest fields, by goal cell (a field depends on its goal's cell only).
+    fields: Mutex<VecDeque<(usize, Arc<[f32]>)>>,
 }
 
 /// Cost-to-go to one goal over a [`NavGrid`].
@@ -65,7 +73,7 @@ pub struct NavGrid {
 pub struct CostField {
     /// The goal point, m.
     pub goal: [f32; 2],
-    cost: Vec<f32>,
+    cost: Arc<[f32]>,
 }
 
 fn index(i: usize, j: usize) -> usize {
@@ -138,7 +146,15 @@ impl NavGrid {
                 clearance[index(i, j)] = boxes.fold(edge, f32::min);
             }
         }
-        Self { clearance }
+        let cell_cost = clearance
+            .iter()
+            .map(|&c| 1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0))
+            .collect();
+        Self {
+            clearance,
+            cell_cost,
+            fields: Mutex::new(VecDeque::with_capacity(CACHED_FIELDS)),
+        }
     }
 
     /// The grid of `wh`'s layout, built once per process: every world and every
@@ -154,23 +170,38 @@ impl NavGrid {
         g
     }
 
-    fn free(&self, k: usize) -> bool {
-        self.clearance[k] >= MIN_CLEARANCE
-    }
-
-    /// Cost of crossing cell k per cell length.
-    fn cell_cost(&self, k: usize) -> f32 {
-        let c = self.clearance[k];
-        1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0)
-    }
-
-    /// The cost-to-go field to `goal` (Dijkstra from the goal's cell over free cells).
+    /// The cost-to-go field to `goal`: the cached one of the goal's cell, else a new one.
     pub fn field(&self, goal: [f32; 2]) -> CostField {
-        let mut cost = vec![f32::INFINITY; N * N];
         let (gi, gj) = cell_of(goal);
+        let g = index(gi, gj);
+        let cached = self
+            .lock_fields()
+            .iter()
+            .find(|(k, _)| *k == g)
+            .map(|(_, c)| c.clone());
+        let cost = cached.unwrap_or_else(|| {
+            let cost: Arc<[f32]> = self.dijkstra(g).into();
+            let mut fields = self.lock_fields();
+            if fields.len() == CACHED_FIELDS {
+                fields.pop_front();
+            }
+            fields.push_back((g, cost.clone()));
+            cost
+        });
+        CostField { goal, cost }
+    }
+
+    fn lock_fields(&self) -> std::sync::MutexGuard<'_, VecDeque<(usize, Arc<[f32]>)>> {
+        self.fields.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Cost to go to cell `g` from every cell (Dijkstra over free cells; the start cell is
+    /// the goal's even when it is not free, so a goal inside a margin is still reached).
+    fn dijkstra(&self, g: usize) -> Vec<f32> {
+        let mut cost = vec![f32::INFINITY; N * N];
         let mut open = BinaryHeap::new();
-        cost[index(gi, gj)] = 0.0;
-        open.push(Open(0.0, index(gi, gj)));
+        cost[g] = 0.0;
+        open.push(Open(0.0, g));
         while let Some(Open(c, k)) = open.pop() {
             if c > cost[k] {
                 continue;
@@ -178,17 +209,17 @@ impl NavGrid {
             let (i, j) = (k % N, k / N);
             for (a, b, l) in neighbours(i, j) {
                 let m = index(a, b);
-                if !self.free(m) {
+                if self.clearance[m] < MIN_CLEARANCE {
                     continue;
                 }
-                let nc = c + l * 0.5 * (self.cell_cost(k) + self.cell_cost(m));
+                let nc = c + l * 0.5 * (self.cell_cost[k] + self.cell_cost[m]);
                 if nc < cost[m] {
                     cost[m] = nc;
                     open.push(Open(nc, m));
                 }
             }
         }
-        CostField { goal, cost }
+        cost
     }
 
     /// The point to steer for from `p` towards `field.goal`: `LOOK_AHEAD` cells down the
@@ -309,5 +340,18 @@ mod tests {
             last = c;
         }
         assert!(path.len() > 20);
+    }
+
+    #[test]
+    fn a_goal_cells_field_is_made_once_and_equals_a_fresh_one() {
+        let wh = Warehouse::new(Layout::Simple);
+        let grid = NavGrid::new(&wh);
+        let a = grid.field([12.3, 19.25]);
+        // Another point of the same 0.25 m cell: the same field, not a second Dijkstra.
+        let b = grid.field([12.35, 19.3]);
+        assert!(Arc::ptr_eq(&a.cost, &b.cost));
+        assert_eq!(b.goal, [12.35, 19.3]);
+        let fresh = NavGrid::new(&wh).field([12.3, 19.25]);
+        assert_eq!(a.cost, fresh.cost);
     }
 }
