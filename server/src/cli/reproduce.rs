@@ -265,19 +265,12 @@ impl Interval {
             half: t * (var / n as f64).sqrt(),
         }
     }
+    // `f64::max` drops a NaN: one seed's interval is its mean.
     fn lo(&self) -> f64 {
-        if self.half.is_nan() {
-            self.mean
-        } else {
-            self.mean - self.half
-        }
+        self.mean - self.half.max(0.0)
     }
     fn hi(&self) -> f64 {
-        if self.half.is_nan() {
-            self.mean
-        } else {
-            self.mean + self.half
-        }
+        self.mean + self.half.max(0.0)
     }
     /// `0.93 ± 0.05`, or `0.93` for one seed; `{p}` digits.
     fn show(&self, p: usize) -> String {
@@ -746,24 +739,31 @@ fn report(
         rl::Algorithm::Bc,
     );
     let others = [p, g, b];
+    // IADRL's figure above (`higher`) or below every one of `against`: held when its interval
+    // clears each of theirs that way, refuted when one of theirs clears IADRL's the other way.
+    let ranks_first = |f: &dyn Fn(&Outcome) -> f64, against: &[rl::Algorithm], higher: bool| {
+        let x = over(i, f);
+        let (beats, loses) = against.iter().fold((true, false), |(all, any), &o| {
+            let y = over(o, f);
+            let (above, below) = (x.lo() > y.hi(), x.hi() < y.lo());
+            if higher {
+                (all && above, any || below)
+            } else {
+                (all && below, any || above)
+            }
+        });
+        verdict(beats, loses, n)
+    };
     let (ir, sd) = (over(i, &train_r), over(i, &train_sd));
     let _ = writeln!(
         s,
         "1. *IADRL has the highest accumulated reward (Fig. 5)* (training return, last 20 %): {}: IADRL {}, PPO {}, GAIL {}, BC {}. *And the most stable* (spread of the return over the last 20 %, against GAIL and BC): {}: IADRL ± {}, GAIL ± {}, BC ± {}.",
-        verdict(
-            others.iter().all(|&o| ir.lo() > over(o, &train_r).hi()),
-            others.iter().any(|&o| ir.hi() < over(o, &train_r).lo()),
-            n
-        ),
+        ranks_first(&train_r, &others, true),
         ir.show(1),
         over(p, &train_r).show(1),
         over(g, &train_r).show(1),
         over(b, &train_r).show(1),
-        verdict(
-            [g, b].iter().all(|&o| sd.hi() < over(o, &train_sd).lo()),
-            [g, b].iter().any(|&o| sd.lo() > over(o, &train_sd).hi()),
-            n
-        ),
+        ranks_first(&train_sd, &[g, b], false),
         sd.show(1),
         over(g, &train_sd).show(1),
         over(b, &train_sd).show(1),
@@ -792,11 +792,7 @@ fn report(
     let _ = writeln!(
         s,
         "4. *IADRL needs the fewest steps per episode (Fig. 9)* (evaluation, against GAIL and BC): {}: IADRL {}, GAIL {}, BC {}, PPO {}.",
-        verdict(
-            [g, b].iter().all(|&o| ist.hi() < over(o, &eval_steps).lo()),
-            [g, b].iter().any(|&o| ist.lo() > over(o, &eval_steps).hi()),
-            n
-        ),
+        ranks_first(&eval_steps, &[g, b], false),
         ist.show(0),
         over(g, &eval_steps).show(0),
         over(b, &eval_steps).show(0),
@@ -810,11 +806,7 @@ fn report(
     let _ = writeln!(
         s,
         "5. *IADRL has the fewest collisions (Fig. 10)* (evaluation, per episode, against GAIL and BC): {}: IADRL {}, GAIL {}, BC {}. *UGV collisions dominate UAV ones (Fig. 11)*: {}: IADRL UGV {}, UAV {}.",
-        verdict(
-            [g, b].iter().all(|&o| ico.hi() < over(o, &eval_coll).lo()),
-            [g, b].iter().any(|&o| ico.lo() > over(o, &eval_coll).hi()),
-            n
-        ),
+        ranks_first(&eval_coll, &[g, b], false),
         ico.show(2),
         over(g, &eval_coll).show(2),
         over(b, &eval_coll).show(2),

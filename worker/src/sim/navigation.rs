@@ -174,25 +174,21 @@ impl NavGrid {
     pub fn field(&self, goal: [f32; 2]) -> CostField {
         let (gi, gj) = cell_of(goal);
         let g = index(gi, gj);
-        let cached = self
-            .lock_fields()
-            .iter()
-            .find(|(k, _)| *k == g)
-            .map(|(_, c)| c.clone());
-        let cost = cached.unwrap_or_else(|| {
-            let cost: Arc<[f32]> = self.dijkstra(g).into();
-            let mut fields = self.lock_fields();
-            if fields.len() == CACHED_FIELDS {
-                fields.pop_front();
+        // Held through a Dijkstra: a second caller wanting the same goal waits for it instead
+        // of making it again.
+        let mut fields = self.fields.lock().unwrap_or_else(|e| e.into_inner());
+        let cost = match fields.iter().find(|(k, _)| *k == g) {
+            Some((_, cost)) => cost.clone(),
+            None => {
+                let cost: Arc<[f32]> = self.dijkstra(g).into();
+                if fields.len() == CACHED_FIELDS {
+                    fields.pop_front();
+                }
+                fields.push_back((g, cost.clone()));
+                cost
             }
-            fields.push_back((g, cost.clone()));
-            cost
-        });
+        };
         CostField { goal, cost }
-    }
-
-    fn lock_fields(&self) -> std::sync::MutexGuard<'_, VecDeque<(usize, Arc<[f32]>)>> {
-        self.fields.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Cost to go to cell `g` from every cell (Dijkstra over free cells; the start cell is
