@@ -8,3 +8,4 @@ pub mod demo;
 pub mod job;
 pub mod rl;
 pub mod sim;
+mod simd;

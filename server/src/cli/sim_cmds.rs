@@ -5,6 +5,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use coalition_worker::demo::{self, RecordConfig};
 use coalition_worker::sim::render::render_svg;
+use coalition_worker::sim::sensors::RayCaster;
 use coalition_worker::sim::{
     EpisodeInfo, Layout, Scenario, SimConfig, TargetSelection, Trajectory, Warehouse,
     bench as sim_bench,
@@ -220,10 +221,11 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
         );
     }
     let mut rows = Vec::new();
+    let casters = [Some(RayCaster::Scene), Some(RayCaster::Rapier), None];
     for coalitions in [1, 5] {
         for layout in [Layout::Simple, Layout::Complex] {
-            for sensors in [true, false] {
-                let r = sim_bench::run(layout, coalitions, sensors, a.worlds, a.world_steps)?;
+            for rays in casters {
+                let r = sim_bench::run(layout, coalitions, rays, a.worlds, a.world_steps)?;
                 if a.json {
                     println!("{}", serde_json::to_string(&r)?);
                 }
@@ -232,24 +234,27 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
         }
     }
     if !a.json {
-        println!("coalitions  layout   sensors  world-steps/s  coalition-steps/s");
+        println!("coalitions  layout   rays    world-steps/s  coalition-steps/s");
         for r in &rows {
             println!(
-                "{:>10}  {:<7}  {:<7}  {:>13.0}  {:>17.0}",
+                "{:>10}  {:<7}  {:<6}  {:>13.0}  {:>17.0}",
                 r.coalitions,
                 r.layout.name(),
-                if r.sensors { "on" } else { "off" },
+                r.rays,
                 r.world_steps_per_s,
                 r.coalition_steps_per_s
             );
         }
-        // Sensors' share of a step, from the on/off pairs of this same run.
-        for p in rows.chunks_exact(2) {
+        // The casters against each other and against no rays, from this same run.
+        for t in rows.chunks_exact(casters.len()) {
+            let (scene, rapier, off) = (&t[0], &t[1], &t[2]);
             println!(
-                "{} coalition(s), {}: sensors on runs at {:.0}% of the sensors-off rate",
-                p[0].coalitions,
-                p[0].layout.name(),
-                100.0 * p[0].world_steps_per_s / p[1].world_steps_per_s
+                "{} coalition(s), {}: scene rays {:.2}x rapier's; with rays a step runs at {:.0}% (scene) / {:.0}% (rapier) of the no-ray rate",
+                scene.coalitions,
+                scene.layout.name(),
+                scene.world_steps_per_s / rapier.world_steps_per_s,
+                100.0 * scene.world_steps_per_s / off.world_steps_per_s,
+                100.0 * rapier.world_steps_per_s / off.world_steps_per_s
             );
         }
     }

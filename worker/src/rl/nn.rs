@@ -13,6 +13,7 @@ use candle_core::{
 };
 
 use super::rng::Rng;
+use crate::simd;
 
 /// One affine layer.
 #[derive(Debug)]
@@ -116,7 +117,7 @@ impl CustomOp1 for FastTanh {
         let Some((start, end)) = layout.contiguous_offsets() else {
             candle_core::bail!("fast-tanh: contiguous input only");
         };
-        let out = simd(k_tanh, &data[start..end]);
+        let out = simd::dispatch(k_tanh, &data[start..end]);
         Ok((CpuStorage::F32(out), layout.shape().clone()))
     }
 
@@ -128,26 +129,6 @@ impl CustomOp1 for FastTanh {
     ) -> candle_core::Result<Option<Tensor>> {
         Ok(Some((grad_res * res.sqr()?.affine(-1.0, 1.0)?)?))
     }
-}
-
-/// Runs `f` under pulp's run-time SIMD dispatch, so that the plain loops inside it are
-/// auto-vectorised for the widest instruction set the CPU has (AVX2+FMA or AVX-512) instead
-/// of the x86-64 baseline (SSE2) the crate is compiled for. Results are unchanged: LLVM does
-/// not reassociate or contract floating-point operations without fast-math.
-///
-/// `kernel` must be an `#[inline(always)]` fn item (not a closure: LLVM would not inline a
-/// closure's body into the dispatched function, leaving it at SSE2).
-#[inline(always)]
-fn simd<A, R, F: FnOnce(A) -> R>(kernel: F, args: A) -> R {
-    struct Op<F, A>(F, A);
-    impl<A, R, F: FnOnce(A) -> R> pulp::WithSimd for Op<F, A> {
-        type Output = R;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) -> R {
-            (self.0)(self.1)
-        }
-    }
-    pulp::Arch::new().dispatch(Op(kernel, args))
 }
 
 #[inline(always)]
@@ -283,7 +264,7 @@ impl CustomOp3 for LinearOp {
         let CpuStorage::F32(mut z) = x.matmul(w, (1, m, n, k), xl, wl)? else {
             candle_core::bail!("{}: f32 only", self.name());
         };
-        simd(k_bias_act, (&mut z[..], bias, self.tanh));
+        simd::dispatch(k_bias_act, (&mut z[..], bias, self.tanh));
         Ok((CpuStorage::F32(z), Shape::from((m, n))))
     }
 
@@ -336,7 +317,7 @@ impl CustomOp2 for TanhGrad {
         if g.len() != y.len() {
             candle_core::bail!("tanh-grad: {} vs {} elements", g.len(), y.len());
         }
-        let out = simd(k_tanh_grad, (g, y));
+        let out = simd::dispatch(k_tanh_grad, (g, y));
         Ok((CpuStorage::F32(out), gl.shape().clone()))
     }
 }
@@ -354,7 +335,7 @@ impl CustomOp1 for ColumnSum {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let (_, n) = l.shape().dims2()?;
         let d = f32_slice(s, l, "column-sum")?;
-        let acc = simd(k_column_sum, (d, n));
+        let acc = simd::dispatch(k_column_sum, (d, n));
         Ok((CpuStorage::F32(acc), Shape::from(n)))
     }
 }
@@ -576,7 +557,7 @@ impl InplaceOp1 for SumSquares<'_> {
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
         let g = f32_slice(s, l, "sum-squares")?;
-        self.0.set(self.0.get() + simd(k_sum_squares, g));
+        self.0.set(self.0.get() + simd::dispatch(k_sum_squares, g));
         Ok(())
     }
 }
@@ -622,7 +603,7 @@ impl AdamUpdate<'_> {
         if m.len() != p.len() || s.len() != p.len() || g.is_some_and(|g| g.len() != p.len()) {
             candle_core::bail!("adamw: moment or gradient size does not match the parameter");
         }
-        simd(k_adam, (p, &mut m[..], &mut s[..], g, self.k));
+        simd::dispatch(k_adam, (p, &mut m[..], &mut s[..], g, self.k));
         Ok(())
     }
 }

@@ -3,6 +3,7 @@
 
 use super::config::{Layout, SimConfig};
 use super::rng::Rng;
+use super::sensors::RayCaster;
 use super::vec_sim::{SimError, VecSim};
 use serde::Serialize;
 use std::time::Instant;
@@ -16,6 +17,8 @@ pub struct BenchResult {
     pub layout: Layout,
     /// Ray sensors on.
     pub sensors: bool,
+    /// Which caster cast them: `scene` (the default), `rapier` (the query pipeline) or `off`.
+    pub rays: &'static str,
     /// Worlds stepped.
     pub worlds: usize,
     /// World steps timed.
@@ -29,11 +32,12 @@ pub struct BenchResult {
 }
 
 /// Steps `worlds` worlds of `coalitions` coalitions with uniformly random actions for
-/// `world_steps` world steps in total (after a 10 % warm-up), on the calling thread.
+/// `world_steps` world steps in total (after a 10 % warm-up), on the calling thread, the
+/// rays cast by `rays` (`None`: sensors off).
 pub fn run(
     layout: Layout,
     coalitions: usize,
-    sensors: bool,
+    rays: Option<RayCaster>,
     worlds: usize,
     world_steps: u64,
 ) -> Result<BenchResult, SimError> {
@@ -42,8 +46,11 @@ pub fn run(
         coalitions,
         ..SimConfig::default()
     };
-    cfg.sensors.enabled = sensors;
+    cfg.sensors.enabled = rays.is_some();
     let mut sim = VecSim::new(cfg, worlds)?;
+    for w in 0..worlds {
+        sim.world_mut(w).set_ray_caster(rays.unwrap_or_default());
+    }
     let n = sim.num_agents();
     let mut obs = vec![0.0; n * sim.obs_dim()];
     let mut act = vec![0.0; n * sim.act_dim()];
@@ -69,7 +76,12 @@ pub fn run(
     Ok(BenchResult {
         coalitions,
         layout,
-        sensors,
+        sensors: rays.is_some(),
+        rays: match rays {
+            Some(RayCaster::Scene) => "scene",
+            Some(RayCaster::Rapier) => "rapier",
+            None => "off",
+        },
         worlds,
         world_steps: steps,
         seconds: timed,

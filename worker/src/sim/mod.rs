@@ -20,8 +20,8 @@
 //! # Physics
 //! Agents are rapier dynamic bodies (rotations locked, no gravity) whose velocity is set
 //! from the acceleration action each step; walls and racks are fixed cuboid colliders;
-//! collisions are rapier contact-start events (so a long contact counts once); rays are
-//! rapier query-pipeline casts. One physics step per 0.05 s control step by default
+//! collisions are rapier contact-start events (so a long contact counts once); rays are cast
+//! against the scene's boxes and balls directly (`ray_scene`), with rapier's hits. One physics step per 0.05 s control step by default
 //! (`substeps`); walls are ≥ 0.4 m thick so no agent (≤ 3 m/s, ≤ 0.15 m per step) tunnels.
 
 pub mod agents;
@@ -30,6 +30,7 @@ pub mod config;
 pub mod episode;
 pub mod navigation;
 pub mod obs;
+pub mod ray_scene;
 pub mod render;
 pub mod reward;
 pub mod rng;

@@ -47,6 +47,15 @@ pub enum HitClass {
     Target = 3,
 }
 
+impl HitClass {
+    /// The class whose discriminant is `i`, if any.
+    pub fn from_index(i: u8) -> Option<Self> {
+        [Self::Obstacle, Self::Ugv, Self::Uav, Self::Target]
+            .get(usize::from(i))
+            .copied()
+    }
+}
+
 /// Sizes of one coalition's observation, derived from a config.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ObsLayout {

@@ -17,10 +17,11 @@ use super::agents::{self, AgentBodies};
 use super::config::{Scenario, SimConfig, SpawnSelection, TargetSelection};
 use super::episode::{Collisions, EpisodeInfo, Target, Trajectory, TrajectoryPoint};
 use super::navigation::{self, CostField, NavGrid};
-use super::obs::{ACT_DIM, ObsLayout, RAY_FEATURES, TARGET_FEATURES};
+use super::obs::{ACT_DIM, HitClass, ObsLayout, RAY_FEATURES, TARGET_FEATURES};
+use super::ray_scene::{Movable, RaySet, StaticScene};
 use super::reward::RewardEvent;
 use super::rng::Rng;
-use super::sensors;
+use super::sensors::{self, RayCaster};
 use super::tags::{self, ColliderTag};
 use super::warehouse::{self, Warehouse};
 use rapier3d::prelude::*;
@@ -119,6 +120,11 @@ pub struct World {
     coalitions: Vec<Coalition>,
     ugv_dirs: Vec<Vector>,
     uav_dirs: Vec<Vector>,
+    /// The same directions for the scene caster.
+    ugv_rays: RaySet,
+    uav_rays: RaySet,
+    rays: RayCaster,
+    scene: StaticScene,
     rng: Rng,
     /// The floor grid of the route-hint sensor (`sensors.route_hint`).
     nav: Option<Arc<NavGrid>>,
@@ -129,12 +135,15 @@ impl World {
     pub fn new(cfg: Arc<SimConfig>, warehouse: Arc<Warehouse>, seed: u64) -> Self {
         let s = &cfg.sensors;
         let el = s.uav_ring_elevation_deg.to_radians();
-        let ugv_dirs = sensors::ring(s.ugv_rays, 0.0).collect();
-        let uav_dirs = sensors::ring(s.uav_rays_per_ring, 0.0)
+        let ugv_dirs: Vec<Vector> = sensors::ring(s.ugv_rays, 0.0).collect();
+        let uav_dirs: Vec<Vector> = sensors::ring(s.uav_rays_per_ring, 0.0)
             .chain(sensors::ring(s.uav_rays_per_ring, el))
             .chain(sensors::ring(s.uav_rays_per_ring, -el))
             .collect();
         let mut w = Self {
+            scene: StaticScene::new(&warehouse, cfg.sensors.range),
+            ugv_rays: RaySet::new(&ugv_dirs),
+            uav_rays: RaySet::new(&uav_dirs),
             layout: ObsLayout::from_config(&cfg),
             cfg,
             warehouse,
@@ -144,6 +153,7 @@ impl World {
             coalitions: Vec::new(),
             ugv_dirs,
             uav_dirs,
+            rays: RayCaster::default(),
             rng: Rng::new(seed),
             nav: None,
         };
@@ -450,6 +460,50 @@ impl World {
         }
     }
 
+    /// Selects the ray caster (the default is [`RayCaster::Scene`]; both give the same hits).
+    pub fn set_ray_caster(&mut self, rays: RayCaster) {
+        self.rays = rays;
+    }
+
+    /// What coalition `c`'s rays see besides the static scene: every agent's box (coalition
+    /// k's UGV at index 2k, its UAV at 2k + 1), then `c`'s unreached targets.
+    fn movables(&self, c: usize) -> Vec<Movable> {
+        let cfg = &*self.cfg;
+        let mut m = Vec::with_capacity(2 * self.coalitions.len() + cfg.max_targets);
+        for co in &self.coalitions {
+            let (g, _) = agents::state(&self.physics, co.bodies.ugv);
+            let (a, _) = agents::state(&self.physics, co.bodies.uav);
+            m.push(Movable::Box(g.into(), cfg.ugv.half_extents, HitClass::Ugv));
+            m.push(Movable::Box(a.into(), cfg.uav.half_extents, HitClass::Uav));
+        }
+        let targets = self.coalitions[c].targets.iter().filter(|t| !t.reached);
+        m.extend(targets.map(|t| Movable::Ball(t.pos, TARGET_RADIUS)));
+        m
+    }
+
+    /// Casts the rays of coalition `c`'s agent `(body, its index among movables)` from
+    /// `origin` into `out`, or writes "no hit" with the sensors off.
+    fn cast(
+        &self,
+        c: usize,
+        (body, own): (RigidBodyHandle, usize),
+        movables: &[Movable],
+        origin: Vector,
+        (dirs, rays): (&[Vector], &RaySet),
+        out: &mut [f32],
+    ) {
+        let range = self.cfg.sensors.range;
+        match (self.cfg.sensors.enabled, self.rays) {
+            (false, _) => sensors::no_hits(out),
+            (true, RayCaster::Scene) => {
+                sensors::cast_scene_rays(&self.scene, movables, own, origin, rays, range, out)
+            }
+            (true, RayCaster::Rapier) => {
+                sensors::cast_rays(&self.physics, origin, dirs, range, c, body, out)
+            }
+        }
+    }
+
     /// Writes coalition `c`'s observation (layout in `obs.rs`).
     fn observe_coalition(&self, c: usize, o: &mut [f32]) {
         let cfg = &*self.cfg;
@@ -457,26 +511,34 @@ impl World {
         let co = &self.coalitions[c];
         let (gp, gv) = agents::state(&self.physics, co.bodies.ugv);
         let (ap, av) = agents::state(&self.physics, co.bodies.uav);
+        let movables = match (cfg.sensors.enabled, self.rays) {
+            (true, RayCaster::Scene) => self.movables(c),
+            _ => Vec::new(),
+        };
         let ugv_rays = &mut o[..l.ugv_proprio_offset()];
-        if cfg.sensors.enabled {
-            let p = &self.physics;
-            let r = cfg.sensors.range;
-            sensors::cast_rays(p, gp, &self.ugv_dirs, r, c, co.bodies.ugv, ugv_rays);
-        } else {
-            sensors::no_hits(ugv_rays);
-        }
+        let ugv = (co.bodies.ugv, 2 * c);
+        self.cast(
+            c,
+            ugv,
+            &movables,
+            gp,
+            (&self.ugv_dirs, &self.ugv_rays),
+            ugv_rays,
+        );
         let g = &mut o[l.ugv_proprio_offset()..l.uav_rays_offset()];
         let gs = cfg.ugv.max_speed;
         let h = warehouse::HALF_SIZE;
         g.copy_from_slice(&[gv.x / gs, gv.y / gs, gp.x / h, gp.y / h]);
         let uav_rays = &mut o[l.uav_rays_offset()..l.uav_proprio_offset()];
-        if cfg.sensors.enabled {
-            let p = &self.physics;
-            let r = cfg.sensors.range;
-            sensors::cast_rays(p, ap, &self.uav_dirs, r, c, co.bodies.uav, uav_rays);
-        } else {
-            sensors::no_hits(uav_rays);
-        }
+        let uav = (co.bodies.uav, 2 * c + 1);
+        self.cast(
+            c,
+            uav,
+            &movables,
+            ap,
+            (&self.uav_dirs, &self.uav_rays),
+            uav_rays,
+        );
         let a = &mut o[l.uav_proprio_offset()..l.targets_offset()];
         let s = cfg.uav.max_speed;
         let rel = (ap - gp) / 20.0;

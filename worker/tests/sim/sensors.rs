@@ -125,3 +125,119 @@ fn the_route_hint_leads_the_ugv_to_its_target() {
         &obs[h..h + 3]
     );
 }
+
+/// Both ray casters over the same episodes: random actions, random spawns and targets, five
+/// coalitions, both layouts, and ray sets that point every which way (odd counts, other
+/// elevations). The scene caster must report rapier's distances (to 1e-5 m) and classes.
+#[test]
+fn the_scene_caster_sees_what_rapiers_query_pipeline_sees() {
+    use coalition_worker::sim::sensors::RayCaster;
+    use coalition_worker::sim::{Layout, Rng, VecSim};
+    let mut rng = Rng::new(11);
+    let (mut rays, mut worst) = (0usize, 0.0f32);
+    for (layout, ugv_rays, uav_rays, elevation) in [
+        (Layout::Simple, 8, 8, 45.0),
+        (Layout::Complex, 8, 8, 45.0),
+        (Layout::Simple, 13, 11, 30.0),
+        (Layout::Complex, 17, 7, 63.0),
+    ] {
+        let mut cfg = SimConfig {
+            layout,
+            coalitions: 5,
+            targets: TargetSelection::Random { low: 2, high: 2 },
+            max_steps: 150,
+            ..SimConfig::default()
+        };
+        cfg.sensors.ugv_rays = ugv_rays;
+        cfg.sensors.uav_rays_per_ring = uav_rays;
+        cfg.sensors.uav_ring_elevation_deg = elevation;
+        let l = ObsLayout::from_config(&cfg);
+        let mut sims = [RayCaster::Scene, RayCaster::Rapier].map(|caster| {
+            let mut s = VecSim::new(cfg.clone(), 2).expect("valid config");
+            for w in 0..2 {
+                s.world_mut(w).set_ray_caster(caster);
+            }
+            s
+        });
+        let (n, d) = (sims[0].num_agents(), sims[0].obs_dim());
+        let mut obs = [vec![0.0; n * d], vec![0.0; n * d]];
+        for (s, o) in sims.iter_mut().zip(obs.iter_mut()) {
+            s.reset(5, o);
+        }
+        for t in 0..400 {
+            if t > 0 {
+                let act: Vec<f32> = (0..n * 5).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                for (s, o) in sims.iter_mut().zip(obs.iter_mut()) {
+                    step(s, o, &act);
+                }
+            }
+            for (a, b) in obs[0].chunks_exact(d).zip(obs[1].chunks_exact(d)) {
+                assert_eq!(
+                    a[l.ugv_proprio_offset()..l.uav_rays_offset()],
+                    b[l.ugv_proprio_offset()..l.uav_rays_offset()],
+                    "same physics"
+                );
+                for block in [
+                    0..l.ugv_proprio_offset(),
+                    l.uav_rays_offset()..l.uav_proprio_offset(),
+                ] {
+                    for (i, (ra, rb)) in a[block.clone()]
+                        .chunks_exact(5)
+                        .zip(b[block].chunks_exact(5))
+                        .enumerate()
+                    {
+                        let gap = (ra[0] - rb[0]).abs() * cfg.sensors.range;
+                        worst = worst.max(gap);
+                        assert!(
+                            gap <= 1e-5,
+                            "{layout:?} step {t} ray {i}: {ra:?} vs rapier {rb:?}"
+                        );
+                        assert_eq!(ra[1..], rb[1..], "{layout:?} step {t} ray {i}: class");
+                        rays += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(rays > 500_000, "{rays} rays compared");
+    eprintln!("{rays} rays compared, largest distance difference {worst} m");
+}
+
+/// The same with the demonstrator driving (Fig. 12 task), so that targets are reached: a
+/// target stops being seen on the very step it is reached, by either caster.
+#[test]
+fn both_casters_stop_seeing_a_target_on_the_step_it_is_reached() {
+    use coalition_worker::demo::Demonstrator;
+    use coalition_worker::sim::sensors::RayCaster;
+    use coalition_worker::sim::{SpawnSelection, VecSim};
+    let cfg = SimConfig {
+        targets: TargetSelection::PathTest,
+        spawn: SpawnSelection::Fixed { x: -7.0, y: -2.6 },
+        max_steps: 600,
+        ..SimConfig::default()
+    };
+    let mut sims = [RayCaster::Scene, RayCaster::Rapier].map(|caster| {
+        let mut s = VecSim::new(cfg.clone(), 1).expect("valid config");
+        s.world_mut(0).set_ray_caster(caster);
+        s
+    });
+    let d = sims[0].obs_dim();
+    let mut obs = [vec![0.0; d], vec![0.0; d]];
+    for (s, o) in sims.iter_mut().zip(obs.iter_mut()) {
+        s.reset(3, o);
+    }
+    let mut demo = Demonstrator::new();
+    let mut completed = 0;
+    for t in 0..1500 {
+        let a = demo.act(sims[0].world(0), 0);
+        for (s, o) in sims.iter_mut().zip(obs.iter_mut()) {
+            let r = step(s, o, &a);
+            completed += r.finished.iter().filter(|e| e.success).count();
+        }
+        assert_eq!(obs[0], obs[1], "step {t}");
+    }
+    assert!(
+        completed >= 4,
+        "{completed} completed episodes (of both sims)"
+    );
+}
