@@ -7,6 +7,7 @@ mod cli;
 mod datasets;
 mod helpers;
 mod lifecycle;
+mod openapi;
 mod resilience;
 mod tenancy;
 mod validation;

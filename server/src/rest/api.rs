@@ -4,7 +4,6 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use axum::Json;
 use axum::body::Body;
 use axum::extract::{FromRequestParts, Path, Query, State};
 use axum::http::request::Parts;
@@ -38,7 +37,9 @@ pub struct ExperimentJson {
     started_unix_ms: Option<i64>,
     finished_unix_ms: Option<i64>,
     dataset_id: Option<String>,
-    spec_toml: String,
+    /// Left out of list items unless `?view=full` (≈ 2 KB each, heavy for polling).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    spec_toml: Option<String>,
     latest_eval: Option<EvaluationJson>,
 }
 
@@ -52,8 +53,13 @@ pub struct EvaluationJson {
 }
 
 impl ExperimentJson {
-    /// The JSON form of `e`, with its latest evaluation read from the store.
-    async fn load(store: &store::Store, e: &store::Experiment) -> crate::error::Result<Self> {
+    /// The JSON form of `e`, with its latest evaluation read from the store, and its spec
+    /// when `with_spec`.
+    async fn load(
+        store: &store::Store,
+        e: &store::Experiment,
+        with_spec: bool,
+    ) -> crate::error::Result<Self> {
         let latest_eval = store
             .latest_evaluation(&e.id)
             .await?
@@ -80,10 +86,45 @@ impl ExperimentJson {
             started_unix_ms: e.started_at,
             finished_unix_ms: e.finished_at,
             dataset_id: e.dataset_id.clone(),
-            spec_toml: e.spec_toml.clone(),
+            spec_toml: with_spec.then(|| e.spec_toml.clone()),
             latest_eval,
         })
     }
+}
+
+/// A JSON answer with a weak `ETag` (a hash of the body), or `304 Not Modified` when the
+/// request's `If-None-Match` already names it — so a polling dashboard re-downloads a series
+/// or a list only when it changed.
+fn json_with_etag(headers: &HeaderMap, body: &impl Serialize) -> ApiResult<Response> {
+    use sha2::Digest;
+    let bytes = serde_json::to_vec(body).map_err(|e| Error::Internal(e.to_string()))?;
+    let digest = sha2::Sha256::digest(&bytes);
+    let etag = format!("W/\"{}\"", hex::encode(&digest[..12]));
+    let mut resp = if if_none_match(headers, &etag) {
+        StatusCode::NOT_MODIFIED.into_response()
+    } else {
+        let mut r = Response::new(Body::from(bytes));
+        r.headers_mut().insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        );
+        r
+    };
+    if let Ok(v) = HeaderValue::from_str(&etag) {
+        resp.headers_mut().insert(header::ETAG, v);
+    }
+    Ok(resp)
+}
+
+/// Whether `If-None-Match` lists `etag` (weak comparison, RFC 9110 §13.1.2) or is `*`.
+fn if_none_match(headers: &HeaderMap, etag: &str) -> bool {
+    let opaque = |t: &str| t.trim().trim_start_matches("W/").to_string();
+    headers
+        .get_all(header::IF_NONE_MATCH)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .any(|t| t.trim() == "*" || opaque(t) == opaque(etag))
 }
 
 /// Fraction of the budget done, [0, 1].
@@ -144,8 +185,18 @@ pub async fn list_experiments(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     q: Params,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Response> {
     let t = auth::tenant(&s, &headers).await?;
+    let with_spec = match q.text("view").unwrap_or("summary") {
+        "summary" => false,
+        "full" => true,
+        other => {
+            return Err(ApiError(Error::invalid(
+                "view",
+                format!("must be `summary` or `full` (got `{other}`)"),
+            )));
+        }
+    };
     let state = q
         .text("state")
         .filter(|v| !v.is_empty())
@@ -159,11 +210,12 @@ pub async fn list_experiments(
         .await?;
     let mut list = Vec::with_capacity(page.experiments.len());
     for e in &page.experiments {
-        list.push(ExperimentJson::load(&s.store, e).await?);
+        list.push(ExperimentJson::load(&s.store, e, with_spec).await?);
     }
-    Ok(Json(
-        serde_json::json!({"experiments": list, "next_page_token": page.next_page_token}),
-    ))
+    json_with_etag(
+        &headers,
+        &serde_json::json!({"experiments": list, "next_page_token": page.next_page_token}),
+    )
 }
 
 /// `GET /api/v1/experiments/{id}`
@@ -171,10 +223,10 @@ pub async fn get_experiment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
-) -> ApiResult<Json<ExperimentJson>> {
+) -> ApiResult<Response> {
     let t = auth::tenant(&s, &headers).await?;
     let e = s.store.experiment(&t.id, &id).await?;
-    Ok(Json(ExperimentJson::load(&s.store, &e).await?))
+    json_with_etag(&headers, &ExperimentJson::load(&s.store, &e, true).await?)
 }
 
 /// One series as JSON.
@@ -210,7 +262,7 @@ pub async fn metrics(
     headers: HeaderMap,
     Path(id): Path<String>,
     q: Params,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Response> {
     let t = auth::tenant(&s, &headers).await?;
     let e = s.store.experiment(&t.id, &id).await?;
     let keys: Vec<String> = q
@@ -223,6 +275,24 @@ pub async fn metrics(
                 .collect()
         })
         .unwrap_or_default();
+    if !keys.is_empty() {
+        let known = s.store.metric_keys(&e.id).await?;
+        let unknown: Vec<&str> = keys
+            .iter()
+            .filter(|k| known.binary_search(k).is_err())
+            .map(String::as_str)
+            .collect();
+        if !unknown.is_empty() {
+            return Err(ApiError(Error::invalid(
+                "keys",
+                format!(
+                    "no series `{}` in this experiment (it has {} keys; list them with no `keys`)",
+                    unknown.join("`, `"),
+                    known.len()
+                ),
+            )));
+        }
+    }
     let since: u64 = q.number("since_step", i64::MAX as u64)?.unwrap_or(0);
     let max_points: Option<usize> = q.number("max_points", u64::MAX)?;
     let series = match max_points {
@@ -237,9 +307,10 @@ pub async fn metrics(
             values: s.points.iter().map(|p| p.1).collect(),
         })
         .collect();
-    Ok(Json(
-        serde_json::json!({"experiment_id": e.id, "series": out}),
-    ))
+    json_with_etag(
+        &headers,
+        &serde_json::json!({"experiment_id": e.id, "series": out}),
+    )
 }
 
 /// A checkpoint as JSON.
@@ -258,7 +329,7 @@ pub async fn checkpoints(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
-) -> ApiResult<Json<serde_json::Value>> {
+) -> ApiResult<Response> {
     let t = auth::tenant(&s, &headers).await?;
     let e = s.store.experiment(&t.id, &id).await?;
     let cs: Vec<CheckpointJson> = s
@@ -275,14 +346,11 @@ pub async fn checkpoints(
             created_unix_ms: c.created_at,
         })
         .collect();
-    Ok(Json(serde_json::json!({"checkpoints": cs})))
+    json_with_etag(&headers, &serde_json::json!({"checkpoints": cs}))
 }
 
 /// `GET /api/v1/datasets`
-pub async fn datasets(
-    State(s): State<Arc<AppState>>,
-    headers: HeaderMap,
-) -> ApiResult<Json<serde_json::Value>> {
+pub async fn datasets(State(s): State<Arc<AppState>>, headers: HeaderMap) -> ApiResult<Response> {
     let t = auth::tenant(&s, &headers).await?;
     let ds: Vec<serde_json::Value> = s
         .store
@@ -294,7 +362,7 @@ pub async fn datasets(
                                "sha256": d.sha256, "created_unix_ms": d.created_at})
         })
         .collect();
-    Ok(Json(serde_json::json!({"datasets": ds})))
+    json_with_etag(&headers, &serde_json::json!({"datasets": ds}))
 }
 
 /// Parses a single `bytes=` range against a file of `size` bytes: `(start, end_inclusive)`.
@@ -333,6 +401,13 @@ pub async fn policy(
         .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
     let size = p.size_bytes as u64;
     let etag = format!("\"{}\"", p.sha256);
+    if if_none_match(&headers, &etag) {
+        let mut resp = StatusCode::NOT_MODIFIED.into_response();
+        if let Ok(v) = HeaderValue::from_str(&etag) {
+            resp.headers_mut().insert(header::ETAG, v);
+        }
+        return Ok(resp);
+    }
     // RFC 9110 §13.1.5: a Range under an If-Range that does not match the current
     // representation (a strong ETag compare; we send no Last-Modified, so a date never
     // matches) is ignored, and the whole file is sent with 200.

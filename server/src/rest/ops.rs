@@ -60,13 +60,26 @@ pub async fn openapi() -> impl IntoResponse {
 pub const OPENAPI: &str = r##"{
   "openapi": "3.1.0",
   "info": {"title": "Coalition dashboard API", "version": "1",
-           "description": "Read-only JSON API of the Coalition training service. Authenticate with `Authorization: Bearer <api key>` (or the session cookie set by POST /login). Another tenant's resources answer 404."},
+           "description": "Read-only JSON API of the Coalition training service. Authenticate with `Authorization: Bearer <api key>` (or the session cookie set by POST /login). Another tenant's resources answer 404. Every rejection is the JSON `Error`. JSON answers carry a weak `ETag`; send it back in `If-None-Match` to get `304 Not Modified` while nothing changed."},
   "components": {
     "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"},
                         "cookie": {"type": "apiKey", "in": "cookie", "name": "coalition_key"}},
+    "parameters": {
+      "id": {"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
+      "ifNoneMatch": {"name": "If-None-Match", "in": "header", "description": "an ETag of an earlier answer", "schema": {"type": "string"}}
+    },
+    "responses": {
+      "NotModified": {"description": "Unchanged since the ETag given in If-None-Match"},
+      "BadRequest": {"description": "A bad parameter, named in the message", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}},
+      "Unauthenticated": {"description": "No valid key", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}},
+      "NotFound": {"description": "No such resource of this tenant", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
+    },
     "schemas": {
-      "Error": {"type": "object", "properties": {"error": {"type": "object", "properties": {"code": {"type": "string"}, "message": {"type": "string"}}}}},
-      "Experiment": {"type": "object", "properties": {
+      "Error": {"type": "object", "required": ["error"], "additionalProperties": false, "properties": {"error": {"type": "object", "required": ["code", "message"], "additionalProperties": false,
+        "properties": {"code": {"type": "string", "enum": ["invalid_argument", "unauthenticated", "not_found", "failed_precondition", "resource_exhausted", "internal"]}, "message": {"type": "string"}}}}},
+      "Experiment": {"type": "object", "additionalProperties": false,
+        "required": ["id", "name", "state", "priority", "tags", "attempt", "max_attempts", "env_steps", "budget_env_steps", "progress", "error", "cancel_requested", "created_unix_ms", "started_unix_ms", "finished_unix_ms", "dataset_id", "latest_eval"],
+        "properties": {
         "id": {"type": "string"}, "name": {"type": "string"},
         "state": {"type": "string", "enum": ["queued", "running", "succeeded", "failed", "cancelled"]},
         "priority": {"type": "integer"}, "tags": {"type": "array", "items": {"type": "string"}},
@@ -75,47 +88,65 @@ pub const OPENAPI: &str = r##"{
         "error": {"type": ["string", "null"]}, "cancel_requested": {"type": "boolean"},
         "created_unix_ms": {"type": "integer"}, "started_unix_ms": {"type": ["integer", "null"]},
         "finished_unix_ms": {"type": ["integer", "null"]}, "dataset_id": {"type": ["string", "null"]},
-        "spec_toml": {"type": "string"},
+        "spec_toml": {"type": "string", "description": "The spec; in list items only with `view=full`"},
         "latest_eval": {"oneOf": [{"type": "null"}, {"$ref": "#/components/schemas/Evaluation"}],
           "description": "The latest deterministic evaluation (the final one once the run has ended)"}}},
-      "Evaluation": {"type": "object", "properties": {"step": {"type": "integer"},
-        "completion_rate": {"type": "number"}, "mean_return": {"type": "number"}, "mean_steps": {"type": "number"}}},
-      "Series": {"type": "object", "properties": {"key": {"type": "string"},
+      "Evaluation": {"type": "object", "additionalProperties": false, "required": ["step", "completion_rate", "mean_return", "mean_steps"],
+        "properties": {"step": {"type": "integer"}, "completion_rate": {"type": "number"}, "mean_return": {"type": "number"}, "mean_steps": {"type": "number"}}},
+      "Series": {"type": "object", "additionalProperties": false, "required": ["key", "steps", "values"], "properties": {"key": {"type": "string"},
         "steps": {"type": "array", "items": {"type": "integer"}}, "values": {"type": "array", "items": {"oneOf": [{"type": "number"}, {"type": "string", "enum": ["Infinity", "-Infinity"]}]}}}},
-      "Checkpoint": {"type": "object", "properties": {"id": {"type": "string"}, "kind": {"type": "string", "enum": ["checkpoint", "policy"]},
-        "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}}
+      "Checkpoint": {"type": "object", "additionalProperties": false, "required": ["id", "kind", "step", "size_bytes", "sha256", "created_unix_ms"],
+        "properties": {"id": {"type": "string"}, "kind": {"type": "string", "enum": ["checkpoint", "policy", "eval_plot"]},
+        "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}},
+      "Dataset": {"type": "object", "additionalProperties": false, "required": ["id", "name", "size_bytes", "sha256", "created_unix_ms"],
+        "properties": {"id": {"type": "string"}, "name": {"type": "string"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}}
     }
   },
   "security": [{"bearer": []}, {"cookie": []}],
   "paths": {
     "/api/v1/experiments": {"get": {"summary": "List experiments, newest first",
-      "parameters": [{"name": "state", "in": "query", "schema": {"type": "string"}},
+      "parameters": [{"name": "state", "in": "query", "schema": {"type": "string", "enum": ["queued", "running", "succeeded", "failed", "cancelled"]}},
                      {"name": "page_size", "in": "query", "schema": {"type": "integer", "minimum": 0, "maximum": 100}},
-                     {"name": "page_token", "in": "query", "schema": {"type": "string"}}],
-      "responses": {"200": {"description": "A page", "content": {"application/json": {"schema": {"type": "object", "properties": {
+                     {"name": "page_token", "in": "query", "schema": {"type": "string"}},
+                     {"name": "view", "in": "query", "description": "`summary` (default) leaves out `spec_toml`; `full` includes it", "schema": {"type": "string", "enum": ["summary", "full"]}},
+                     {"$ref": "#/components/parameters/ifNoneMatch"}],
+      "responses": {"200": {"description": "A page", "content": {"application/json": {"schema": {"type": "object", "additionalProperties": false, "required": ["experiments", "next_page_token"], "properties": {
         "experiments": {"type": "array", "items": {"$ref": "#/components/schemas/Experiment"}}, "next_page_token": {"type": ["string", "null"]}}}}}},
-        "401": {"description": "No valid key", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}}}},
-    "/api/v1/experiments/{id}": {"get": {"summary": "One experiment",
-      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}],
+        "304": {"$ref": "#/components/responses/NotModified"}, "400": {"$ref": "#/components/responses/BadRequest"},
+        "401": {"$ref": "#/components/responses/Unauthenticated"}}}},
+    "/api/v1/experiments/{id}": {"get": {"summary": "One experiment, with its spec",
+      "parameters": [{"$ref": "#/components/parameters/id"}, {"$ref": "#/components/parameters/ifNoneMatch"}],
       "responses": {"200": {"description": "The experiment", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Experiment"}}}},
-                    "404": {"description": "No such experiment of this tenant"}}}},
+                    "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"},
+                    "404": {"$ref": "#/components/responses/NotFound"}}}},
     "/api/v1/experiments/{id}/metrics": {"get": {"summary": "Metric series; with max_points, each series is cut into max_points/2 step buckets keeping each bucket's minimum and maximum",
-      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
-                     {"name": "keys", "in": "query", "description": "comma-separated; all keys when absent", "schema": {"type": "string"}},
-                     {"name": "since_step", "in": "query", "schema": {"type": "integer"}},
-                     {"name": "max_points", "in": "query", "schema": {"type": "integer", "minimum": 2}}],
-      "responses": {"200": {"description": "Series", "content": {"application/json": {"schema": {"type": "object", "properties": {
-        "experiment_id": {"type": "string"}, "series": {"type": "array", "items": {"$ref": "#/components/schemas/Series"}}}}}}}}}},
-    "/api/v1/experiments/{id}/checkpoints": {"get": {"summary": "Checkpoints and the policy",
-      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}],
-      "responses": {"200": {"description": "Artifacts", "content": {"application/json": {"schema": {"type": "object", "properties": {
-        "checkpoints": {"type": "array", "items": {"$ref": "#/components/schemas/Checkpoint"}}}}}}}}}},
-    "/api/v1/experiments/{id}/policy": {"get": {"summary": "The trained policy (safetensors); supports a single Range; ETag and x-sha256 carry its SHA-256",
-      "parameters": [{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
-                     {"name": "Range", "in": "header", "schema": {"type": "string"}}],
+      "parameters": [{"$ref": "#/components/parameters/id"},
+                     {"name": "keys", "in": "query", "description": "comma-separated; all keys when absent; a key the experiment has no series of is a 400 naming it", "schema": {"type": "string"}},
+                     {"name": "since_step", "in": "query", "schema": {"type": "integer", "minimum": 0}},
+                     {"name": "max_points", "in": "query", "schema": {"type": "integer", "minimum": 2}},
+                     {"$ref": "#/components/parameters/ifNoneMatch"}],
+      "responses": {"200": {"description": "Series", "content": {"application/json": {"schema": {"type": "object", "additionalProperties": false, "required": ["experiment_id", "series"], "properties": {
+        "experiment_id": {"type": "string"}, "series": {"type": "array", "items": {"$ref": "#/components/schemas/Series"}}}}}}},
+        "304": {"$ref": "#/components/responses/NotModified"}, "400": {"$ref": "#/components/responses/BadRequest"},
+        "401": {"$ref": "#/components/responses/Unauthenticated"}, "404": {"$ref": "#/components/responses/NotFound"}}}},
+    "/api/v1/experiments/{id}/checkpoints": {"get": {"summary": "Checkpoints, the policy and evaluation path plots",
+      "parameters": [{"$ref": "#/components/parameters/id"}, {"$ref": "#/components/parameters/ifNoneMatch"}],
+      "responses": {"200": {"description": "Artifacts", "content": {"application/json": {"schema": {"type": "object", "additionalProperties": false, "required": ["checkpoints"], "properties": {
+        "checkpoints": {"type": "array", "items": {"$ref": "#/components/schemas/Checkpoint"}}}}}}},
+        "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"},
+        "404": {"$ref": "#/components/responses/NotFound"}}}},
+    "/api/v1/experiments/{id}/policy": {"get": {"summary": "The trained policy (safetensors); supports a single Range (and If-Range); ETag and x-sha256 carry its SHA-256",
+      "parameters": [{"$ref": "#/components/parameters/id"},
+                     {"name": "Range", "in": "header", "schema": {"type": "string"}},
+                     {"$ref": "#/components/parameters/ifNoneMatch"}],
       "responses": {"200": {"description": "The file"}, "206": {"description": "A range of the file"},
-                    "404": {"description": "No policy yet"}, "416": {"description": "Range not satisfiable"}}}},
-    "/api/v1/datasets": {"get": {"summary": "The tenant's datasets", "responses": {"200": {"description": "Datasets"}}}},
+                    "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"},
+                    "404": {"$ref": "#/components/responses/NotFound"}, "416": {"description": "Range not satisfiable"}}}},
+    "/api/v1/datasets": {"get": {"summary": "The tenant's datasets",
+      "parameters": [{"$ref": "#/components/parameters/ifNoneMatch"}],
+      "responses": {"200": {"description": "Datasets", "content": {"application/json": {"schema": {"type": "object", "additionalProperties": false, "required": ["datasets"], "properties": {
+        "datasets": {"type": "array", "items": {"$ref": "#/components/schemas/Dataset"}}}}}}},
+        "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"}}}},
     "/healthz": {"get": {"summary": "Liveness and database check", "security": [], "responses": {"200": {"description": "ok"}}}},
     "/metrics": {"get": {"summary": "Prometheus metrics", "security": [], "responses": {"200": {"description": "text exposition format"}}}}
   }
