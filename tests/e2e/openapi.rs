@@ -149,7 +149,9 @@ async fn every_route_answers_what_openapi_json_documents() {
     let auth = format!("Bearer {key}");
     let h = [("Authorization", auth.as_str())];
     let id = &e.id;
-    let cases: Vec<(&str, String, &[(&str, &str)], u16)> = vec![
+    // (the document's route, the URL asked, its headers, the status expected)
+    type Case<'a> = (&'a str, String, &'a [(&'a str, &'a str)], u16);
+    let cases: Vec<Case> = vec![
         ("/api/v1/experiments", "/api/v1/experiments".into(), &h, 200),
         (
             "/api/v1/experiments",
