@@ -678,12 +678,9 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
                 "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
             }),
         );
-        let mut quick = throughput_config(&quick_spec);
-        quick.algorithm = alg;
-        if !alg.uses_discriminator() {
-            // The BC term of the PPO loss is for algorithms with τ_E (validation refuses it).
-            quick.bc.regularization = 0.0;
-        }
+        // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
+        // in `reproduce`.
+        let quick = throughput_config(&super::reproduce::for_algorithm(&quick_spec, alg));
         let sps = throughput(&quick, 2)?;
         emit(
             &args,
