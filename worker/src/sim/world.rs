@@ -330,9 +330,10 @@ impl World {
         self.refresh_queries();
     }
 
-    /// Makes the query pipeline see teleported bodies and moved targets at once (rays of
-    /// the auto-reset observation), by syncing their colliders' poses and BVH leaves. Rapier
-    /// would otherwise only pick up the change in the next step; contacts are updated there.
+    /// Makes the query pipeline (`RayCaster::Rapier`) see teleported bodies and moved targets
+    /// at once (rays of the auto-reset observation), by syncing their colliders' poses and BVH
+    /// leaves. Rapier would otherwise only pick up the change in the next step; contacts are
+    /// updated there. The scene caster reads body positions and targets directly.
     fn refresh_queries(&mut self) {
         let params = self.physics.integration_parameters;
         let pred = params.prediction_distance();
