@@ -8,7 +8,8 @@ use crate::helpers::*;
 #[tokio::test]
 async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() {
     let s = spawn_server(ServeOpts::default()).await;
-    let c = s.client(&s.tenant("carol", 1, 10)).await;
+    let key = s.tenant("carol", 1, 10);
+    let c = s.client(&key).await;
     let e = c
         .create(create_req("q", tiny_spec("q", 2, 32, 0)))
         .await
@@ -21,6 +22,16 @@ async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() 
         .unwrap()
         .into_inner();
     assert_eq!(x.state, pb::ExperimentState::Cancelled as i32);
+    // Its page offers no policy download: there is none (the link would lead to a 404).
+    let auth = format!("Bearer {key}");
+    let page = s
+        .get(
+            &format!("/experiments/{}", e.id),
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(page.status, 200);
+    assert!(!page.text().contains("download policy"), "{}", page.text());
     let again = c
         .raw
         .clone()

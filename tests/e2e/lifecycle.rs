@@ -258,6 +258,10 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert!(!html.contains("<script>"));
     assert!(html.contains("<svg"), "learning curves");
     assert!(html.contains("eval.svg"), "the latest evaluation path plot");
+    assert!(
+        html.contains("download policy"),
+        "a finished run's policy link"
+    );
     let plot = s
         .get(
             &format!("/experiments/{}/eval.svg", e.id),

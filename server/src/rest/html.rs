@@ -221,9 +221,18 @@ pub async fn experiment(
             esc(&e.id)
         );
     }
+    // The download link only where there is a policy to download (a queued, running or
+    // cancelled run may have none yet; the link would lead to a JSON 404).
+    let policy = match s.store.latest_checkpoint(&e.id, ArtifactKind::Policy).await {
+        Ok(Some(_)) => format!(
+            "<a href=\"/api/v1/experiments/{}/policy\">download policy</a> · ",
+            esc(&e.id)
+        ),
+        _ => String::new(),
+    };
     let _ = write!(
         body,
-        "<p><a href=\"/api/v1/experiments/{id}/policy\">download policy</a> · \
+        "<p>{policy}\
          <a href=\"/api/v1/experiments/{id}/metrics?max_points=500\">metrics (JSON)</a> · \
          <a href=\"/api/v1/experiments/{id}/checkpoints\">checkpoints (JSON)</a></p>\
          <details><summary>spec</summary><pre>{spec}</pre></details>",
