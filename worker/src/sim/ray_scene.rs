@@ -303,8 +303,8 @@ fn k_cast(
 }
 
 /// The first hit of each ray of `rays` from `origin` within `range`: the static scene, then
-/// `movables` except number `skip` (the casting body). `out(i, hit)` receives ray `i`'s
-/// (distance, class) or `None`.
+/// `movables` except number `skip` (the casting body). `out` receives each ray's
+/// (distance, class) or `None`, in ray order.
 pub fn cast(
     scene: &StaticScene,
     movables: &[Movable],
@@ -312,7 +312,7 @@ pub fn cast(
     origin: Vector,
     rays: &RaySet,
     range: f32,
-    mut out: impl FnMut(usize, Option<(f32, HitClass)>),
+    mut out: impl FnMut(Option<(f32, HitClass)>),
 ) {
     let none = Best {
         t: [f32::INFINITY; LANES],
@@ -326,7 +326,7 @@ pub fn cast(
         (scene, movables, skip, o, rays, range, &mut best[..]),
     );
     let hits = best.iter().flat_map(|b| b.t.iter().zip(&b.class));
-    for (i, (&t, &c)) in hits.take(rays.n).enumerate() {
-        out(i, HitClass::from_index(c).map(|class| (t, class)));
+    for (&t, &c) in hits.take(rays.n) {
+        out(HitClass::from_index(c).map(|class| (t, class)));
     }
 }

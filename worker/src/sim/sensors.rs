@@ -46,7 +46,7 @@ pub fn cast_scene_rays(
     out: &mut [f32],
 ) {
     let mut rows = out.chunks_exact_mut(RAY_FEATURES);
-    ray_scene::cast(scene, movables, skip, origin, rays, range, |_, hit| {
+    ray_scene::cast(scene, movables, skip, origin, rays, range, |hit| {
         if let Some(o) = rows.next() {
             write_hit(o, range, hit);
         }
