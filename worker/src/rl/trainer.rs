@@ -428,10 +428,7 @@ impl Trainer {
                 // Line 4: D by ascending eq. (3); then eq. (5), (6) relabel the rollout.
                 let beta = self.cfg.effective_beta();
                 if self.disc.is_some() && self.expert.is_some() {
-                    // τ_E normalised once per iteration: the statistics are fixed after the
-                    // rollout.
-                    let e_obs = self.normalized_expert_obs()?;
-                    let r_im = self.discriminator_update(&ro, &e_obs, &mut metrics)?;
+                    let r_im = self.discriminator_update(&ro, &mut metrics)?;
                     let m = r_im.iter().map(|&r| r as f64).sum::<f64>() / r_im.len() as f64;
                     metrics.push((
                         keys::REWARD_IMITATION.into(),
@@ -693,11 +690,28 @@ impl Trainer {
         x
     }
 
+    /// Discriminator inputs `[obs ‖ action]` for τ_E's rows `idx`, observations normalised.
+    /// Only these rows are normalised: normalising all of τ_E every iteration took a twentieth
+    /// of a training run, and normalisation is row by row, so the inputs are the same.
+    fn expert_disc_rows(norm: &ObsNormalizer, expert: &ExpertData, idx: &[usize]) -> Vec<f32> {
+        let (d, a) = (expert.obs_dim, expert.act_dim);
+        let mut obs = Vec::with_capacity(idx.len() * d);
+        for &r in idx {
+            obs.extend_from_slice(&expert.obs[r * d..(r + 1) * d]);
+        }
+        norm.normalize(&mut obs);
+        let mut x = Vec::with_capacity(idx.len() * (d + a));
+        for (k, &r) in idx.iter().enumerate() {
+            x.extend_from_slice(&obs[k * d..(k + 1) * d]);
+            x.extend_from_slice(&expert.actions[r * a..(r + 1) * a]);
+        }
+        x
+    }
+
     /// Algorithm 1 line 4, then the imitation reward of every rollout row (eq. 6).
     fn discriminator_update(
         &mut self,
         ro: &Rollout,
-        e_obs: &[f32],
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<Vec<f32>, TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
@@ -705,7 +719,6 @@ impl Trainer {
             .expert
             .as_ref()
             .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
-        let e_act = &expert.actions;
         let m = expert.len();
         let rows = ro.logp.len();
         let dc = &self.cfg.discriminator;
@@ -720,7 +733,7 @@ impl Trainer {
                 let b = chunk.len();
                 let xp = Self::disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
                 let eidx: Vec<usize> = (0..b).map(|_| self.rng.below(m)).collect();
-                let xe = Self::disc_rows(e_obs, e_act, d, a, &eidx);
+                let xe = Self::expert_disc_rows(&self.obs_norm, expert, &eidx);
                 let alpha: Vec<f32> = (0..b).map(|_| self.rng.next_f64() as f32).collect();
                 let xp = Tensor::from_vec(xp, (b, d + a), &Device::Cpu)?;
                 let xe = Tensor::from_vec(xe, (b, d + a), &Device::Cpu)?;
@@ -978,8 +991,7 @@ impl Trainer {
             return Ok(None);
         };
         let (d, a) = (self.obs_dim, self.act_dim);
-        let mut e_obs = expert.obs.clone();
-        self.obs_norm.normalize(&mut e_obs);
+        let e_obs = self.normalized_expert_obs()?;
         let m = expert.len();
         let mut rng = Rng::derive(self.cfg.seed, 99);
         let idx: Vec<usize> = (0..k).map(|_| rng.below(m)).collect();

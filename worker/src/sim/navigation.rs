@@ -113,8 +113,9 @@ fn neighbours(i: usize, j: usize) -> impl Iterator<Item = (usize, usize, f32)> {
     })
 }
 
+/// A heap entry: cost so far and cell index (u32 keeps the heap's entries at 8 bytes).
 #[derive(PartialEq)]
-struct Open(f32, usize);
+struct Open(f32, u32);
 
 impl Eq for Open {}
 
@@ -195,10 +196,11 @@ impl NavGrid {
     /// the goal's even when it is not free, so a goal inside a margin is still reached).
     fn dijkstra(&self, g: usize) -> Vec<f32> {
         let mut cost = vec![f32::INFINITY; N * N];
-        let mut open = BinaryHeap::new();
+        let mut open = BinaryHeap::with_capacity(4096);
         cost[g] = 0.0;
-        open.push(Open(0.0, g));
+        open.push(Open(0.0, g as u32));
         while let Some(Open(c, k)) = open.pop() {
+            let k = k as usize;
             if c > cost[k] {
                 continue;
             }
@@ -211,7 +213,7 @@ impl NavGrid {
                 let nc = c + l * 0.5 * (self.cell_cost[k] + self.cell_cost[m]);
                 if nc < cost[m] {
                     cost[m] = nc;
-                    open.push(Open(nc, m));
+                    open.push(Open(nc, m as u32));
                 }
             }
         }
