@@ -23,6 +23,8 @@ pub struct SupervisorConfig {
     pub work_dir: PathBuf,
     /// `RUST_LOG` for the workers when `RUST_LOG` is not already set (None: inherit).
     pub log_filter: Option<String>,
+    /// Compute threads of each worker process.
+    pub threads_per_worker: usize,
 }
 
 /// Runs the workers until `stop` turns true; then kills them and returns.
@@ -49,14 +51,10 @@ async fn slot(cfg: SupervisorConfig, i: usize, mut stop: watch::Receiver<bool>) 
         {
             cmd.env("RUST_LOG", f);
         }
-        // One compute thread per worker process unless the operator says otherwise: at the
-        // paper's sizes candle's update and the training throughput are faster on one thread
-        // than on two (BENCHMARKS.md), and several workers then do not fight over the cores.
-        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-            cmd.env("RAYON_NUM_THREADS", "1");
-        }
         let child = cmd
             .arg("worker")
+            .arg("--threads")
+            .arg(cfg.threads_per_worker.to_string())
             .arg("--server")
             .arg(&cfg.server_url)
             .arg("--work-dir")

@@ -9,3 +9,4 @@ pub mod job;
 pub mod rl;
 pub mod sim;
 mod simd;
+pub mod threads;

@@ -63,6 +63,10 @@ pub struct ServiceOpts {
     /// Local worker processes to run and supervise.
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
+    /// Compute threads of the local workers in all, split evenly between them (at least one
+    /// each; default: the machine's cores).
+    #[arg(long, default_value_t = coalition_worker::threads::machine_threads())]
+    pub threads: usize,
     /// Token remote workers must present (default: a fresh random one, printed at start).
     #[arg(long, env = "COALITION_WORKER_TOKEN", hide_env_values = true)]
     pub worker_token: Option<String>,
@@ -119,6 +123,9 @@ pub struct WorkerArgs {
     /// Exit when the parent process exits (used by `serve` for its children).
     #[arg(long, hide = true)]
     pub exit_with_parent: bool,
+    /// Compute threads each job trains on (default: the machine's cores).
+    #[arg(long, default_value_t = coalition_worker::threads::machine_threads())]
+    pub threads: usize,
 }
 
 /// `coalition tenant ...`
@@ -427,6 +434,7 @@ async fn start(
         token: token.clone(),
         work_dir: o.data.join("work"),
         log_filter: worker_log.map(str::to_string),
+        threads_per_worker: (o.threads / o.workers.max(1)).max(1),
     };
     let workers = tokio::spawn(supervise(sup, stop_rx));
     Ok((
@@ -495,6 +503,7 @@ async fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         poll_interval: Duration::from_millis(200),
         exit_with_parent: a.exit_with_parent,
         max_jobs: None,
+        threads: coalition_worker::threads::Threads::new(a.threads).map_err(anyhow::Error::msg)?,
     };
     tokio::select! {
         r = coalition_worker::job::run(cfg) => Ok(r?),

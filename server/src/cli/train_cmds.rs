@@ -11,6 +11,7 @@ use coalition_worker::rl::{
     sim_env::SimEnv,
 };
 use coalition_worker::sim::{Layout, TargetSelection};
+use coalition_worker::threads::{Threads, machine_threads};
 
 /// Local trainer subcommands.
 #[derive(Subcommand, Debug)]
@@ -37,6 +38,9 @@ pub struct TrainArgs {
     /// No progress bar (log lines instead).
     #[arg(long)]
     pub quiet: bool,
+    /// Compute threads (default: the machine's cores).
+    #[arg(long, default_value_t = machine_threads())]
+    pub threads: usize,
 }
 
 /// `coalition eval`
@@ -78,6 +82,10 @@ pub struct ReproduceArgs {
     /// Output directory for runs, plots and REPRODUCTION.md.
     #[arg(long)]
     pub out: PathBuf,
+    /// Compute threads in all, shared by the training processes running at once (default:
+    /// the machine's cores).
+    #[arg(long, default_value_t = machine_threads())]
+    pub threads: usize,
 }
 
 /// `coalition bench train`
@@ -89,6 +97,9 @@ pub struct BenchTrainArgs {
     /// Only the PPO update figure (skip the throughput runs).
     #[arg(long)]
     pub update_only: bool,
+    /// Compute threads (default: the machine's cores).
+    #[arg(long, default_value_t = machine_threads())]
+    pub threads: usize,
 }
 
 pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
@@ -98,7 +109,8 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", a.config.display()))?;
             let cfg = ExperimentConfig::from_toml_str(&text)
                 .with_context(|| format!("spec {}", a.config.display()))?;
-            let out = train_dir(&cfg, &a.out, !a.quiet)?;
+            let threads = Threads::new(a.threads).map_err(anyhow::Error::msg)?;
+            let out = train_dir(&cfg, &a.out, !a.quiet, &threads)?;
             println!(
                 "done: {} env steps; policy {}",
                 out.env_steps,
@@ -145,7 +157,7 @@ struct TeeSink<W: Write> {
     ret: Option<f64>,
 }
 
-impl<W: Write> MetricSink for TeeSink<W> {
+impl<W: Write + Send> MetricSink for TeeSink<W> {
     fn record(&mut self, step: u64, key: &str, value: f64) {
         self.file.record(step, key, value);
         if key == keys::COMPLETION_RATE {
@@ -185,9 +197,11 @@ pub fn train_dir(
     cfg: &ExperimentConfig,
     dir: &Path,
     progress: bool,
+    threads: &Threads,
 ) -> anyhow::Result<TrainOutcome> {
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut trainer = Trainer::new(cfg.clone(), None)?;
+    trainer.set_threads(threads.clone());
     let ck = dir.join(CHECKPOINT);
     let metrics_path = dir.join(METRICS);
     if ck.exists() {
@@ -533,12 +547,11 @@ pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, Epis
 /// from any checkout; run with the interpreter named by `COALITION_TORCH_PYTHON`.
 const TORCH_SCRIPT: &str = include_str!("../../../specs/reference/torch_ppo_update.py");
 
-fn torch_reference(obs: usize) -> Option<serde_json::Value> {
+fn torch_reference(obs: usize, threads: usize) -> Option<serde_json::Value> {
     let python = std::env::var("COALITION_TORCH_PYTHON").ok()?;
     let script =
         std::env::temp_dir().join(format!("coalition_torch_ppo_{}.py", std::process::id()));
     fs::write(&script, TORCH_SCRIPT).ok()?;
-    let threads = candle_core_threads();
     let out = std::process::Command::new(python)
         .arg(&script)
         .arg(obs.to_string())
@@ -553,16 +566,11 @@ fn torch_reference(obs: usize) -> Option<serde_json::Value> {
         .find_map(|l| serde_json::from_str(l).ok())
 }
 
-fn candle_core_threads() -> usize {
-    rl::bench::ppo_update(4, 2, 4, 0, 1)
-        .map(|b| b.threads)
-        .unwrap_or(1)
-}
-
 /// Env steps per second of whole training iterations (rollout + update) for `cfg`.
-fn throughput(cfg: &ExperimentConfig, iterations: usize) -> anyhow::Result<f64> {
+fn throughput(cfg: &ExperimentConfig, iterations: usize, threads: &Threads) -> anyhow::Result<f64> {
     let expert = rl::data::load_expert(cfg)?;
     let mut t = Trainer::for_sim(cfg.clone(), expert)?;
+    t.set_threads(threads.clone());
     // One iteration of warm-up (allocations, page faults), then timed ones.
     t.run_iteration(&mut rl::NullSink)?;
     let start = std::time::Instant::now();
@@ -580,12 +588,16 @@ const COMPLETION_WINDOW: usize = 5;
 /// Wall-clock seconds (recording τ_E included) and env steps until the training completion
 /// rate, averaged over the last `COMPLETION_WINDOW` iterations with episodes, first reaches
 /// `COMPLETION_TARGET`; `None` if the budget runs out first. No evaluation inside the timing.
-fn time_to_completion(base: &ExperimentConfig) -> anyhow::Result<Option<(f64, u64)>> {
+fn time_to_completion(
+    base: &ExperimentConfig,
+    threads: &Threads,
+) -> anyhow::Result<Option<(f64, u64)>> {
     let mut cfg = base.clone();
     cfg.eval_interval = 0;
     let start = std::time::Instant::now();
     let expert = rl::data::load_expert(&cfg)?;
     let mut t = Trainer::for_sim(cfg, expert)?;
+    t.set_threads(threads.clone());
     let mut recent = std::collections::VecDeque::new();
     while !t.is_done() {
         let s = t.run_iteration(&mut rl::NullSink)?;
@@ -621,8 +633,9 @@ pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
 
 pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     let obs = coalition_worker::sim::ObsLayout::from_config(&Default::default()).dim();
-    let u = rl::bench::ppo_update(obs, 256, 512, 10, 50)?;
-    let torch = torch_reference(obs);
+    let threads = Threads::new(args.threads).map_err(anyhow::Error::msg)?;
+    let u = rl::bench::ppo_update(obs, 256, 512, 10, 50, &threads)?;
+    let torch = torch_reference(obs, threads.count());
     let torch_ms = torch.as_ref().and_then(|v| v["ppo_update_ms"].as_f64());
     let mut fig = serde_json::json!({
         "figure": "ppo_update",
@@ -651,9 +664,9 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     let mut fig = serde_json::json!({
         "figure": "time_to_completion", "spec": "specs/quick.toml",
         "algorithm": quick_spec.algorithm.name(), "coalitions": quick_spec.env.coalitions,
-        "target_completion": COMPLETION_TARGET, "window_iterations": COMPLETION_WINDOW,
+        "target_completion": COMPLETION_TARGET, "window_iterations": COMPLETION_WINDOW, "threads": threads.count(),
     });
-    match time_to_completion(&quick_spec)? {
+    match time_to_completion(&quick_spec, &threads)? {
         Some((secs, steps)) => {
             fig["seconds"] = serde_json::json!(secs);
             fig["env_steps"] = serde_json::json!(steps);
@@ -670,24 +683,26 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         let mut paper = throughput_config(&ExperimentConfig::default());
         paper.algorithm = alg;
         paper.ppo.rollout_steps = 512;
-        let sps = throughput(&paper, 2)?;
+        let sps = throughput(&paper, 2, &threads)?;
         emit(
             &args,
             &serde_json::json!({
                 "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128)",
                 "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
+                "threads": threads.count(),
             }),
         );
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
         let quick = throughput_config(&super::reproduce::for_algorithm(&quick_spec, alg));
-        let sps = throughput(&quick, 2)?;
+        let sps = throughput(&quick, 2, &threads)?;
         emit(
             &args,
             &serde_json::json!({
                 "figure": "train_throughput", "spec": "specs/quick.toml",
                 "algorithm": alg.name(), "coalitions": 5,
                 "rollout_steps": quick.ppo.rollout_steps, "env_steps_per_s": sps,
+                "threads": threads.count(),
             }),
         );
     }

@@ -77,6 +77,8 @@ pub struct WorkerConfig {
     pub exit_with_parent: bool,
     /// Stop after this many jobs (None: run forever).
     pub max_jobs: Option<u64>,
+    /// Compute threads each job trains on.
+    pub threads: crate::threads::Threads,
 }
 
 /// Runs jobs until `max_jobs` are done (or forever).
@@ -150,7 +152,7 @@ async fn run_job(client: &WorkerClient, cfg: &WorkerConfig, job: pb::Job) -> Res
     let token = job.lease_token.clone();
     let dir = cfg.work_dir.join(&id);
     std::fs::create_dir_all(&dir)?;
-    let result = run_job_in(client, &job, &dir).await;
+    let result = run_job_in(client, &job, &dir, &cfg.threads).await;
     let _ = std::fs::remove_dir_all(&dir);
     match result {
         Ok(()) => Ok(()),
@@ -201,6 +203,7 @@ async fn run_job_in(
     client: &WorkerClient,
     job: &pb::Job,
     dir: &std::path::Path,
+    threads: &crate::threads::Threads,
 ) -> Result<(), Failure> {
     let id = job.experiment_id.as_str();
     let token = job.lease_token.as_str();
@@ -230,7 +233,14 @@ async fn run_job_in(
         control.clone(),
     ));
     let (tx, mut rx) = mpsc::channel::<Event>(8);
-    let trainer = runner::spawn(cfg, resume, dir.to_path_buf(), control.clone(), tx);
+    let trainer = runner::spawn(
+        cfg,
+        resume,
+        dir.to_path_buf(),
+        threads.clone(),
+        control.clone(),
+        tx,
+    );
     let mut outcome: Result<(), Failure> = Err(Failure::Job {
         error: "trainer stopped without a result".into(),
         retryable: true,

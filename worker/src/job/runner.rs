@@ -12,6 +12,7 @@ use tokio::sync::mpsc;
 use super::Control;
 use crate::rl::plot::{PathTrial, path_plot};
 use crate::rl::{ExperimentConfig, MetricSink, TrainError, Trainer};
+use crate::threads::Threads;
 
 /// What the trainer thread tells the job loop.
 #[derive(Debug)]
@@ -60,11 +61,12 @@ pub fn spawn(
     cfg: ExperimentConfig,
     resume: Option<PathBuf>,
     dir: PathBuf,
+    threads: Threads,
     control: Arc<Control>,
     tx: mpsc::Sender<Event>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
-        let ev = match train(cfg, resume.as_deref(), &dir, &control, &tx) {
+        let ev = match train(cfg, resume.as_deref(), &dir, threads, &control, &tx) {
             Ok(ev) => ev,
             Err(e) => Event::Failed {
                 retryable: matches!(e, TrainError::Io { .. }),
@@ -112,10 +114,12 @@ fn train(
     cfg: ExperimentConfig,
     resume: Option<&Path>,
     dir: &Path,
+    threads: Threads,
     control: &Control,
     tx: &mpsc::Sender<Event>,
 ) -> Result<Event, TrainError> {
     let mut trainer = build(cfg, resume)?;
+    trainer.set_threads(threads);
     let send = |ev: Event| tx.blocking_send(ev).is_ok();
     let mut saved_at = trainer.iteration();
     while !trainer.is_done() {

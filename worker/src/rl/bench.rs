@@ -1,5 +1,6 @@
 //! Trainer benchmarks (`coalition bench train`): one PPO minibatch update at the paper's
-//! sizes, through the same code path as training ([`super::ppo::update_minibatch`]).
+//! sizes, through the same code path as training ([`super::ppo::update_sharded`]: one
+//! gradient shard per thread).
 
 use std::time::Instant;
 
@@ -10,6 +11,7 @@ use super::nn::{AdamW, Mlp};
 use super::policy::Policy;
 use super::ppo::{self, Minibatch};
 use super::rng::Rng;
+use crate::threads::{Threads, split_ranges};
 
 /// Result of [`ppo_update`].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -24,7 +26,7 @@ pub struct UpdateBench {
     pub ms: f64,
     /// Achieved GFLOP/s against the dense-layer FLOP count.
     pub gflops: f64,
-    /// Threads candle uses.
+    /// Threads (one gradient shard each).
     pub threads: usize,
 }
 
@@ -36,13 +38,14 @@ pub fn update_flops(obs: usize, batch: usize, hidden: usize, act: usize) -> f64 
 }
 
 /// Times `iters` PPO minibatch updates (after `warmup`) of a 3 × `hidden` policy and critic
-/// on random data of `batch` rows.
+/// on random data of `batch` rows, cut into one gradient shard per thread.
 pub fn ppo_update(
     obs: usize,
     batch: usize,
     hidden: usize,
     warmup: usize,
     iters: usize,
+    threads: &Threads,
 ) -> candle_core::Result<UpdateBench> {
     let act = 5;
     let mut rng = Rng::new(0);
@@ -53,25 +56,31 @@ pub fn ppo_update(
     let mut opt = AdamW::for_vars(&vars, 3e-4, 1e-5, 0.0);
     let dev = &Device::Cpu;
     let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
-    let mb = Minibatch {
-        obs: Tensor::from_vec(r(batch * obs), (batch, obs), dev)?,
-        actions: Tensor::from_vec(r(batch * act), (batch, act), dev)?.clamp(-1.0, 1.0)?,
-        old_logp: Tensor::from_vec(r(batch), batch, dev)?,
-        adv: Tensor::from_vec(r(batch), batch, dev)?,
-        returns: Tensor::from_vec(r(batch), batch, dev)?,
-        old_values: Tensor::from_vec(r(batch), batch, dev)?,
-        expert: None,
-    };
+    let shards = split_ranges(batch, threads.count())
+        .into_iter()
+        .map(|rows| -> candle_core::Result<Minibatch> {
+            let b = rows.len();
+            Ok(Minibatch {
+                obs: Tensor::from_vec(r(b * obs), (b, obs), dev)?,
+                actions: Tensor::from_vec(r(b * act), (b, act), dev)?.clamp(-1.0, 1.0)?,
+                old_logp: Tensor::from_vec(r(b), b, dev)?,
+                adv: Tensor::from_vec(r(b), b, dev)?,
+                returns: Tensor::from_vec(r(b), b, dev)?,
+                old_values: Tensor::from_vec(r(b), b, dev)?,
+                expert: None,
+            })
+        })
+        .collect::<candle_core::Result<Vec<_>>>()?;
     let p = PpoConfig {
         ent_coef: 0.0,
         ..PpoConfig::default()
     };
     for _ in 0..warmup {
-        ppo::update_minibatch(&policy, &critic, &mut opt, &mb, &p)?;
+        ppo::update_sharded(&policy, &critic, &mut opt, &shards, &p, threads)?;
     }
     let t = Instant::now();
     for _ in 0..iters {
-        ppo::update_minibatch(&policy, &critic, &mut opt, &mb, &p)?;
+        ppo::update_sharded(&policy, &critic, &mut opt, &shards, &p, threads)?;
     }
     let ms = t.elapsed().as_secs_f64() * 1e3 / iters.max(1) as f64;
     Ok(UpdateBench {
@@ -80,6 +89,6 @@ pub fn ppo_update(
         hidden,
         ms,
         gflops: update_flops(obs, batch, hidden, act) / ms / 1e6,
-        threads: candle_core::utils::get_num_threads(),
+        threads: threads.count(),
     })
 }

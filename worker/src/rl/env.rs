@@ -1,6 +1,8 @@
 //! The trainer's view of an environment: a batched, auto-resetting `VecEnv` over flat `f32`
 //! buffers. `rl` sees the simulator only through this trait (**architecture invariant**).
 
+use crate::threads::Threads;
+
 /// Outcome of one finished episode of one agent (one coalition), as the trainer logs it.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct EpisodeStats {
@@ -38,8 +40,9 @@ pub struct EpisodeStats {
 }
 
 /// A batch of `num_agents()` agents stepping in lock-step, each auto-resetting when its
-/// episode ends. All buffers are row-major `[agent][component]`.
-pub trait VecEnv {
+/// episode ends. All buffers are row-major `[agent][component]`. `Send`: the trainer's
+/// iterations run on its compute pool.
+pub trait VecEnv: Send {
     /// Length of one agent's observation.
     fn obs_dim(&self) -> usize;
     /// Length of one agent's action (each component in [−1, 1]).
@@ -63,6 +66,10 @@ pub trait VecEnv {
     ) -> Result<Vec<EpisodeStats>, String>;
     /// Turns trajectory recording on or off for subsequent episodes.
     fn set_record_trajectories(&mut self, _on: bool) {}
+
+    /// Steps (and labels, and resets) its worlds on `threads` from now on; results must not
+    /// depend on the thread count.
+    fn set_threads(&mut self, _threads: &Threads) {}
 
     /// Writes an expert's action for every agent's current state (`num_agents · act_dim`
     /// floats; DAgger labels, `bc.dagger`), if this environment has an expert. It must be

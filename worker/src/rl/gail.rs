@@ -10,10 +10,13 @@
 //! ML-Agents' GAIL reward provider (`gail_reward_provider.py`): on points interpolated between
 //! expert and policy samples, `mean((‖∂D/∂x‖ − 1)²)`, weighted by `gradient_penalty`.
 
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::nn::{AdamW, Mlp};
+use super::ppo::mean_over;
+use crate::threads::Threads;
 
 /// Guard added inside the reward logs.
 pub const LOG_EPS: f64 = 1e-7;
@@ -40,18 +43,33 @@ pub fn discriminator_loss(
     policy_logits: &Tensor,
     expert_logits: &Tensor,
 ) -> candle_core::Result<Tensor> {
-    softplus(&policy_logits.neg()?)?.mean_all()? + softplus(expert_logits)?.mean_all()?
+    discriminator_loss_over(policy_logits, expert_logits, policy_logits.elem_count())
+}
+
+/// [`discriminator_loss`] of one shard of a minibatch of `total` rows per side.
+fn discriminator_loss_over(
+    policy_logits: &Tensor,
+    expert_logits: &Tensor,
+    total: usize,
+) -> candle_core::Result<Tensor> {
+    mean_over(&softplus(&policy_logits.neg()?)?, total)?
+        + mean_over(&softplus(expert_logits)?, total)?
 }
 
 /// Gradient penalty at the inputs `x [B, in]`: `mean_b (sqrt(‖∂D/∂x_b‖² + ε) − 1)²` with
 /// `∂D/∂x = D(1 − D)·∂z/∂x` (ML-Agents uses ε = 1e-7 inside the square root).
 pub fn gradient_penalty(net: &Mlp, x: &Tensor) -> candle_core::Result<Tensor> {
+    gradient_penalty_over(net, x, x.dim(0)?)
+}
+
+/// [`gradient_penalty`] of one shard of a minibatch of `total` rows.
+fn gradient_penalty_over(net: &Mlp, x: &Tensor, total: usize) -> candle_core::Result<Tensor> {
     let (z, hs) = net.forward_with_hidden(x)?;
     let d = candle_nn_sigmoid(&z)?; // [B, 1]
     let dd = (&d * d.affine(-1.0, 1.0)?)?; // D(1 − D)
     let g = net.input_grad(x.dim(0)?, &hs)?.broadcast_mul(&dd)?;
     let norm = g.sqr()?.sum(1)?.affine(1.0, 1e-7)?.sqrt()?;
-    norm.affine(1.0, -1.0)?.sqr()?.mean_all()
+    mean_over(&norm.affine(1.0, -1.0)?.sqr()?, total)
 }
 
 fn candle_nn_sigmoid(z: &Tensor) -> candle_core::Result<Tensor> {
@@ -95,6 +113,27 @@ pub struct DiscStep {
     pub policy_score: f64,
 }
 
+/// One shard of a discriminator minibatch: policy inputs, expert inputs (`[b, obs + act]`
+/// each) and the interpolation weights of its penalty points (`[b]`).
+#[derive(Debug)]
+pub struct DiscShard {
+    /// Policy rows.
+    pub policy_x: Tensor,
+    /// Expert rows (as many as policy rows).
+    pub expert_x: Tensor,
+    /// `α` of the penalty points `α·x_π + (1 − α)·x_E`.
+    pub alpha: Vec<f32>,
+}
+
+/// One shard's gradients and its sums of the minibatch's figures.
+struct ShardStep {
+    grads: GradStore,
+    loss: f64,
+    gradient_penalty: f64,
+    expert_prob_sum: f64,
+    policy_prob_sum: f64,
+}
+
 impl Discriminator {
     /// One gradient step on a policy batch and an expert batch of inputs `[B, obs + act]`;
     /// `alpha [B]` are the interpolation weights for the penalty points
@@ -106,32 +145,77 @@ impl Discriminator {
         alpha: &[f32],
         gp_weight: f64,
     ) -> candle_core::Result<DiscStep> {
-        let zp = self.net.forward(policy_x)?;
-        let ze = self.net.forward(expert_x)?;
-        let loss = discriminator_loss(&zp, &ze)?;
-        let mut total = loss.clone();
+        let shard = DiscShard {
+            policy_x: policy_x.clone(),
+            expert_x: expert_x.clone(),
+            alpha: alpha.to_vec(),
+        };
+        self.train_sharded(std::slice::from_ref(&shard), gp_weight, &Threads::single())
+    }
+
+    /// [`train_step`](Self::train_step) on a minibatch given as `shards`, each shard's
+    /// passes on its own thread, gradients summed in shard order, one optimiser step (see
+    /// `ppo::update_sharded`; one shard is exactly `train_step`).
+    pub fn train_sharded(
+        &mut self,
+        shards: &[DiscShard],
+        gp_weight: f64,
+        threads: &Threads,
+    ) -> candle_core::Result<DiscStep> {
+        let total: usize = shards.iter().map(|s| s.alpha.len()).sum();
+        let net = &self.net;
+        let steps = threads.map(shards.iter().collect(), |s| {
+            Self::shard_step(net, s, total, gp_weight)
+        });
+        let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
+        let mut out = DiscStep::default();
+        let (mut es, mut ps) = (0.0, 0.0);
+        for s in &steps {
+            out.loss += s.loss;
+            out.gradient_penalty += s.gradient_penalty;
+            es += s.expert_prob_sum;
+            ps += s.policy_prob_sum;
+        }
+        out.expert_score = es / total.max(1) as f64;
+        out.policy_score = ps / total.max(1) as f64;
+        let vars = self.net.vars();
+        let mut first = steps.remove(0).grads;
+        let rest = steps.into_iter().map(|s| s.grads).collect();
+        super::ppo::sum_grads(&mut first, rest, &vars, threads)?;
+        self.opt.step_on(&vars, &first, None, threads)?;
+        Ok(out)
+    }
+
+    fn shard_step(
+        net: &Mlp,
+        s: &DiscShard,
+        total: usize,
+        gp_weight: f64,
+    ) -> candle_core::Result<ShardStep> {
+        let zp = net.forward(&s.policy_x)?;
+        let ze = net.forward(&s.expert_x)?;
+        let loss = discriminator_loss_over(&zp, &ze, total)?;
+        let mut sum = loss.clone();
         let mut gp_v = 0.0;
         if gp_weight > 0.0 {
-            let a = Tensor::from_slice(alpha, (alpha.len(), 1), &Device::Cpu)?;
-            let interp =
-                (policy_x.broadcast_mul(&a)? + expert_x.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
+            let a = Tensor::from_slice(&s.alpha, (s.alpha.len(), 1), &Device::Cpu)?;
+            let interp = (s.policy_x.broadcast_mul(&a)?
+                + s.expert_x.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
             let interp = interp.detach();
-            let gp = gradient_penalty(&self.net, &interp)?;
+            let gp = gradient_penalty_over(net, &interp, total)?;
             gp_v = gp.to_scalar::<f32>()? as f64;
-            total = (total + gp.affine(gp_weight, 0.0)?)?;
+            sum = (sum + gp.affine(gp_weight, 0.0)?)?;
         }
-        let grads = total.backward()?;
-        let vars = self.net.vars();
-        self.opt.step(&vars, &grads, None)?;
-        let mean_prob = |z: &Tensor| -> candle_core::Result<f64> {
+        let prob_sum = |z: &Tensor| -> candle_core::Result<f64> {
             let v = z.flatten_all()?.to_vec1::<f32>()?;
-            Ok(v.iter().map(|&z| prob(z)).sum::<f64>() / v.len().max(1) as f64)
+            Ok(v.iter().map(|&z| prob(z)).sum::<f64>())
         };
-        Ok(DiscStep {
+        Ok(ShardStep {
+            grads: sum.backward()?,
             loss: loss.to_scalar::<f32>()? as f64,
             gradient_penalty: gp_v,
-            expert_score: mean_prob(&ze)?,
-            policy_score: mean_prob(&zp)?,
+            expert_prob_sum: prob_sum(&ze)?,
+            policy_prob_sum: prob_sum(&zp)?,
         })
     }
 

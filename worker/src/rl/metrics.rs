@@ -6,8 +6,9 @@ use std::io::Write;
 use super::env::EpisodeStats;
 
 /// Receives `(step, key, value)` records; `step` is the env-step count (CleanRL's
-/// `global_step`) at the end of the iteration that produced the value.
-pub trait MetricSink {
+/// `global_step`) at the end of the iteration that produced the value. `Send`: an iteration
+/// runs on the trainer's compute pool.
+pub trait MetricSink: Send {
     /// One record.
     fn record(&mut self, step: u64, key: &str, value: f64);
 }
@@ -65,7 +66,7 @@ impl<W: Write> JsonlSink<W> {
     }
 }
 
-impl<W: Write> MetricSink for JsonlSink<W> {
+impl<W: Write + Send> MetricSink for JsonlSink<W> {
     fn record(&mut self, step: u64, key: &str, value: f64) {
         let v = if value.is_finite() {
             serde_json::json!(value)

@@ -14,6 +14,7 @@ use candle_core::{
 
 use super::rng::Rng;
 use crate::simd;
+use crate::threads::Threads;
 
 /// One affine layer.
 #[derive(Debug)]
@@ -505,6 +506,18 @@ impl AdamW {
         grads: &GradStore,
         max_grad_norm: Option<f64>,
     ) -> candle_core::Result<f64> {
+        self.step_on(vars, grads, max_grad_norm, &Threads::single())
+    }
+
+    /// [`step`](Self::step) with the parameters updated side by side on `threads` (each
+    /// parameter's update is independent, so the result is one thread's bit for bit).
+    pub fn step_on(
+        &mut self,
+        vars: &[&Var],
+        grads: &GradStore,
+        max_grad_norm: Option<f64>,
+        threads: &Threads,
+    ) -> candle_core::Result<f64> {
         // Pass 1: the global norm, read straight from the gradients' storage (no copies).
         let sq = Cell::new(0f64);
         for v in vars {
@@ -532,16 +545,23 @@ impl AdamW {
             decay: (1.0 - self.lr * self.weight_decay) as f32,
         };
         // Pass 2: one fused loop per parameter, writing the parameter in place.
-        for (i, v) in vars.iter().enumerate() {
-            let op = AdamUpdate {
-                k,
-                moments: RefCell::new((&mut self.m[i], &mut self.v[i])),
-            };
-            match grads.get(v.as_tensor()) {
-                Some(g) => v.as_tensor().inplace_op2(g, &op)?,
-                None => v.as_tensor().inplace_op1(&op)?,
-            }
-        }
+        let jobs: Vec<_> = vars
+            .iter()
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            .collect();
+        threads
+            .map(jobs, |(v, (m, s))| {
+                let op = AdamUpdate {
+                    k,
+                    moments: RefCell::new((m, s)),
+                };
+                match grads.get(v.as_tensor()) {
+                    Some(g) => v.as_tensor().inplace_op2(g, &op),
+                    None => v.as_tensor().inplace_op1(&op),
+                }
+            })
+            .into_iter()
+            .collect::<candle_core::Result<()>>()?;
         Ok(norm)
     }
 }

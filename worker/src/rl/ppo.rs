@@ -5,12 +5,14 @@
 //! Implementation Details of PPO", 2022). The paper writes the surrogate with the critic's
 //! Q; as DESIGN.md §4 decides, a state-value critic V(o) and the GAE advantage take its place.
 
-use candle_core::Tensor;
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
 
 use super::config::PpoConfig;
 use super::gaussian;
 use super::nn::{AdamW, Mlp};
 use super::policy::Policy;
+use crate::threads::Threads;
 
 /// GAE(λ) over a rollout of `T` steps × `N` agents (row-major `[t][n]`).
 ///
@@ -93,14 +95,26 @@ pub fn clipped_policy_loss(
     adv: &Tensor,
     clip: f64,
 ) -> candle_core::Result<PolicyLoss> {
+    clipped_policy_loss_over(new_logp, old_logp, adv, clip, new_logp.elem_count())
+}
+
+/// [`clipped_policy_loss`] of one shard of a minibatch of `total` rows: every mean is the
+/// shard's sum over `total`, so that the shards' losses add up to the minibatch's.
+fn clipped_policy_loss_over(
+    new_logp: &Tensor,
+    old_logp: &Tensor,
+    adv: &Tensor,
+    clip: f64,
+    total: usize,
+) -> candle_core::Result<PolicyLoss> {
     let logratio = (new_logp - old_logp)?;
     let ratio = logratio.exp()?;
     let pg_loss1 = (adv.neg()? * &ratio)?;
     let pg_loss2 = (adv.neg()? * ratio.clamp(1.0 - clip, 1.0 + clip)?)?;
-    let loss = pg_loss1.maximum(&pg_loss2)?.mean_all()?;
+    let loss = mean_over(&pg_loss1.maximum(&pg_loss2)?, total)?;
     let r = ratio.to_vec1::<f32>()?;
     let lr = logratio.to_vec1::<f32>()?;
-    let n = r.len().max(1) as f64;
+    let n = total.max(1) as f64;
     let approx_kl = r
         .iter()
         .zip(&lr)
@@ -115,6 +129,12 @@ pub fn clipped_policy_loss(
     })
 }
 
+/// `sum(x) / total` as candle's `mean_all` computes it (`sum_all`, then the scale), so that
+/// one shard of `total` rows gives exactly `mean_all`.
+pub(crate) fn mean_over(x: &Tensor, total: usize) -> candle_core::Result<Tensor> {
+    x.sum_all()? / total as f64
+}
+
 /// Value loss with clipping (CleanRL `clip_vloss`):
 /// `v_loss_unclipped = (V − R)²`, `v_clipped = V_old + clip(V − V_old, −c, c)`,
 /// `v_loss_clipped = (v_clipped − R)²`, `loss = ½·mean(max(v_loss_unclipped, v_loss_clipped))`;
@@ -125,6 +145,17 @@ pub fn value_loss(
     returns: &Tensor,
     clip: Option<f64>,
 ) -> candle_core::Result<Tensor> {
+    value_loss_over(new_v, old_v, returns, clip, new_v.elem_count())
+}
+
+/// [`value_loss`] of one shard of a minibatch of `total` rows.
+fn value_loss_over(
+    new_v: &Tensor,
+    old_v: &Tensor,
+    returns: &Tensor,
+    clip: Option<f64>,
+    total: usize,
+) -> candle_core::Result<Tensor> {
     let v_loss_unclipped = (new_v - returns)?.sqr()?;
     let per = match clip {
         Some(c) => {
@@ -134,7 +165,7 @@ pub fn value_loss(
         }
         None => v_loss_unclipped,
     };
-    per.mean_all()?.affine(0.5, 0.0)
+    mean_over(&per, total)?.affine(0.5, 0.0)
 }
 
 /// One PPO minibatch (rows gathered from the rollout).
@@ -175,6 +206,56 @@ pub struct StepStats {
     pub grad_norm: f64,
 }
 
+/// Rows of the whole minibatch, which a shard's means divide by.
+#[derive(Debug, Clone, Copy)]
+struct Totals {
+    rows: usize,
+    /// Elements of the expert actions (`B_E · act`), for the BC term's mean.
+    expert_elems: usize,
+}
+
+/// One shard's gradients and its parts of the minibatch's figures.
+struct ShardStep {
+    grads: GradStore,
+    policy_loss: f64,
+    value_loss: f64,
+    approx_kl: f64,
+    clip_frac: f64,
+}
+
+/// The loss of one shard (its sums over the minibatch's totals) and its gradients. The
+/// entropy bonus, which does not depend on the rows, is in the first shard only.
+fn shard_step(
+    policy: &Policy,
+    critic: &Mlp,
+    mb: &Minibatch,
+    totals: Totals,
+    entropy: Option<&Tensor>,
+    p: &PpoConfig,
+) -> candle_core::Result<ShardStep> {
+    let mean = policy.net.forward(&mb.obs)?;
+    let new_logp = gaussian::log_prob(&mean, policy.log_std.as_tensor(), &mb.actions)?;
+    let pl = clipped_policy_loss_over(&new_logp, &mb.old_logp, &mb.adv, p.clip_coef, totals.rows)?;
+    let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
+    let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
+    let vl = value_loss_over(&new_v, &mb.old_values, &mb.returns, vclip, totals.rows)?;
+    let mut loss = match entropy {
+        Some(e) => ((&pl.loss - e.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?,
+        None => (&pl.loss + vl.affine(p.vf_coef, 0.0)?)?,
+    };
+    if let Some((eo, ea, coef)) = &mb.expert {
+        let bc = mean_over(&(policy.net.forward(eo)? - ea)?.sqr()?, totals.expert_elems)?;
+        loss = (loss + bc.affine(*coef, 0.0)?)?;
+    }
+    Ok(ShardStep {
+        grads: loss.backward()?,
+        policy_loss: pl.loss.to_scalar::<f32>()? as f64,
+        value_loss: vl.to_scalar::<f32>()? as f64,
+        approx_kl: pl.approx_kl,
+        clip_frac: pl.clip_frac,
+    })
+}
+
 /// One gradient step on `loss = pg_loss − ent_coef·entropy + vf_coef·v_loss` (CleanRL), plus
 /// the behaviour-cloning term of [`Minibatch::expert`] when given, policy
 /// and critic together, AdamW with global gradient-norm clipping. `opt` must have been made for
@@ -186,28 +267,94 @@ pub fn update_minibatch(
     mb: &Minibatch,
     p: &PpoConfig,
 ) -> candle_core::Result<StepStats> {
-    let mean = policy.net.forward(&mb.obs)?;
-    let new_logp = gaussian::log_prob(&mean, policy.log_std.as_tensor(), &mb.actions)?;
+    update_sharded(
+        policy,
+        critic,
+        opt,
+        std::slice::from_ref(mb),
+        p,
+        &Threads::single(),
+    )
+}
+
+/// [`update_minibatch`] on a minibatch given as `shards` (rows split between them, expert
+/// rows too): each shard's forward and backward pass runs on its own thread, the gradients
+/// are summed in shard order, then one optimiser step. The loss is a sum over rows, so this
+/// is the minibatch's gradient; one shard is exactly [`update_minibatch`]. The result depends
+/// on the number of shards (float sums in another order), never on the number of threads.
+pub fn update_sharded(
+    policy: &Policy,
+    critic: &Mlp,
+    opt: &mut AdamW,
+    shards: &[Minibatch],
+    p: &PpoConfig,
+    threads: &Threads,
+) -> candle_core::Result<StepStats> {
+    let totals = Totals {
+        rows: shards.iter().map(|s| s.adv.elem_count()).sum(),
+        expert_elems: shards
+            .iter()
+            .filter_map(|s| s.expert.as_ref().map(|e| e.1.elem_count()))
+            .sum(),
+    };
     let entropy = gaussian::entropy(policy.log_std.as_tensor())?;
-    let pl = clipped_policy_loss(&new_logp, &mb.old_logp, &mb.adv, p.clip_coef)?;
-    let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
-    let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
-    let vl = value_loss(&new_v, &mb.old_values, &mb.returns, vclip)?;
-    let mut loss = ((&pl.loss - entropy.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?;
-    if let Some((eo, ea, coef)) = &mb.expert {
-        let bc = (policy.net.forward(eo)? - ea)?.sqr()?.mean_all()?;
-        loss = (loss + bc.affine(*coef, 0.0)?)?;
-    }
-    let grads = loss.backward()?;
+    let jobs: Vec<(usize, &Minibatch)> = shards.iter().enumerate().collect();
+    let steps = threads.map(jobs, |(i, mb)| {
+        shard_step(policy, critic, mb, totals, (i == 0).then_some(&entropy), p)
+    });
     let mut vars = policy.vars();
     vars.extend(critic.vars());
-    let grad_norm = opt.step(&vars, &grads, Some(p.max_grad_norm))?;
-    Ok(StepStats {
-        policy_loss: pl.loss.to_scalar::<f32>()? as f64,
-        value_loss: vl.to_scalar::<f32>()? as f64,
+    let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
+    let mut stats = StepStats {
         entropy: entropy.to_scalar::<f32>()? as f64,
-        approx_kl: pl.approx_kl,
-        clip_frac: pl.clip_frac,
-        grad_norm,
-    })
+        ..StepStats::default()
+    };
+    for s in &steps {
+        stats.policy_loss += s.policy_loss;
+        stats.value_loss += s.value_loss;
+        stats.approx_kl += s.approx_kl;
+        stats.clip_frac += s.clip_frac;
+    }
+    let mut first = steps.remove(0).grads;
+    sum_grads(
+        &mut first,
+        steps.into_iter().map(|s| s.grads).collect(),
+        &vars,
+        threads,
+    )?;
+    stats.grad_norm = opt.step_on(&vars, &first, Some(p.max_grad_norm), threads)?;
+    Ok(stats)
+}
+
+/// Adds the gradients of `rest` to `first` in order, the variables side by side on `threads`
+/// (element-wise sums: the same bits on any thread count).
+pub(crate) fn sum_grads(
+    first: &mut GradStore,
+    rest: Vec<GradStore>,
+    vars: &[&Var],
+    threads: &Threads,
+) -> candle_core::Result<()> {
+    if rest.is_empty() {
+        return Ok(());
+    }
+    let have: &GradStore = first;
+    let sums = threads.map(vars.to_vec(), |v| -> candle_core::Result<Option<Tensor>> {
+        let t = v.as_tensor();
+        let mut sum = have.get(t).cloned();
+        for g in &rest {
+            if let Some(add) = g.get(t) {
+                sum = Some(match sum {
+                    Some(s) => (s + add)?,
+                    None => add.clone(),
+                });
+            }
+        }
+        Ok(sum)
+    });
+    for (v, sum) in vars.iter().zip(sums) {
+        if let Some(sum) = sum? {
+            first.insert(v.as_tensor(), sum);
+        }
+    }
+    Ok(())
 }

@@ -4,6 +4,7 @@
 use super::env::{EpisodeStats, VecEnv};
 use crate::demo::Demonstrator;
 use crate::sim::{EpisodeInfo, SimConfig, VecSim};
+use crate::threads::Threads;
 
 /// A [`VecSim`] seen as a [`VecEnv`].
 pub struct SimEnv {
@@ -12,6 +13,7 @@ pub struct SimEnv {
     worlds: usize,
     /// One scripted demonstrator shadowing each agent (made on the first `expert_actions`).
     shadows: Vec<Demonstrator>,
+    threads: Threads,
 }
 
 impl std::fmt::Debug for SimEnv {
@@ -32,6 +34,7 @@ impl SimEnv {
             cfg,
             worlds: num_worlds,
             shadows: Vec::new(),
+            threads: Threads::single(),
         })
     }
 
@@ -129,10 +132,16 @@ impl VecEnv for SimEnv {
         if self.cfg.record_trajectory != on {
             self.cfg.record_trajectory = on;
             // Recording is a simulator config flag: rebuild (callers reset right after).
-            if let Ok(sim) = VecSim::new(self.cfg.clone(), self.worlds) {
+            if let Ok(mut sim) = VecSim::new(self.cfg.clone(), self.worlds) {
+                sim.set_threads(self.threads.clone());
                 self.sim = sim;
             }
         }
+    }
+
+    fn set_threads(&mut self, threads: &Threads) {
+        self.threads = threads.clone();
+        self.sim.set_threads(threads.clone());
     }
 
     fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
@@ -144,10 +153,17 @@ impl VecEnv for SimEnv {
         if self.shadows.len() != n {
             self.shadows = vec![Demonstrator::new(); n];
         }
-        for (i, shadow) in self.shadows.iter_mut().enumerate() {
-            let act = shadow.act(self.sim.world(i / k), i % k);
-            actions[i * a..(i + 1) * a].copy_from_slice(&act);
-        }
+        // Side by side: each demonstrator only reads its own coalition's world.
+        let sim = &self.sim;
+        let jobs: Vec<_> = self
+            .shadows
+            .iter_mut()
+            .zip(actions.chunks_exact_mut(a))
+            .enumerate()
+            .collect();
+        self.threads.map(jobs, |(i, (shadow, out))| {
+            out.copy_from_slice(&shadow.act(sim.world(i / k), i % k));
+        });
         Ok(true)
     }
 }

@@ -16,7 +16,7 @@ use super::dagger::Relabelled;
 use super::env::{EpisodeStats, VecEnv};
 use super::error::{TrainError, check_finite};
 use super::eval::{self, EvalReport};
-use super::gail::{self, Discriminator};
+use super::gail::{self, DiscShard, Discriminator};
 use super::gaussian;
 use super::iadrl::{self, Algorithm};
 use super::metrics::{EpisodeSummary, MetricSink, keys};
@@ -26,6 +26,7 @@ use super::policy::{self, Policy};
 use super::ppo;
 use super::rng::Rng;
 use super::sim_env::SimEnv;
+use crate::threads::{Threads, split_ranges};
 
 /// Checkpoint format tag.
 pub const CHECKPOINT_FORMAT: &str = "coalition-checkpoint/1";
@@ -119,6 +120,15 @@ struct Rollout {
     label_mse: Option<f64>,
 }
 
+/// The fewest rows a gradient shard gets: below this a shard's passes are mostly per-op
+/// overhead, and a one-row matmul takes gemm's matrix–vector path.
+const MIN_SHARD_ROWS: usize = 32;
+
+/// `0..rows` cut into `shards` gradient shards, none under [`MIN_SHARD_ROWS`] rows.
+fn shard_ranges(rows: usize, shards: usize) -> Vec<std::ops::Range<usize>> {
+    split_ranges(rows, shards.min(rows / MIN_SHARD_ROWS).max(1))
+}
+
 /// The JSON header of a checkpoint.
 #[derive(Debug, Serialize, Deserialize)]
 struct CheckpointHeader {
@@ -136,6 +146,9 @@ struct CheckpointHeader {
     /// Ring position of DAgger's rows (`bc.dagger_rows` > 0); its rows are tensors.
     #[serde(default)]
     dagger_next: Option<usize>,
+    /// Gradient shards per minibatch (absent before there were any: one).
+    #[serde(default)]
+    gradient_shards: Option<usize>,
 }
 
 /// The trainer. See the crate docs of `rl` for the algorithms.
@@ -165,6 +178,11 @@ pub struct Trainer {
     dagger: Option<Relabelled>,
     /// The observation of DAgger's deterministic probe on `eval_env` (None: reset it first).
     probe_obs: Option<Vec<f32>>,
+    /// Compute threads: worlds and gradient shards side by side.
+    threads: Threads,
+    /// Shards per PPO and D minibatch: the thread count when the run started, then kept (the
+    /// checkpoint stores it), so that a run resumed on other threads continues the same curve.
+    gradient_shards: Option<usize>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -290,8 +308,30 @@ impl Trainer {
             dagger: (cfg.bc.dagger_rows > 0)
                 .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
             probe_obs: None,
+            threads: Threads::single(),
+            gradient_shards: None,
             cfg,
         })
+    }
+
+    /// Runs on `threads` from now on: the worlds of both environments stepped side by side
+    /// (same results as one thread) and, from the first iteration of a fresh run, minibatches
+    /// cut into one gradient shard per thread (results depend on the shard count only).
+    pub fn set_threads(&mut self, threads: Threads) {
+        self.env.set_threads(&threads);
+        self.eval_env.set_threads(&threads);
+        self.threads = threads;
+    }
+
+    /// Fixes the gradient shards per minibatch instead of taking the thread count (tests:
+    /// runs on different thread counts with equal shards give equal results).
+    pub fn set_gradient_shards(&mut self, shards: usize) {
+        self.gradient_shards = Some(shards.max(1));
+    }
+
+    /// The run's gradient shards per minibatch: fixed at the first update.
+    fn gradient_shards(&mut self) -> usize {
+        *self.gradient_shards.get_or_insert(self.threads.count())
     }
 
     /// A trainer on the simulator for `cfg`. τ_E is `dataset` when given (checked against the
@@ -377,6 +417,12 @@ impl Trainer {
         &mut self,
         sink: &mut dyn MetricSink,
     ) -> Result<IterationSummary, TrainError> {
+        let threads = self.threads.clone();
+        threads.install(|| self.iterate(sink))
+    }
+
+    /// [`run_iteration`](Self::run_iteration), on the calling thread.
+    fn iterate(&mut self, sink: &mut dyn MetricSink) -> Result<IterationSummary, TrainError> {
         let started = Instant::now();
         if self.needs_reset {
             let seed = self.reset_seed();
@@ -715,6 +761,7 @@ impl Trainer {
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<Vec<f32>, TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
+        let shards = self.gradient_shards();
         let expert = self
             .expert
             .as_ref()
@@ -731,13 +778,22 @@ impl Trainer {
             self.rng.shuffle(&mut perm);
             for chunk in perm.chunks(mb) {
                 let b = chunk.len();
-                let xp = Self::disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
                 let eidx: Vec<usize> = (0..b).map(|_| self.rng.below(m)).collect();
-                let xe = Self::expert_disc_rows(&self.obs_norm, expert, &eidx);
                 let alpha: Vec<f32> = (0..b).map(|_| self.rng.next_f64() as f32).collect();
-                let xp = Tensor::from_vec(xp, (b, d + a), &Device::Cpu)?;
-                let xe = Tensor::from_vec(xe, (b, d + a), &Device::Cpu)?;
-                let s = disc.train_step(&xp, &xe, &alpha, gp_w)?;
+                let shards = shard_ranges(b, shards)
+                    .into_iter()
+                    .map(|r| -> Result<DiscShard, TrainError> {
+                        let xp = Self::disc_rows(&ro.obs, &ro.act_env, d, a, &chunk[r.clone()]);
+                        let xe = Self::expert_disc_rows(&self.obs_norm, expert, &eidx[r.clone()]);
+                        let rows = r.len();
+                        Ok(DiscShard {
+                            policy_x: Tensor::from_vec(xp, (rows, d + a), &Device::Cpu)?,
+                            expert_x: Tensor::from_vec(xe, (rows, d + a), &Device::Cpu)?,
+                            alpha: alpha[r].to_vec(),
+                        })
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                let s = disc.train_sharded(&shards, gp_w, &self.threads)?;
                 check_finite(keys::DISC_LOSS, s.loss, self.iteration)?;
                 check_finite(keys::GRADIENT_PENALTY, s.gradient_penalty, self.iteration)?;
                 loss += s.loss;
@@ -792,6 +848,7 @@ impl Trainer {
         let it = self.iteration;
         let bc_coef = self.cfg.bc.regularization;
         let bc_term = bc_coef > 0.0 && self.expert.is_some();
+        let shards = self.gradient_shards();
         let mut acc = [0f64; 6];
         let mut k = 0.0;
         for _ in 0..p.update_epochs {
@@ -818,23 +875,43 @@ impl Trainer {
                     ppo::normalize_advantages(&mut ad);
                 }
                 let expert = if bc_term {
-                    let (xo, xa, _) = self.expert_batch(b)?;
-                    Some((xo, xa, bc_coef))
+                    Some(self.expert_rows(b)?)
                 } else {
                     None
                 };
+                // Shards of the minibatch, expert rows cut at the same places.
                 let dev = &Device::Cpu;
-                let mbt = ppo::Minibatch {
-                    expert,
-                    obs: Tensor::from_vec(xo, (b, d), dev)?,
-                    actions: Tensor::from_vec(xa, (b, a), dev)?,
-                    old_logp: Tensor::from_vec(lp, b, dev)?,
-                    adv: Tensor::from_vec(ad, b, dev)?,
-                    returns: Tensor::from_vec(rt, b, dev)?,
-                    old_values: Tensor::from_vec(vo, b, dev)?,
-                };
-                let st =
-                    ppo::update_minibatch(&self.policy, &self.critic, &mut self.opt, &mbt, &p)?;
+                let shards = shard_ranges(b, shards)
+                    .into_iter()
+                    .map(|r| -> candle_core::Result<ppo::Minibatch> {
+                        let rows = r.len();
+                        let part = |v: &[f32], w: usize| v[r.start * w..r.end * w].to_vec();
+                        Ok(ppo::Minibatch {
+                            expert: match &expert {
+                                Some((eo, ea)) => Some((
+                                    Tensor::from_vec(part(eo, d), (rows, d), dev)?,
+                                    Tensor::from_vec(part(ea, a), (rows, a), dev)?,
+                                    bc_coef,
+                                )),
+                                None => None,
+                            },
+                            obs: Tensor::from_vec(part(&xo, d), (rows, d), dev)?,
+                            actions: Tensor::from_vec(part(&xa, a), (rows, a), dev)?,
+                            old_logp: Tensor::from_vec(part(&lp, 1), rows, dev)?,
+                            adv: Tensor::from_vec(part(&ad, 1), rows, dev)?,
+                            returns: Tensor::from_vec(part(&rt, 1), rows, dev)?,
+                            old_values: Tensor::from_vec(part(&vo, 1), rows, dev)?,
+                        })
+                    })
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let st = ppo::update_sharded(
+                    &self.policy,
+                    &self.critic,
+                    &mut self.opt,
+                    &shards,
+                    &p,
+                    &self.threads,
+                )?;
                 check_finite(keys::POLICY_LOSS, st.policy_loss, it)?;
                 check_finite(keys::VALUE_LOSS, st.value_loss, it)?;
                 check_finite(keys::GRAD_NORM, st.grad_norm, it)?;
@@ -890,10 +967,19 @@ impl Trainer {
     }
 
     /// A random minibatch of `b` of the BC rows (τ_E, then DAgger's): normalised observations
-    /// `[b, obs]` and the expert actions (as a tensor `[b, act]` and as a vector). Only the
-    /// minibatch is normalised: DAgger's rows run to hundreds of thousands, and copying and
-    /// normalising all of them every iteration took half of a training run's time.
+    /// `[b, obs]` and the expert actions (as a tensor `[b, act]` and as a vector).
     fn expert_batch(&mut self, b: usize) -> Result<(Tensor, Tensor, Vec<f32>), TrainError> {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let (xo, xa) = self.expert_rows(b)?;
+        let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
+        let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
+        Ok((xo, xa_t, xa))
+    }
+
+    /// [`expert_batch`](Self::expert_batch) as row-major vectors. Only the minibatch is
+    /// normalised: DAgger's rows run to hundreds of thousands, and copying and normalising
+    /// all of them every iteration took half of a training run's time.
+    fn expert_rows(&mut self, b: usize) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
         let (d, a) = (self.obs_dim, self.act_dim);
         let m = self.bc_row_count()?;
         let expert = self.expert.as_ref().expect("bc_row_count checked it");
@@ -915,9 +1001,7 @@ impl Trainer {
             xa.extend_from_slice(&actions[k * a..(k + 1) * a]);
         }
         self.obs_norm.normalize(&mut xo);
-        let xo = Tensor::from_vec(xo, (b, d), &Device::Cpu)?;
-        let xa_t = Tensor::from_slice(&xa, (b, a), &Device::Cpu)?;
-        Ok((xo, xa_t, xa))
+        Ok((xo, xa))
     }
 
     /// BC warm start (`bc.pretrain_updates`, IADRL and GAIL): least-squares fit of the policy
@@ -1113,6 +1197,7 @@ impl Trainer {
             obs_count: self.obs_norm.stats.count,
             reward_count: rs.stats.count,
             dagger_next: self.dagger.as_ref().map(Relabelled::next),
+            gradient_shards: self.gradient_shards,
         };
         let mut meta = HashMap::new();
         meta.insert(
@@ -1195,6 +1280,8 @@ impl Trainer {
         self.reward_scaler.stats.var = f64v("reward.var")?;
         self.reward_scaler.stats.count = header.reward_count;
         self.reward_scaler.returns = f64v("reward.returns")?;
+        // A checkpoint from before gradient shards existed was made with one.
+        self.gradient_shards = Some(header.gradient_shards.unwrap_or(1));
         if let (Some(dagger), Some(next)) = (&mut self.dagger, header.dagger_next)
             && tensors.contains_key("dagger.obs")
         {

@@ -11,6 +11,7 @@ use super::obs::{ACT_DIM, ObsLayout};
 use super::rng::Rng;
 use super::warehouse::Warehouse;
 use super::world::{StepOut, World};
+use crate::threads::Threads;
 use std::sync::Arc;
 
 /// Errors building a [`VecSim`].
@@ -31,6 +32,9 @@ pub struct VecSim {
     layout: ObsLayout,
     final_obs: Vec<f32>,
     finished: Vec<EpisodeInfo>,
+    /// Worlds are stepped and reset side by side on these (each world is independent, so
+    /// the results are those of one thread).
+    threads: Threads,
 }
 
 impl VecSim {
@@ -55,7 +59,13 @@ impl VecSim {
             worlds,
             layout,
             finished: Vec::new(),
+            threads: Threads::single(),
         })
+    }
+
+    /// Steps and resets the worlds on `threads` from now on.
+    pub fn set_threads(&mut self, threads: Threads) {
+        self.threads = threads;
     }
 
     /// Floats per agent observation (see `obs.rs` for the formula).
@@ -104,15 +114,16 @@ impl VecSim {
         let d = self.obs_dim();
         assert_eq!(obs.len(), self.num_agents() * d, "obs buffer size");
         let per = self.cfg.coalitions * d;
-        for (w, (world, o)) in self
+        let jobs: Vec<_> = self
             .worlds
             .iter_mut()
             .zip(obs.chunks_exact_mut(per))
             .enumerate()
-        {
+            .collect();
+        self.threads.map(jobs, |(w, (world, o))| {
             world.reset(world_seed(seed, w));
             world.observe(o);
-        }
+        });
         self.finished.clear();
     }
 
@@ -136,23 +147,38 @@ impl VecSim {
         assert_eq!(rewards.len(), n, "rewards buffer size");
         assert_eq!(terminated.len(), n, "terminated buffer size");
         assert_eq!(truncated.len(), n, "truncated buffer size");
-        self.finished.clear();
-        for (w, world) in self.worlds.iter_mut().enumerate() {
-            let a = w * k..(w + 1) * k;
-            let o = w * k * d..(w + 1) * k * d;
-            world.step(
-                &actions[a.start * ACT_DIM..a.end * ACT_DIM],
-                StepOut {
-                    obs: &mut obs[o.clone()],
-                    final_obs: &mut self.final_obs[o],
-                    rewards: &mut rewards[a.clone()],
-                    terminated: &mut terminated[a.clone()],
-                    truncated: &mut truncated[a],
-                    finished: &mut self.finished,
-                },
-                w,
-            );
-        }
+        let (per_obs, per_act) = (k * d, k * ACT_DIM);
+        let jobs: Vec<_> = self
+            .worlds
+            .iter_mut()
+            .zip(actions.chunks_exact(per_act))
+            .zip(obs.chunks_exact_mut(per_obs))
+            .zip(self.final_obs.chunks_exact_mut(per_obs))
+            .zip(rewards.chunks_exact_mut(k))
+            .zip(terminated.chunks_exact_mut(k))
+            .zip(truncated.chunks_exact_mut(k))
+            .enumerate()
+            .collect();
+        let finished = self
+            .threads
+            .map(jobs, |(w, ((((((world, a), o), f), r), te), tr))| {
+                let mut finished = Vec::new();
+                world.step(
+                    a,
+                    StepOut {
+                        obs: o,
+                        final_obs: f,
+                        rewards: r,
+                        terminated: te,
+                        truncated: tr,
+                        finished: &mut finished,
+                    },
+                    w,
+                );
+                finished
+            });
+        // In world order, as one thread would have listed them.
+        self.finished = finished.into_iter().flatten().collect();
     }
 
     /// Episodes that ended in the last step.

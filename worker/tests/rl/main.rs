@@ -6,4 +6,5 @@ mod config;
 mod golden;
 mod learning_sim;
 mod learning_toy;
+mod threads;
 mod toy;

@@ -1,0 +1,142 @@
+//! The compute threads of one training process (`--threads`): a rayon pool for data-parallel
+//! work — worlds stepped side by side, gradient shards of a minibatch — while every matmul
+//! runs on the thread that calls it.
+//!
+//! Why not rayon inside each matmul (candle's default, sized by `RAYON_NUM_THREADS`): at
+//! these layer sizes splitting one matmul costs more than it gains (BENCHMARKS.md: a PPO
+//! update took 22.5 ms on one thread and 27.4 ms on two). Splitting the work above the
+//! matmuls keeps each thread on whole, cache-sized problems.
+
+use std::sync::{Arc, Once};
+
+use rayon::prelude::*;
+
+/// The threads of one process. Cheap to clone (the pool is shared).
+#[derive(Clone)]
+pub struct Threads {
+    /// `None`: one thread, everything runs on the caller.
+    pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+impl std::fmt::Debug for Threads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Threads({})", self.count())
+    }
+}
+
+impl Default for Threads {
+    fn default() -> Self {
+        Self::single()
+    }
+}
+
+/// The machine's logical cores (1 if unknown): `--threads`' default for local runs.
+pub fn machine_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Keeps candle's matmuls single-threaded whatever `RAYON_NUM_THREADS` says: gemm splits a
+/// product across threads only above its threading threshold, and this sets it out of reach.
+/// Results do not change: the split is over output blocks, never over the summed dimension.
+pub fn single_threaded_matmuls() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| gemm::set_threading_threshold(usize::MAX));
+}
+
+impl Threads {
+    /// One thread: no pool.
+    pub fn single() -> Self {
+        single_threaded_matmuls();
+        Self { pool: None }
+    }
+
+    /// `n` threads (`n` ≥ 1; 1 is [`Threads::single`]).
+    pub fn new(n: usize) -> Result<Self, String> {
+        if n <= 1 {
+            return Ok(Self::single());
+        }
+        single_threaded_matmuls();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .thread_name(|i| format!("coalition-compute-{i}"))
+            .build()
+            .map_err(|e| format!("cannot start {n} compute threads: {e}"))?;
+        Ok(Self {
+            pool: Some(Arc::new(pool)),
+        })
+    }
+
+    /// How many threads.
+    pub fn count(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
+    }
+
+    /// Runs `f` on one of the pool's threads (inline without a pool). A trainer runs whole
+    /// iterations this way, so that its serial parts and its [`map`](Self::map)s share the
+    /// pool's threads: called from outside, the caller's thread would be one more thread
+    /// competing for the cores with pool threads that spin between parallel sections (a
+    /// paper-setting run on two threads was slower than on one).
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
+    }
+
+    /// `f` of every item, the results in the items' order; on the pool when there is one.
+    pub fn map<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
+        match &self.pool {
+            Some(pool) if items.len() > 1 => {
+                pool.install(|| items.into_par_iter().map(f).collect())
+            }
+            _ => items.into_iter().map(f).collect(),
+        }
+    }
+}
+
+/// Splits `0..len` into `parts` contiguous ranges whose lengths differ by at most one (the
+/// first ones longer), for the shards of a batch. Empty ranges are dropped.
+pub fn split_ranges(len: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
+    let parts = parts.clamp(1, len.max(1));
+    let (base, extra) = (len / parts, len % parts);
+    let mut start = 0;
+    (0..parts)
+        .map(|i| {
+            let l = base + usize::from(i < extra);
+            let r = start..start + l;
+            start += l;
+            r
+        })
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_keeps_the_order_on_any_pool() {
+        let items: Vec<u64> = (0..100).collect();
+        let expect: Vec<u64> = items.iter().map(|x| x * x).collect();
+        for n in [1, 2, 3] {
+            let t = Threads::new(n).unwrap();
+            assert_eq!(t.count(), n);
+            assert_eq!(t.map(items.clone(), |x| x * x), expect);
+        }
+    }
+
+    #[test]
+    fn split_ranges_cover_the_batch_once_and_evenly() {
+        for (len, parts) in [(10, 3), (320, 2), (5, 8), (0, 2), (7, 1)] {
+            let r = split_ranges(len, parts);
+            let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
+            assert_eq!(covered, (0..len).collect::<Vec<_>>(), "{len} in {parts}");
+            let (lo, hi) = r
+                .iter()
+                .map(|r| r.len())
+                .fold((usize::MAX, 0), |(a, b), l| (a.min(l), b.max(l)));
+            assert!(r.is_empty() || hi - lo <= 1, "{len} in {parts}: {r:?}");
+        }
+    }
+}
