@@ -257,31 +257,15 @@ fn shard_step(
 }
 
 /// One gradient step on `loss = pg_loss − ent_coef·entropy + vf_coef·v_loss` (CleanRL), plus
-/// the behaviour-cloning term of [`Minibatch::expert`] when given, policy
-/// and critic together, AdamW with global gradient-norm clipping. `opt` must have been made for
-/// `policy.vars()` followed by `critic.vars()`.
-pub fn update_minibatch(
-    policy: &Policy,
-    critic: &Mlp,
-    opt: &mut AdamW,
-    mb: &Minibatch,
-    p: &PpoConfig,
-) -> candle_core::Result<StepStats> {
-    update_sharded(
-        policy,
-        critic,
-        opt,
-        std::slice::from_ref(mb),
-        p,
-        &Threads::single(),
-    )
-}
-
-/// [`update_minibatch`] on a minibatch given as `shards` (rows split between them, expert
-/// rows too): each shard's forward and backward pass runs on its own thread, the gradients
-/// are summed in shard order, then one optimiser step. The loss is a sum over rows, so this
-/// is the minibatch's gradient; one shard is exactly [`update_minibatch`]. The result depends
-/// on the number of shards (float sums in another order), never on the number of threads.
+/// the behaviour-cloning term of [`Minibatch::expert`] when given, policy and critic together,
+/// AdamW with global gradient-norm clipping. `opt` must have been made for `policy.vars()`
+/// followed by `critic.vars()`.
+///
+/// The minibatch comes as `shards` (rows split between them, expert rows too): each shard's
+/// forward and backward pass runs on its own thread, the gradients are summed in shard order,
+/// then one optimiser step. The loss is a sum over rows, so this is the minibatch's gradient,
+/// and one shard is the plain minibatch step. The result depends on the number of shards
+/// (float sums in another order), never on the number of threads.
 pub fn update_sharded(
     policy: &Policy,
     critic: &Mlp,
