@@ -43,17 +43,20 @@ pub fn discriminator_loss(
     policy_logits: &Tensor,
     expert_logits: &Tensor,
 ) -> candle_core::Result<Tensor> {
-    discriminator_loss_over(policy_logits, expert_logits, policy_logits.elem_count())
+    let (p, e) = (policy_logits.elem_count(), expert_logits.elem_count());
+    discriminator_loss_over(policy_logits, expert_logits, p, e)
 }
 
-/// [`discriminator_loss`] of one shard of a minibatch of `total` rows per side.
+/// [`discriminator_loss`] of one shard of a minibatch of `policy_total` policy rows and
+/// `expert_total` expert rows: each mean is the shard's sum over the minibatch's count.
 fn discriminator_loss_over(
     policy_logits: &Tensor,
     expert_logits: &Tensor,
-    total: usize,
+    policy_total: usize,
+    expert_total: usize,
 ) -> candle_core::Result<Tensor> {
-    mean_over(&softplus(&policy_logits.neg()?)?, total)?
-        + mean_over(&softplus(expert_logits)?, total)?
+    mean_over(&softplus(&policy_logits.neg()?)?, policy_total)?
+        + mean_over(&softplus(expert_logits)?, expert_total)?
 }
 
 /// Gradient penalty at the inputs `x [B, in]`: `mean_b (sqrt(‖∂D/∂x_b‖² + ε) − 1)²` with
@@ -194,7 +197,7 @@ impl Discriminator {
     ) -> candle_core::Result<ShardStep> {
         let zp = net.forward(&s.policy_x)?;
         let ze = net.forward(&s.expert_x)?;
-        let loss = discriminator_loss_over(&zp, &ze, total)?;
+        let loss = discriminator_loss_over(&zp, &ze, total, total)?;
         let mut sum = loss.clone();
         let mut gp_v = 0.0;
         if gp_weight > 0.0 {
