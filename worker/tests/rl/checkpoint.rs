@@ -4,8 +4,8 @@ use coalition_worker::rl::{Algorithm, VecSink, keys, policy};
 
 use crate::toy::{toy_config, toy_trainer};
 
-fn comparable(s: &VecSink) -> Vec<(u64, String, u64)> {
-    // Wall-clock throughput is the only metric allowed to differ; compare the rest bit for bit.
+/// Every metric but wall-clock throughput, bit for bit.
+pub fn comparable(s: &VecSink) -> Vec<(u64, String, u64)> {
     s.records
         .iter()
         .filter(|r| r.1 != keys::SPS)

@@ -5,16 +5,8 @@ use coalition_worker::rl::{Algorithm, Trainer, VecSink, keys};
 use coalition_worker::sim::TargetSelection;
 use coalition_worker::threads::Threads;
 
+use crate::checkpoint::comparable;
 use crate::learning_sim::{expert, small};
-
-/// Every metric but wall-clock throughput, bit for bit.
-fn comparable(s: &VecSink) -> Vec<(u64, String, u64)> {
-    s.records
-        .iter()
-        .filter(|r| r.1 != keys::SPS)
-        .map(|r| (r.0, r.1.clone(), r.2.to_bits()))
-        .collect()
-}
 
 /// IADRL with DAgger labels (the demonstrators run world by world too), 3 worlds × 2
 /// coalitions on random targets, an evaluation inside; its metrics and exported policy file.
