@@ -24,12 +24,6 @@ impl std::fmt::Debug for Threads {
     }
 }
 
-impl Default for Threads {
-    fn default() -> Self {
-        Self::single()
-    }
-}
-
 /// The machine's logical cores (1 if unknown): `--threads`' default for local runs.
 pub fn machine_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
