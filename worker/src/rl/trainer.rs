@@ -564,7 +564,7 @@ impl Trainer {
             act_raw: vec![0.0; rows * a],
             act_env: vec![0.0; rows * a],
             logp: vec![0.0; rows],
-            values: vec![0.0; rows],
+            values: Vec::new(),
             rewards: vec![0.0; rows],
             terminated: vec![false; rows],
             truncated: vec![false; rows],
@@ -620,8 +620,6 @@ impl Trainer {
                     .map(|(&m, &l)| ((gaussian::bound(m) - l) as f64).powi(2))
                     .sum::<f64>();
             }
-            let v = vecs_of(&self.critic.forward(&x)?)?;
-            ro.values[t * n..(t + 1) * n].copy_from_slice(&v);
             for i in 0..n {
                 let row = t * n + i;
                 for j in 0..a {
@@ -662,28 +660,38 @@ impl Trainer {
             self.obs.copy_from_slice(&next);
             self.env_steps += n as u64;
         }
+        // The critic does not change during the rollout, so its values are taken afterwards
+        // in a few large batches instead of one small forward per step.
+        ro.values = self.values_of(&ro.obs)?;
         let mut last = self.obs.clone();
         self.obs_norm.normalize(&mut last);
-        ro.last_values = vecs_of(&self.critic.forward(&Tensor::from_vec(
-            last,
-            (n, d),
-            &Device::Cpu,
-        )?)?)?;
-        if !final_rows.is_empty() {
-            let k = final_rows.len();
-            let fv = vecs_of(&self.critic.forward(&Tensor::from_vec(
-                final_obs,
-                (k, d),
-                &Device::Cpu,
-            )?)?)?;
-            for (row, v) in final_rows.into_iter().zip(fv) {
-                ro.final_values[row] = v;
-            }
+        ro.last_values = self.values_of(&last)?;
+        for (row, v) in final_rows.into_iter().zip(self.values_of(&final_obs)?) {
+            ro.final_values[row] = v;
         }
         if self.dagger.is_some() {
             ro.label_mse = Some(label_se / (rows * a) as f64);
         }
         Ok(ro)
+    }
+
+    /// The critic's value of every row of `obs` (normalised), in chunks of a fixed size side
+    /// by side: the same values on any number of threads.
+    fn values_of(&self, obs: &[f32]) -> Result<Vec<f32>, TrainError> {
+        const CHUNK_ROWS: usize = 256;
+        let (d, critic) = (self.obs_dim, &self.critic);
+        let chunks: Vec<&[f32]> = obs.chunks(CHUNK_ROWS * d).collect();
+        let values = self
+            .threads
+            .map(chunks, |c| -> candle_core::Result<Vec<f32>> {
+                let x = Tensor::from_slice(c, (c.len() / d, d), &Device::Cpu)?;
+                vecs_of(&critic.forward(&x)?)
+            });
+        let mut out = Vec::with_capacity(obs.len() / d);
+        for v in values {
+            out.extend(v?);
+        }
+        Ok(out)
     }
 
     /// DAgger for IADRL and GAIL: `rollout_steps` steps of the deterministic policy on the
