@@ -110,7 +110,7 @@ impl Estimate {
         let agents = (c.num_worlds as u64).saturating_mul(c.env.coalitions as u64);
         let rows = (c.ppo.rollout_steps as u64).saturating_mul(agents);
         let with_disc = matches!(c.algorithm, Algorithm::Iadrl | Algorithm::Gail);
-        let with_rl = !matches!(c.algorithm, Algorithm::Bc);
+        let with_rl = c.algorithm.trains_on_reward();
         let n = &c.networks;
         let policy = mlp_params(&n.policy, d, a) + a;
         let critic = if with_rl {

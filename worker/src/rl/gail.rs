@@ -14,8 +14,15 @@ use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use super::config::DiscriminatorConfig;
+use super::error::{TrainError, check_finite};
+use super::expert::{ExpertData, disc_rows};
+use super::metrics::keys;
 use super::nn::{AdamW, Mlp};
-use super::ppo::mean_over;
+use super::normalizer::ObsNormalizer;
+use super::ppo::{mean_over, shard_ranges};
+use super::rng::Rng;
+use super::rollout::Rollout;
 use crate::threads::Threads;
 
 /// Guard added inside the reward logs.
@@ -226,4 +233,101 @@ impl Discriminator {
     pub fn logits(&self, x: &Tensor) -> candle_core::Result<Vec<f32>> {
         self.net.forward(x)?.flatten_all()?.to_vec1::<f32>()
     }
+}
+
+/// What one discriminator update did: its figures, averaged over its minibatches, and the
+/// imitation reward of every rollout row under the updated D.
+#[derive(Debug, Clone, Default)]
+pub struct DiscUpdate {
+    /// The averaged figures of [`DiscStep`].
+    pub mean: DiscStep,
+    /// `r_im` (eq. 6) per rollout row.
+    pub imitation_rewards: Vec<f32>,
+}
+
+impl DiscUpdate {
+    /// The figures as metrics.
+    pub fn metrics(&self) -> Vec<(String, f64)> {
+        let m = &self.mean;
+        vec![
+            (keys::DISC_LOSS.into(), m.loss),
+            (keys::GRADIENT_PENALTY.into(), m.gradient_penalty),
+            (keys::DISC_EXPERT_SCORE.into(), m.expert_score),
+            (keys::DISC_POLICY_SCORE.into(), m.policy_score),
+        ]
+    }
+}
+
+/// Algorithm 1 line 4: `update_epochs` × minibatches of D on the rollout's rows against as
+/// many τ_E rows drawn with `rng` (observations normalised with `norm`), each minibatch cut
+/// into `shards`; then the imitation reward of every rollout row (eq. 6).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn update(
+    disc: &mut Discriminator,
+    ro: &Rollout,
+    expert: &ExpertData,
+    norm: &ObsNormalizer,
+    rng: &mut Rng,
+    dc: &DiscriminatorConfig,
+    shards: usize,
+    threads: &Threads,
+    iteration: u64,
+) -> Result<DiscUpdate, TrainError> {
+    let (d, a) = (expert.obs_dim, expert.act_dim);
+    let m = expert.len();
+    let rows = ro.logp.len();
+    let mb = rows.div_ceil(dc.num_minibatches).max(1);
+    let mut perm: Vec<usize> = (0..rows).collect();
+    let mut sum = DiscStep::default();
+    let mut k = 0.0;
+    for _ in 0..dc.update_epochs {
+        rng.shuffle(&mut perm);
+        for chunk in perm.chunks(mb) {
+            let b = chunk.len();
+            let eidx: Vec<usize> = (0..b).map(|_| rng.below(m)).collect();
+            let alpha: Vec<f32> = (0..b).map(|_| rng.next_f64() as f32).collect();
+            let parts = shard_ranges(b, shards)
+                .into_iter()
+                .map(|r| -> candle_core::Result<DiscShard> {
+                    let xp = disc_rows(&ro.obs, &ro.act_env, d, a, &chunk[r.clone()]);
+                    let xe = expert.disc_rows(norm, &eidx[r.clone()]);
+                    let rows = r.len();
+                    Ok(DiscShard {
+                        policy_x: Tensor::from_vec(xp, (rows, d + a), &Device::Cpu)?,
+                        expert_x: Tensor::from_vec(xe, (rows, d + a), &Device::Cpu)?,
+                        alpha: alpha[r].to_vec(),
+                    })
+                })
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            let s = disc.train_sharded(&parts, dc.gradient_penalty, threads)?;
+            check_finite(keys::DISC_LOSS, s.loss, iteration)?;
+            check_finite(keys::GRADIENT_PENALTY, s.gradient_penalty, iteration)?;
+            sum.loss += s.loss;
+            sum.gradient_penalty += s.gradient_penalty;
+            sum.expert_score += s.expert_score;
+            sum.policy_score += s.policy_score;
+            k += 1.0;
+        }
+    }
+    let mean = DiscStep {
+        loss: sum.loss / k,
+        gradient_penalty: sum.gradient_penalty / k,
+        expert_score: sum.expert_score / k,
+        policy_score: sum.policy_score / k,
+    };
+    let mut imitation_rewards = Vec::with_capacity(rows);
+    let all: Vec<usize> = (0..rows).collect();
+    for chunk in all.chunks(4096) {
+        let x = disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
+        let x = Tensor::from_vec(x, (chunk.len(), d + a), &Device::Cpu)?;
+        imitation_rewards.extend(
+            disc.logits(&x)?
+                .into_iter()
+                .map(|z| imitation_reward(z, dc.reward_form)),
+        );
+    }
+    Ok(DiscUpdate {
+        mean,
+        imitation_rewards,
+    })
 }

@@ -42,7 +42,13 @@ impl Algorithm {
         matches!(self, Algorithm::Iadrl | Algorithm::Gail)
     }
 
-    /// Whether τ_E is needed.
+    /// Whether the policy is trained by PPO on a reward (with its learning-rate annealing and
+    /// σ schedule); BC instead fits τ_E by likelihood.
+    pub fn trains_on_reward(self) -> bool {
+        !matches!(self, Algorithm::Bc)
+    }
+
+    /// Whether it needs demonstrations τ_E (all but PPO).
     pub fn needs_dataset(self) -> bool {
         !matches!(self, Algorithm::Ppo)
     }

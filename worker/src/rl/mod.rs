@@ -16,6 +16,7 @@ pub mod data;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod expert;
 pub mod gail;
 pub mod gaussian;
 pub mod iadrl;
@@ -26,6 +27,7 @@ pub mod plot;
 pub mod policy;
 pub mod ppo;
 pub mod rng;
+pub(crate) mod rollout;
 pub mod sim_env;
 pub mod trainer;
 

@@ -6,13 +6,18 @@
 //! Q; as DESIGN.md §4 decides, a state-value critic V(o) and the GAE advantage take its place.
 
 use candle_core::backprop::GradStore;
-use candle_core::{Tensor, Var};
+use candle_core::{Device, Tensor, Var};
 
 use super::config::PpoConfig;
+use super::error::{TrainError, check_finite};
+use super::expert::BcRows;
 use super::gaussian;
+use super::metrics::keys;
 use super::nn::{AdamW, Mlp};
 use super::policy::Policy;
-use crate::threads::Threads;
+use super::rng::Rng;
+use super::rollout::Rollout;
+use crate::threads::{Threads, split_ranges};
 
 /// GAE(λ) over a rollout of `T` steps × `N` agents (row-major `[t][n]`).
 ///
@@ -341,4 +346,178 @@ pub(crate) fn sum_grads(
         }
     }
     Ok(())
+}
+
+/// The fewest rows a gradient shard gets: below this a shard's passes are mostly per-op
+/// overhead, and a one-row matmul takes gemm's matrix–vector path.
+const MIN_SHARD_ROWS: usize = 32;
+
+/// `0..rows` cut into `shards` gradient shards, none under [`MIN_SHARD_ROWS`] rows.
+pub(crate) fn shard_ranges(rows: usize, shards: usize) -> Vec<std::ops::Range<usize>> {
+    split_ranges(rows, shards.min(rows / MIN_SHARD_ROWS).max(1))
+}
+
+/// What one PPO update did: [`StepStats`] averaged over its minibatch steps, and the
+/// critic's explained variance of the returns (NaN when the returns are constant).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PpoUpdate {
+    /// The averaged figures.
+    pub mean: StepStats,
+    /// `1 − Var(R − V) / Var(R)`.
+    pub explained_variance: f64,
+}
+
+impl PpoUpdate {
+    /// The figures as metrics (explained variance only when finite).
+    pub fn metrics(&self) -> Vec<(String, f64)> {
+        let m = &self.mean;
+        let mut v = vec![
+            (keys::POLICY_LOSS.into(), m.policy_loss),
+            (keys::VALUE_LOSS.into(), m.value_loss),
+            (keys::ENTROPY.into(), m.entropy),
+            (keys::APPROX_KL.into(), m.approx_kl),
+            (keys::CLIPFRAC.into(), m.clip_frac),
+            (keys::GRAD_NORM.into(), m.grad_norm),
+        ];
+        if self.explained_variance.is_finite() {
+            v.push((keys::EXPLAINED_VARIANCE.into(), self.explained_variance));
+        }
+        v
+    }
+}
+
+/// The networks and optimiser one PPO update trains, and how it runs.
+pub(crate) struct PpoLearner<'a> {
+    pub policy: &'a Policy,
+    pub critic: &'a Mlp,
+    /// AdamW over `policy.vars()` then `critic.vars()`.
+    pub opt: &'a mut AdamW,
+    /// The BC term's rows and weight (`bc.regularization` > 0).
+    pub bc: Option<(BcRows<'a>, f64)>,
+    /// Gradient shards per minibatch.
+    pub shards: usize,
+    pub threads: &'a Threads,
+}
+
+/// Algorithm 1 lines 5–6: GAE over the rollout of `agents` agents, then `update_epochs` ×
+/// `num_minibatches` of the PPO loss (eq. 7, 8), minibatches drawn with `rng`.
+pub(crate) fn update(
+    learner: PpoLearner<'_>,
+    ro: &Rollout,
+    agents: usize,
+    p: &PpoConfig,
+    rng: &mut Rng,
+    iteration: u64,
+) -> Result<PpoUpdate, TrainError> {
+    let (d, a) = (learner.policy.net.in_dim(), learner.policy.net.out_dim());
+    let (adv, ret) = gae(
+        &ro.rewards,
+        &ro.values,
+        &ro.final_values,
+        &ro.last_values,
+        &ro.terminated,
+        &ro.truncated,
+        agents,
+        p.gamma,
+        p.gae_lambda,
+    );
+    let rows = adv.len();
+    let mb = rows.div_ceil(p.num_minibatches).max(1);
+    let mut perm: Vec<usize> = (0..rows).collect();
+    let mut sum = StepStats::default();
+    let mut k = 0.0;
+    for _ in 0..p.update_epochs {
+        rng.shuffle(&mut perm);
+        for chunk in perm.chunks(mb) {
+            let b = chunk.len();
+            let mut xo = Vec::with_capacity(b * d);
+            let mut xa = Vec::with_capacity(b * a);
+            let (mut lp, mut ad, mut rt, mut vo) = (
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+            );
+            for &r in chunk {
+                xo.extend_from_slice(&ro.obs[r * d..(r + 1) * d]);
+                xa.extend_from_slice(&ro.act_raw[r * a..(r + 1) * a]);
+                lp.push(ro.logp[r]);
+                ad.push(adv[r]);
+                rt.push(ret[r]);
+                vo.push(ro.values[r]);
+            }
+            if p.norm_adv {
+                normalize_advantages(&mut ad);
+            }
+            let expert = learner
+                .bc
+                .as_ref()
+                .map(|(rows, coef)| (rows.sample(rng, b), *coef));
+            // Shards of the minibatch, expert rows cut at the same places.
+            let dev = &Device::Cpu;
+            let shards = shard_ranges(b, learner.shards)
+                .into_iter()
+                .map(|r| -> candle_core::Result<Minibatch> {
+                    let rows = r.len();
+                    let part = |v: &[f32], w: usize| v[r.start * w..r.end * w].to_vec();
+                    Ok(Minibatch {
+                        expert: match &expert {
+                            Some(((eo, ea), coef)) => Some((
+                                Tensor::from_vec(part(eo, d), (rows, d), dev)?,
+                                Tensor::from_vec(part(ea, a), (rows, a), dev)?,
+                                *coef,
+                            )),
+                            None => None,
+                        },
+                        obs: Tensor::from_vec(part(&xo, d), (rows, d), dev)?,
+                        actions: Tensor::from_vec(part(&xa, a), (rows, a), dev)?,
+                        old_logp: Tensor::from_vec(part(&lp, 1), rows, dev)?,
+                        adv: Tensor::from_vec(part(&ad, 1), rows, dev)?,
+                        returns: Tensor::from_vec(part(&rt, 1), rows, dev)?,
+                        old_values: Tensor::from_vec(part(&vo, 1), rows, dev)?,
+                    })
+                })
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            let st = update_sharded(
+                learner.policy,
+                learner.critic,
+                learner.opt,
+                &shards,
+                p,
+                learner.threads,
+            )?;
+            check_finite(keys::POLICY_LOSS, st.policy_loss, iteration)?;
+            check_finite(keys::VALUE_LOSS, st.value_loss, iteration)?;
+            check_finite(keys::GRAD_NORM, st.grad_norm, iteration)?;
+            sum.policy_loss += st.policy_loss;
+            sum.value_loss += st.value_loss;
+            sum.entropy += st.entropy;
+            sum.approx_kl += st.approx_kl;
+            sum.clip_frac += st.clip_frac;
+            sum.grad_norm += st.grad_norm;
+            k += 1.0;
+        }
+    }
+    let var = |x: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = x.collect();
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+    };
+    let var_y = var(&mut ret.iter().map(|&x| x as f64));
+    let var_res = var(&mut ret.iter().zip(&ro.values).map(|(&r, &v)| (r - v) as f64));
+    Ok(PpoUpdate {
+        mean: StepStats {
+            policy_loss: sum.policy_loss / k,
+            value_loss: sum.value_loss / k,
+            entropy: sum.entropy / k,
+            approx_kl: sum.approx_kl / k,
+            clip_frac: sum.clip_frac / k,
+            grad_norm: sum.grad_norm / k,
+        },
+        explained_variance: if var_y == 0.0 {
+            f64::NAN
+        } else {
+            1.0 - var_res / var_y
+        },
+    })
 }

@@ -1,0 +1,641 @@
+//! The one trainer behind all four algorithms: rollout with the shared policy (eq. 10),
+//! discriminator update and reward relabelling (eq. 3, 5, 6), PPO or BC update, metrics,
+//! evaluation, checkpoints and policy export.
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+
+use super::bc;
+use super::config::ExperimentConfig;
+use super::dagger::Relabelled;
+use super::env::VecEnv;
+use super::error::{TrainError, check_finite};
+use super::eval::{self, EvalReport};
+pub use super::expert::ExpertData;
+use super::expert::{BcRows, disc_rows};
+use super::gail::{self, Discriminator};
+use super::iadrl;
+use super::metrics::{EpisodeSummary, MetricSink, keys};
+use super::nn::{AdamW, Mlp};
+use super::normalizer::{ObsNormalizer, RewardScaler};
+use super::policy::{self, Policy};
+use super::ppo;
+use super::rng::Rng;
+use super::rollout::{self, Rollout};
+use super::sim_env::SimEnv;
+use crate::threads::Threads;
+
+mod resume;
+pub use resume::CHECKPOINT_FORMAT;
+
+/// What one iteration did.
+#[derive(Debug, Clone, Default)]
+pub struct IterationSummary {
+    /// Iterations completed (this one included).
+    pub iteration: u64,
+    /// Env steps so far.
+    pub env_steps: u64,
+    /// Training episodes that ended in this iteration.
+    pub episodes: EpisodeSummary,
+    /// Every metric recorded for this iteration, `(key, value)`.
+    pub metrics: Vec<(String, f64)>,
+    /// Evaluation run at the end of this iteration, if one was due.
+    pub eval: Option<EpisodeSummary>,
+    /// A checkpoint boundary: save now to resume on the same curve.
+    pub checkpoint_due: bool,
+    /// The budget is spent.
+    pub done: bool,
+}
+
+/// The trainer. See the crate docs of `rl` for the algorithms.
+pub struct Trainer {
+    cfg: ExperimentConfig,
+    env: Box<dyn VecEnv>,
+    eval_env: Box<dyn VecEnv>,
+    obs_dim: usize,
+    act_dim: usize,
+    agents: usize,
+    policy: Policy,
+    critic: Mlp,
+    opt: AdamW,
+    disc: Option<Discriminator>,
+    expert: Option<ExpertData>,
+    obs_norm: ObsNormalizer,
+    freeze_norm: bool,
+    reward_scaler: RewardScaler,
+    rng: Rng,
+    obs: Vec<f32>,
+    iteration: u64,
+    env_steps: u64,
+    episodes: u64,
+    needs_reset: bool,
+    last_eval: Option<EvalReport>,
+    /// DAgger's labelled rollout states (`bc.dagger_rows` > 0).
+    dagger: Option<Relabelled>,
+    /// The observation of DAgger's deterministic probe on `eval_env` (None: reset it first).
+    probe_obs: Option<Vec<f32>>,
+    /// Compute threads: worlds and gradient shards side by side.
+    threads: Threads,
+    /// Shards per PPO and D minibatch: the thread count when the run started, then kept (the
+    /// checkpoint stores it), so that a run resumed on other threads continues the same curve.
+    gradient_shards: Option<usize>,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("name", &self.cfg.name)
+            .field("algorithm", &self.cfg.algorithm)
+            .field("iteration", &self.iteration)
+            .field("env_steps", &self.env_steps)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The rows the BC losses sample: τ_E, then DAgger's.
+fn bc_rows<'a>(
+    expert: &'a Option<ExpertData>,
+    dagger: &'a Option<Relabelled>,
+    norm: &'a ObsNormalizer,
+) -> Result<BcRows<'a>, TrainError> {
+    let expert = expert
+        .as_ref()
+        .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
+    Ok(BcRows {
+        expert,
+        dagger: dagger.as_ref(),
+        norm,
+    })
+}
+
+impl Trainer {
+    /// A trainer on any [`VecEnv`]: `env` for training, `eval_env` for evaluation (both
+    /// must have the same observation and action widths), `expert` required unless the
+    /// algorithm is PPO. The config is validated first.
+    pub fn with_env(
+        cfg: ExperimentConfig,
+        env: Box<dyn VecEnv>,
+        eval_env: Box<dyn VecEnv>,
+        expert: Option<ExpertData>,
+    ) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let (obs_dim, act_dim, agents) = (env.obs_dim(), env.act_dim(), env.num_agents());
+        if eval_env.obs_dim() != obs_dim || eval_env.act_dim() != act_dim {
+            return Err(TrainError::Env(
+                "evaluation environment has other observation/action widths".into(),
+            ));
+        }
+        if agents != cfg.num_agents() {
+            return Err(TrainError::Env(format!(
+                "environment has {agents} agents, the config num_worlds × env.coalitions = {}",
+                cfg.num_agents()
+            )));
+        }
+        let alg = cfg.algorithm;
+        let expert = if alg.needs_dataset() {
+            let e = expert.ok_or_else(|| {
+                TrainError::Dataset(format!("algorithm `{}` needs demonstrations", alg.name()))
+            })?;
+            if e.obs_dim != obs_dim || e.act_dim != act_dim {
+                return Err(TrainError::Dataset(format!(
+                    "demonstrations have obs/act widths {}/{}, the environment {obs_dim}/{act_dim}",
+                    e.obs_dim, e.act_dim
+                )));
+            }
+            Some(e)
+        } else {
+            None
+        };
+        let mut init = Rng::derive(cfg.seed, 2);
+        let n = &cfg.networks;
+        let policy = Policy::new(
+            obs_dim,
+            &n.policy.hidden(),
+            act_dim,
+            cfg.ppo.init_log_std,
+            &mut init,
+        )?;
+        let critic = Mlp::new(obs_dim, &n.critic.hidden(), 1, 1.0, &mut init)?;
+        let lr = if alg.trains_on_reward() {
+            cfg.ppo.learning_rate
+        } else {
+            cfg.bc.learning_rate
+        };
+        let mut all = policy.vars();
+        all.extend(critic.vars());
+        let opt = AdamW::for_vars(&all, lr, cfg.ppo.adam_eps, 0.0);
+        let disc = if alg.uses_discriminator() {
+            let net = Mlp::new(
+                obs_dim + act_dim,
+                &n.discriminator.hidden(),
+                1,
+                1.0,
+                &mut init,
+            )?;
+            let opt = AdamW::for_vars(&net.vars(), cfg.discriminator.learning_rate, 1e-8, 0.0);
+            Some(Discriminator { net, opt })
+        } else {
+            None
+        };
+        let mut obs_norm = ObsNormalizer::new(obs_dim, cfg.ppo.obs_clip);
+        obs_norm.var_floor = cfg.ppo.obs_var_floor;
+        // BC never sees its own data distribution in training: normalise with τ_E's statistics.
+        // IADRL and GAIL mix τ_E's statistics into the rollouts' (`ObsNormalizer` says why).
+        let freeze_norm = !alg.trains_on_reward();
+        if let Some(e) = &expert {
+            let mut anchor = super::normalizer::RunningMeanStd::new(obs_dim);
+            anchor.update(&e.obs);
+            if freeze_norm {
+                obs_norm.stats = anchor;
+            } else {
+                obs_norm.anchor = Some(anchor);
+            }
+        }
+        let reward_scaler = RewardScaler::new(agents, cfg.ppo.gamma);
+        Ok(Self {
+            rng: Rng::derive(cfg.seed, 1),
+            env,
+            eval_env,
+            obs_dim,
+            act_dim,
+            agents,
+            policy,
+            critic,
+            opt,
+            disc,
+            expert,
+            obs_norm,
+            freeze_norm,
+            reward_scaler,
+            obs: vec![0.0; agents * obs_dim],
+            iteration: 0,
+            env_steps: 0,
+            episodes: 0,
+            needs_reset: true,
+            last_eval: None,
+            dagger: (cfg.bc.dagger_rows > 0)
+                .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
+            probe_obs: None,
+            threads: Threads::single(),
+            gradient_shards: None,
+            cfg,
+        })
+    }
+
+    /// Runs on `threads` from now on: the worlds of both environments stepped side by side
+    /// (same results as one thread) and, from the first iteration of a fresh run, minibatches
+    /// cut into one gradient shard per thread (results depend on the shard count only).
+    pub fn set_threads(&mut self, threads: Threads) {
+        self.env.set_threads(&threads);
+        self.eval_env.set_threads(&threads);
+        self.threads = threads;
+    }
+
+    /// Fixes the gradient shards per minibatch instead of taking the thread count (tests:
+    /// runs on different thread counts with equal shards give equal results).
+    pub fn set_gradient_shards(&mut self, shards: usize) {
+        self.gradient_shards = Some(shards.max(1));
+    }
+
+    /// The run's gradient shards per minibatch: fixed at the first update.
+    fn gradient_shards(&mut self) -> usize {
+        *self.gradient_shards.get_or_insert(self.threads.count())
+    }
+
+    /// A trainer on the simulator for `cfg`. τ_E is `dataset` when given (checked against the
+    /// observation layout), else the spec's `dataset.path`, else recorded in-process with the
+    /// scripted demonstrator; PPO needs none.
+    pub fn new(
+        cfg: ExperimentConfig,
+        dataset: Option<crate::demo::Dataset>,
+    ) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let expert = match dataset {
+            Some(ds) if cfg.algorithm.needs_dataset() => {
+                Some(super::data::from_dataset(&ds, &cfg.env)?)
+            }
+            Some(_) => None,
+            None => super::data::load_expert(&cfg)?,
+        };
+        Self::for_sim(cfg, expert)
+    }
+
+    /// [`Trainer::new`] (recording or loading τ_E as it does), then the state of the
+    /// checkpoint at `path`.
+    pub fn resume(cfg: ExperimentConfig, path: &Path) -> Result<Self, TrainError> {
+        let mut t = Self::new(cfg, None)?;
+        t.load_checkpoint(path)?;
+        Ok(t)
+    }
+
+    /// A trainer on the simulator: `num_worlds` worlds of `cfg.env` for training and one world
+    /// for evaluation. `expert` is τ_E (required unless PPO).
+    pub fn for_sim(cfg: ExperimentConfig, expert: Option<ExpertData>) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let env = SimEnv::new(cfg.env.clone(), cfg.num_worlds).map_err(TrainError::Env)?;
+        let eval_env = SimEnv::new(cfg.env.clone(), 1).map_err(TrainError::Env)?;
+        let agents = cfg.num_agents();
+        let mut t = Self::with_env(cfg, Box::new(env), Box::new(eval_env), expert)?;
+        t.agents = agents;
+        Ok(t)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ExperimentConfig {
+        &self.cfg
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// Env (coalition) steps taken.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// True once the budget is spent.
+    pub fn is_done(&self) -> bool {
+        self.env_steps >= self.cfg.budget_env_steps
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    /// The observation normaliser.
+    pub fn obs_normalizer(&self) -> &ObsNormalizer {
+        &self.obs_norm
+    }
+
+    /// The latest evaluation, if any.
+    pub fn last_eval(&self) -> Option<&EvalReport> {
+        self.last_eval.as_ref()
+    }
+
+    fn reset_seed(&self) -> u64 {
+        Rng::derive(self.cfg.seed, 1000 + self.iteration).next_u64()
+    }
+
+    /// Runs one iteration (Algorithm 1, lines 3–6, or a BC step) and reports its metrics to
+    /// `sink` at step [`Trainer::env_steps`].
+    pub fn run_iteration(
+        &mut self,
+        sink: &mut dyn MetricSink,
+    ) -> Result<IterationSummary, TrainError> {
+        let threads = self.threads.clone();
+        threads.install(|| self.iterate(sink))
+    }
+
+    /// [`run_iteration`](Self::run_iteration), on the calling thread.
+    fn iterate(&mut self, sink: &mut dyn MetricSink) -> Result<IterationSummary, TrainError> {
+        let started = Instant::now();
+        if self.needs_reset {
+            let seed = self.reset_seed();
+            self.env
+                .reset(seed, &mut self.obs)
+                .map_err(TrainError::Env)?;
+            self.reward_scaler.returns.iter_mut().for_each(|r| *r = 0.0);
+            self.needs_reset = false;
+        }
+        let alg = self.cfg.algorithm;
+        let mut metrics: Vec<(String, f64)> = Vec::new();
+        let it = self.iteration;
+        // Learning-rate annealing (CleanRL: frac = 1 − (iteration − 1) / num_iterations).
+        if self.cfg.ppo.anneal_lr && alg.trains_on_reward() {
+            let frac = 1.0 - it as f64 / self.cfg.num_iterations() as f64;
+            self.opt.lr = frac.max(0.0) * self.cfg.ppo.learning_rate;
+        }
+        metrics.push((keys::LEARNING_RATE.into(), self.opt.lr));
+        if let Some(last) = self.cfg.ppo.final_log_std
+            && alg.trains_on_reward()
+        {
+            // Scheduled, not learned: whatever the last update did to log σ is overwritten.
+            let frac = (it as f64 / self.cfg.num_iterations() as f64).min(1.0);
+            let init = self.cfg.ppo.init_log_std;
+            let v = init + frac * (last - init);
+            self.policy
+                .log_std
+                .set(&Tensor::full(v as f32, self.act_dim, &Device::Cpu)?)?;
+        }
+        if it == 0 && self.cfg.bc.pretrain_updates > 0 && alg.trains_on_reward() {
+            let rows = bc_rows(&self.expert, &self.dagger, &self.obs_norm)?;
+            let mse = bc::pretrain(
+                &self.policy,
+                rows,
+                &self.cfg.bc,
+                self.cfg.ppo.adam_eps,
+                self.cfg.ppo.max_grad_norm,
+                &mut self.rng,
+            )?;
+            metrics.push((keys::BC_PRETRAIN_MSE.into(), mse));
+        }
+
+        // Algorithm 1 line 3: sample with π.
+        let sample = alg.trains_on_reward() || self.dagger.is_none();
+        let mut ro = rollout::Sampler {
+            env: self.env.as_mut(),
+            obs: &mut self.obs,
+            policy: &self.policy,
+            critic: &self.critic,
+            obs_norm: &mut self.obs_norm,
+            freeze_norm: self.freeze_norm,
+            rng: &mut self.rng,
+            dagger: self.dagger.as_mut(),
+            threads: &self.threads,
+        }
+        .collect(self.cfg.ppo.rollout_steps, sample)?;
+        self.env_steps += (self.cfg.ppo.rollout_steps * self.agents) as u64;
+        let ep = EpisodeSummary::from_episodes(&ro.episodes);
+        let r_ex_mean = ro.rewards.iter().map(|&r| r as f64).sum::<f64>() / ro.rewards.len() as f64;
+        metrics.push((keys::REWARD_EXTRINSIC.into(), r_ex_mean));
+        if let Some(m) = ro.label_mse {
+            metrics.push((keys::DAGGER_LABEL_MSE.into(), m));
+        }
+        if alg.trains_on_reward() {
+            self.reward_update(&mut ro, &mut metrics)?;
+        } else {
+            let rows = bc_rows(&self.expert, &self.dagger, &self.obs_norm)?;
+            let (cfg, max_norm) = (&self.cfg.bc, self.cfg.ppo.max_grad_norm);
+            let u = bc::update(
+                &self.policy,
+                &mut self.opt,
+                rows,
+                cfg,
+                max_norm,
+                &mut self.rng,
+                it,
+            )?;
+            metrics.extend(u.metrics());
+        }
+
+        self.iteration += 1;
+        self.episodes += ep.episodes as u64;
+        let ci = self.cfg.checkpoint_interval;
+        let checkpoint_due = ci > 0 && self.iteration.is_multiple_of(ci);
+        if checkpoint_due {
+            // Re-seed at every checkpoint boundary so that a run resumed from here continues
+            // the same curve as the uninterrupted one (episodes in flight are dropped).
+            self.needs_reset = true;
+            self.probe_obs = None;
+        }
+        let done = self.is_done();
+        let ei = self.cfg.eval_interval;
+        let eval_due = done || (ei > 0 && self.iteration.is_multiple_of(ei));
+        let mut eval_summary = None;
+        if eval_due {
+            let seed = Rng::derive(self.cfg.seed, 7).next_u64();
+            let rep = self.evaluate(self.cfg.eval_episodes, seed, false)?;
+            let s = rep.summary.clone();
+            metrics.push((keys::EVAL_COMPLETION_RATE.into(), s.completion_rate));
+            metrics.push((keys::EVAL_RETURN.into(), s.mean_return));
+            metrics.push((keys::EVAL_LENGTH.into(), s.mean_steps));
+            metrics.push((keys::EVAL_COLLISIONS_UGV.into(), s.collisions_ugv));
+            metrics.push((keys::EVAL_COLLISIONS_UAV.into(), s.collisions_uav));
+            eval_summary = Some(s);
+            self.last_eval = Some(rep);
+        }
+        if ep.episodes > 0 {
+            for (k, v) in ep.train_metrics() {
+                metrics.push((k.into(), v));
+            }
+        }
+        let secs = started.elapsed().as_secs_f64().max(1e-9);
+        metrics.push((
+            keys::SPS.into(),
+            self.cfg.steps_per_iteration() as f64 / secs,
+        ));
+        for (k, v) in &metrics {
+            sink.record(self.env_steps, k, *v);
+        }
+        Ok(IterationSummary {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            episodes: ep,
+            metrics,
+            eval: eval_summary,
+            checkpoint_due,
+            done,
+        })
+    }
+
+    fn demonstrations(&self) -> Result<&ExpertData, TrainError> {
+        self.expert
+            .as_ref()
+            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))
+    }
+
+    /// τ_E's observations, normalised (what D sees as the expert's).
+    fn normalized_expert_obs(&self) -> Result<Vec<f32>, TrainError> {
+        let mut obs = self.demonstrations()?.obs.clone();
+        self.obs_norm.normalize(&mut obs);
+        Ok(obs)
+    }
+
+    /// PPO, GAIL and IADRL after the rollout: DAgger's probe, D (Algorithm 1 line 4) and the
+    /// rollout's rewards relabelled (eq. 5, 6), then the critic and policy (lines 5–6).
+    fn reward_update(
+        &mut self,
+        ro: &mut Rollout,
+        metrics: &mut Vec<(String, f64)>,
+    ) -> Result<(), TrainError> {
+        let it = self.iteration;
+        let shards = self.gradient_shards();
+        if let Some(dagger) = &mut self.dagger {
+            let mut obs = match self.probe_obs.take() {
+                Some(o) => o,
+                None => {
+                    let mut o = vec![0f32; self.eval_env.num_agents() * self.obs_dim];
+                    let seed = Rng::derive(self.cfg.seed, 9 + it).next_u64();
+                    self.eval_env.reset(seed, &mut o).map_err(TrainError::Env)?;
+                    o
+                }
+            };
+            let steps = self.cfg.ppo.rollout_steps;
+            let env = self.eval_env.as_mut();
+            metrics.push(rollout::dagger_probe(
+                env,
+                &mut obs,
+                &self.policy,
+                &self.obs_norm,
+                dagger,
+                steps,
+            )?);
+            self.probe_obs = Some(obs);
+        }
+        if let (Some(disc), Some(expert)) = (&mut self.disc, &self.expert) {
+            let u = gail::update(
+                disc,
+                ro,
+                expert,
+                &self.obs_norm,
+                &mut self.rng,
+                &self.cfg.discriminator,
+                shards,
+                &self.threads,
+                it,
+            )?;
+            metrics.extend(u.metrics());
+            let r_im = &u.imitation_rewards;
+            let m = r_im.iter().map(|&r| r as f64).sum::<f64>() / r_im.len() as f64;
+            metrics.push((
+                keys::REWARD_IMITATION.into(),
+                check_finite(keys::REWARD_IMITATION, m, it)?,
+            ));
+            let beta = self.cfg.effective_beta();
+            for (r, im) in ro.rewards.iter_mut().zip(r_im) {
+                // eq. (5): r_au = β·r_im + (1−β)·r_ex
+                *r = iadrl::augmented_reward(beta, *im, *r);
+            }
+        }
+        if self.cfg.ppo.norm_reward {
+            let n = self.agents;
+            for t in 0..self.cfg.ppo.rollout_steps {
+                let done: Vec<bool> = (0..n)
+                    .map(|a| ro.terminated[t * n + a] || ro.truncated[t * n + a])
+                    .collect();
+                self.reward_scaler
+                    .scale(&mut ro.rewards[t * n..(t + 1) * n], &done);
+            }
+        }
+        let coef = self.cfg.bc.regularization;
+        let bc = match bc_rows(&self.expert, &self.dagger, &self.obs_norm) {
+            Ok(rows) if coef > 0.0 => Some((rows, coef)),
+            _ => None,
+        };
+        let learner = ppo::PpoLearner {
+            policy: &self.policy,
+            critic: &self.critic,
+            opt: &mut self.opt,
+            bc,
+            shards,
+            threads: &self.threads,
+        };
+        let u = ppo::update(learner, ro, self.agents, &self.cfg.ppo, &mut self.rng, it)?;
+        metrics.extend(u.metrics());
+        Ok(())
+    }
+
+    /// Action MSE of the deterministic policy on all of τ_E (the BC learning test's figure).
+    pub fn expert_action_mse(&self) -> Result<f64, TrainError> {
+        let expert = self.demonstrations()?;
+        let e_obs = self.normalized_expert_obs()?;
+        let means = self.policy.means(&e_obs, expert.len())?;
+        Ok(bc::action_mse(&means, &expert.actions))
+    }
+
+    /// Mean D(o, a) on τ_E and on `k` uniformly random actions at τ_E's observations (the
+    /// discriminator learning test's figure). `None` without a discriminator.
+    pub fn discriminator_scores(&mut self, k: usize) -> Result<Option<(f64, f64)>, TrainError> {
+        let (Some(disc), Some(expert)) = (&self.disc, &self.expert) else {
+            return Ok(None);
+        };
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let e_obs = self.normalized_expert_obs()?;
+        let m = expert.len();
+        let mut rng = Rng::derive(self.cfg.seed, 99);
+        let idx: Vec<usize> = (0..k).map(|_| rng.below(m)).collect();
+        let xe = disc_rows(&e_obs, &expert.actions, d, a, &idx);
+        let rand_act: Vec<f32> = (0..m * a)
+            .map(|_| rng.next_f64() as f32 * 2.0 - 1.0)
+            .collect();
+        let xr = disc_rows(&e_obs, &rand_act, d, a, &idx);
+        let score = |x: Vec<f32>| -> Result<f64, TrainError> {
+            let t = Tensor::from_vec(x, (k, d + a), &Device::Cpu)?;
+            let z = disc.logits(&t)?;
+            Ok(z.iter().map(|&z| gail::prob(z)).sum::<f64>() / k as f64)
+        };
+        Ok(Some((score(xe)?, score(xr)?)))
+    }
+
+    /// Evaluates the deterministic policy on the trainer's evaluation environment.
+    pub fn evaluate(
+        &mut self,
+        episodes: usize,
+        seed: u64,
+        record: bool,
+    ) -> Result<EvalReport, TrainError> {
+        // The evaluation resets the environment DAgger's probe runs on.
+        self.probe_obs = None;
+        eval::run_deterministic(
+            self.eval_env.as_mut(),
+            &self.policy,
+            &self.obs_norm,
+            episodes,
+            seed,
+            record,
+        )
+    }
+
+    /// Evaluates the deterministic policy on another environment with the same widths (e.g.
+    /// the `complex` layout).
+    pub fn evaluate_on(
+        &self,
+        env: &mut dyn VecEnv,
+        episodes: usize,
+        seed: u64,
+        record: bool,
+    ) -> Result<EvalReport, TrainError> {
+        eval::run_deterministic(env, &self.policy, &self.obs_norm, episodes, seed, record)
+    }
+
+    /// Writes the policy file of [`super::policy`].
+    pub fn export_policy(&self, path: &Path) -> Result<(), TrainError> {
+        policy::export(
+            path,
+            &self.policy,
+            &self.obs_norm,
+            &self.cfg.env,
+            &[
+                ("algorithm", self.cfg.algorithm.name().to_string()),
+                ("name", self.cfg.name.clone()),
+                ("env_steps", self.env_steps.to_string()),
+                ("iteration", self.iteration.to_string()),
+            ],
+        )
+    }
+}
