@@ -1,8 +1,10 @@
-//! The one trainer behind all four algorithms: rollout with the shared policy (eq. 10),
-//! discriminator update and reward relabelling (eq. 3, 5, 6), PPO or BC update, metrics,
-//! evaluation, checkpoints and policy export.
+//! The driver behind all four algorithms: one iteration in Algorithm 1's order — the rollout
+//! (`rollout.rs`), DAgger's probe, D and the reward relabelling (`gail.rs`, eq. 3, 5, 6), the
+//! PPO update (`ppo.rs`) or the BC one (`bc.rs`) — with its schedules and metrics. The
+//! algorithm modules take their inputs and return named records; none imports this one.
+//! Construction is in `build.rs`, the checkpoint state in `resume.rs`, evaluation and export
+//! in `report.rs`.
 
-use std::path::Path;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
@@ -12,21 +14,22 @@ use super::config::ExperimentConfig;
 use super::dagger::Relabelled;
 use super::env::VecEnv;
 use super::error::{TrainError, check_finite};
-use super::eval::{self, EvalReport};
+use super::eval::EvalReport;
+use super::expert::BcRows;
 pub use super::expert::ExpertData;
-use super::expert::{BcRows, disc_rows};
 use super::gail::{self, Discriminator};
 use super::iadrl;
 use super::metrics::{EpisodeSummary, MetricSink, keys};
 use super::nn::{AdamW, Mlp};
 use super::normalizer::{ObsNormalizer, RewardScaler};
-use super::policy::{self, Policy};
+use super::policy::Policy;
 use super::ppo;
 use super::rng::Rng;
 use super::rollout::{self, Rollout};
-use super::sim_env::SimEnv;
 use crate::threads::Threads;
 
+mod build;
+mod report;
 mod resume;
 pub use resume::CHECKPOINT_FORMAT;
 
@@ -111,119 +114,6 @@ fn bc_rows<'a>(
 }
 
 impl Trainer {
-    /// A trainer on any [`VecEnv`]: `env` for training, `eval_env` for evaluation (both
-    /// must have the same observation and action widths), `expert` required unless the
-    /// algorithm is PPO. The config is validated first.
-    pub fn with_env(
-        cfg: ExperimentConfig,
-        env: Box<dyn VecEnv>,
-        eval_env: Box<dyn VecEnv>,
-        expert: Option<ExpertData>,
-    ) -> Result<Self, TrainError> {
-        cfg.validate()?;
-        let (obs_dim, act_dim, agents) = (env.obs_dim(), env.act_dim(), env.num_agents());
-        if eval_env.obs_dim() != obs_dim || eval_env.act_dim() != act_dim {
-            return Err(TrainError::Env(
-                "evaluation environment has other observation/action widths".into(),
-            ));
-        }
-        if agents != cfg.num_agents() {
-            return Err(TrainError::Env(format!(
-                "environment has {agents} agents, the config num_worlds × env.coalitions = {}",
-                cfg.num_agents()
-            )));
-        }
-        let alg = cfg.algorithm;
-        let expert = if alg.needs_dataset() {
-            let e = expert.ok_or_else(|| {
-                TrainError::Dataset(format!("algorithm `{}` needs demonstrations", alg.name()))
-            })?;
-            if e.obs_dim != obs_dim || e.act_dim != act_dim {
-                return Err(TrainError::Dataset(format!(
-                    "demonstrations have obs/act widths {}/{}, the environment {obs_dim}/{act_dim}",
-                    e.obs_dim, e.act_dim
-                )));
-            }
-            Some(e)
-        } else {
-            None
-        };
-        let mut init = Rng::derive(cfg.seed, 2);
-        let n = &cfg.networks;
-        let policy = Policy::new(
-            obs_dim,
-            &n.policy.hidden(),
-            act_dim,
-            cfg.ppo.init_log_std,
-            &mut init,
-        )?;
-        let critic = Mlp::new(obs_dim, &n.critic.hidden(), 1, 1.0, &mut init)?;
-        let lr = if alg.trains_on_reward() {
-            cfg.ppo.learning_rate
-        } else {
-            cfg.bc.learning_rate
-        };
-        let mut all = policy.vars();
-        all.extend(critic.vars());
-        let opt = AdamW::for_vars(&all, lr, cfg.ppo.adam_eps, 0.0);
-        let disc = if alg.uses_discriminator() {
-            let net = Mlp::new(
-                obs_dim + act_dim,
-                &n.discriminator.hidden(),
-                1,
-                1.0,
-                &mut init,
-            )?;
-            let opt = AdamW::for_vars(&net.vars(), cfg.discriminator.learning_rate, 1e-8, 0.0);
-            Some(Discriminator { net, opt })
-        } else {
-            None
-        };
-        let mut obs_norm = ObsNormalizer::new(obs_dim, cfg.ppo.obs_clip);
-        obs_norm.var_floor = cfg.ppo.obs_var_floor;
-        // BC never sees its own data distribution in training: normalise with τ_E's statistics.
-        // IADRL and GAIL mix τ_E's statistics into the rollouts' (`ObsNormalizer` says why).
-        let freeze_norm = !alg.trains_on_reward();
-        if let Some(e) = &expert {
-            let mut anchor = super::normalizer::RunningMeanStd::new(obs_dim);
-            anchor.update(&e.obs);
-            if freeze_norm {
-                obs_norm.stats = anchor;
-            } else {
-                obs_norm.anchor = Some(anchor);
-            }
-        }
-        let reward_scaler = RewardScaler::new(agents, cfg.ppo.gamma);
-        Ok(Self {
-            rng: Rng::derive(cfg.seed, 1),
-            env,
-            eval_env,
-            obs_dim,
-            act_dim,
-            agents,
-            policy,
-            critic,
-            opt,
-            disc,
-            expert,
-            obs_norm,
-            freeze_norm,
-            reward_scaler,
-            obs: vec![0.0; agents * obs_dim],
-            iteration: 0,
-            env_steps: 0,
-            episodes: 0,
-            needs_reset: true,
-            last_eval: None,
-            dagger: (cfg.bc.dagger_rows > 0)
-                .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
-            probe_obs: None,
-            threads: Threads::single(),
-            gradient_shards: None,
-            cfg,
-        })
-    }
-
     /// Runs on `threads` from now on: the worlds of both environments stepped side by side
     /// (same results as one thread) and, from the first iteration of a fresh run, minibatches
     /// cut into one gradient shard per thread (results depend on the shard count only).
@@ -242,44 +132,6 @@ impl Trainer {
     /// The run's gradient shards per minibatch: fixed at the first update.
     fn gradient_shards(&mut self) -> usize {
         *self.gradient_shards.get_or_insert(self.threads.count())
-    }
-
-    /// A trainer on the simulator for `cfg`. τ_E is `dataset` when given (checked against the
-    /// observation layout), else the spec's `dataset.path`, else recorded in-process with the
-    /// scripted demonstrator; PPO needs none.
-    pub fn new(
-        cfg: ExperimentConfig,
-        dataset: Option<crate::demo::Dataset>,
-    ) -> Result<Self, TrainError> {
-        cfg.validate()?;
-        let expert = match dataset {
-            Some(ds) if cfg.algorithm.needs_dataset() => {
-                Some(super::data::from_dataset(&ds, &cfg.env)?)
-            }
-            Some(_) => None,
-            None => super::data::load_expert(&cfg)?,
-        };
-        Self::for_sim(cfg, expert)
-    }
-
-    /// [`Trainer::new`] (recording or loading τ_E as it does), then the state of the
-    /// checkpoint at `path`.
-    pub fn resume(cfg: ExperimentConfig, path: &Path) -> Result<Self, TrainError> {
-        let mut t = Self::new(cfg, None)?;
-        t.load_checkpoint(path)?;
-        Ok(t)
-    }
-
-    /// A trainer on the simulator: `num_worlds` worlds of `cfg.env` for training and one world
-    /// for evaluation. `expert` is τ_E (required unless PPO).
-    pub fn for_sim(cfg: ExperimentConfig, expert: Option<ExpertData>) -> Result<Self, TrainError> {
-        cfg.validate()?;
-        let env = SimEnv::new(cfg.env.clone(), cfg.num_worlds).map_err(TrainError::Env)?;
-        let eval_env = SimEnv::new(cfg.env.clone(), 1).map_err(TrainError::Env)?;
-        let agents = cfg.num_agents();
-        let mut t = Self::with_env(cfg, Box::new(env), Box::new(eval_env), expert)?;
-        t.agents = agents;
-        Ok(t)
     }
 
     /// The config.
@@ -558,84 +410,5 @@ impl Trainer {
         let u = ppo::update(learner, ro, self.agents, &self.cfg.ppo, &mut self.rng, it)?;
         metrics.extend(u.metrics());
         Ok(())
-    }
-
-    /// Action MSE of the deterministic policy on all of τ_E (the BC learning test's figure).
-    pub fn expert_action_mse(&self) -> Result<f64, TrainError> {
-        let expert = self.demonstrations()?;
-        let e_obs = self.normalized_expert_obs()?;
-        let means = self.policy.means(&e_obs, expert.len())?;
-        Ok(bc::action_mse(&means, &expert.actions))
-    }
-
-    /// Mean D(o, a) on τ_E and on `k` uniformly random actions at τ_E's observations (the
-    /// discriminator learning test's figure). `None` without a discriminator.
-    pub fn discriminator_scores(&mut self, k: usize) -> Result<Option<(f64, f64)>, TrainError> {
-        let (Some(disc), Some(expert)) = (&self.disc, &self.expert) else {
-            return Ok(None);
-        };
-        let (d, a) = (self.obs_dim, self.act_dim);
-        let e_obs = self.normalized_expert_obs()?;
-        let m = expert.len();
-        let mut rng = Rng::derive(self.cfg.seed, 99);
-        let idx: Vec<usize> = (0..k).map(|_| rng.below(m)).collect();
-        let xe = disc_rows(&e_obs, &expert.actions, d, a, &idx);
-        let rand_act: Vec<f32> = (0..m * a)
-            .map(|_| rng.next_f64() as f32 * 2.0 - 1.0)
-            .collect();
-        let xr = disc_rows(&e_obs, &rand_act, d, a, &idx);
-        let score = |x: Vec<f32>| -> Result<f64, TrainError> {
-            let t = Tensor::from_vec(x, (k, d + a), &Device::Cpu)?;
-            let z = disc.logits(&t)?;
-            Ok(z.iter().map(|&z| gail::prob(z)).sum::<f64>() / k as f64)
-        };
-        Ok(Some((score(xe)?, score(xr)?)))
-    }
-
-    /// Evaluates the deterministic policy on the trainer's evaluation environment.
-    pub fn evaluate(
-        &mut self,
-        episodes: usize,
-        seed: u64,
-        record: bool,
-    ) -> Result<EvalReport, TrainError> {
-        // The evaluation resets the environment DAgger's probe runs on.
-        self.probe_obs = None;
-        eval::run_deterministic(
-            self.eval_env.as_mut(),
-            &self.policy,
-            &self.obs_norm,
-            episodes,
-            seed,
-            record,
-        )
-    }
-
-    /// Evaluates the deterministic policy on another environment with the same widths (e.g.
-    /// the `complex` layout).
-    pub fn evaluate_on(
-        &self,
-        env: &mut dyn VecEnv,
-        episodes: usize,
-        seed: u64,
-        record: bool,
-    ) -> Result<EvalReport, TrainError> {
-        eval::run_deterministic(env, &self.policy, &self.obs_norm, episodes, seed, record)
-    }
-
-    /// Writes the policy file of [`super::policy`].
-    pub fn export_policy(&self, path: &Path) -> Result<(), TrainError> {
-        policy::export(
-            path,
-            &self.policy,
-            &self.obs_norm,
-            &self.cfg.env,
-            &[
-                ("algorithm", self.cfg.algorithm.name().to_string()),
-                ("name", self.cfg.name.clone()),
-                ("env_steps", self.env_steps.to_string()),
-                ("iteration", self.iteration.to_string()),
-            ],
-        )
     }
 }
