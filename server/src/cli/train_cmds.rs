@@ -223,7 +223,7 @@ pub fn train_dir(
         .create(true)
         .append(true)
         .open(&metrics_path)?;
-    let mut sink = TeeSink {
+    let sink = TeeSink {
         file: JsonlSink::new(std::io::BufWriter::new(file)),
         completion: None,
         ret: None,
@@ -241,28 +241,15 @@ pub fn train_dir(
     } else {
         indicatif::ProgressBar::hidden()
     };
-    while !trainer.is_done() {
-        let s = trainer.run_iteration(&mut sink)?;
-        let msg = format!(
-            "{}: completion {} return {}",
-            cfg.algorithm.name(),
-            sink.completion.map_or("–".into(), |c| format!("{c:.2}")),
-            sink.ret.map_or("–".into(), |r| format!("{r:.1}")),
-        );
-        bar.set_position(s.env_steps.min(cfg.budget_env_steps));
-        bar.set_message(msg.clone());
-        if !progress {
-            eprintln!(
-                "[{}] it {} {} env steps {msg}",
-                cfg.name, s.iteration, s.env_steps
-            );
-        }
-        if s.checkpoint_due {
-            sink.file_flush();
-            trainer.save_checkpoint(&ck)?;
-            trainer.export_policy(&dir.join(POLICY))?;
-        }
-    }
+    let mut hooks = DirHooks {
+        sink,
+        bar,
+        progress,
+        cfg,
+        dir,
+    };
+    rl::drive::run(&mut trainer, &mut hooks)?;
+    let DirHooks { mut sink, bar, .. } = hooks;
     bar.finish();
     sink.file_flush();
     trainer.save_checkpoint(&ck)?;
@@ -280,6 +267,54 @@ pub fn train_dir(
 impl<W: Write> TeeSink<W> {
     fn file_flush(&mut self) {
         self.file.flush();
+    }
+}
+
+/// `coalition train`'s side of the run loop: the metrics file, the progress bar (or a log
+/// line per iteration) and, at each checkpoint boundary, the checkpoint and the policy.
+struct DirHooks<'a, W: Write> {
+    sink: TeeSink<W>,
+    bar: indicatif::ProgressBar,
+    progress: bool,
+    cfg: &'a ExperimentConfig,
+    dir: &'a Path,
+}
+
+impl<W: Write + Send> rl::drive::RunHooks for DirHooks<'_, W> {
+    fn sink(&mut self) -> &mut dyn rl::MetricSink {
+        &mut self.sink
+    }
+
+    fn after_iteration(
+        &mut self,
+        _trainer: &mut Trainer,
+        s: &rl::IterationSummary,
+    ) -> Result<rl::drive::Flow, rl::TrainError> {
+        let msg = format!(
+            "{}: completion {} return {}",
+            self.cfg.algorithm.name(),
+            self.sink
+                .completion
+                .map_or("–".into(), |c| format!("{c:.2}")),
+            self.sink.ret.map_or("–".into(), |r| format!("{r:.1}")),
+        );
+        self.bar
+            .set_position(s.env_steps.min(self.cfg.budget_env_steps));
+        self.bar.set_message(msg.clone());
+        if !self.progress {
+            eprintln!(
+                "[{}] it {} {} env steps {msg}",
+                self.cfg.name, s.iteration, s.env_steps
+            );
+        }
+        Ok(rl::drive::Flow::Continue)
+    }
+
+    fn checkpoint(&mut self, trainer: &Trainer) -> Result<rl::drive::Flow, rl::TrainError> {
+        self.sink.file_flush();
+        trainer.save_checkpoint(&self.dir.join(CHECKPOINT))?;
+        trainer.export_policy(&self.dir.join(POLICY))?;
+        Ok(rl::drive::Flow::Continue)
     }
 }
 

@@ -10,8 +10,9 @@ use coalition_proto::v1 as pb;
 use tokio::sync::mpsc;
 
 use super::Control;
+use crate::rl::drive::{self, Ended, Flow, RunHooks};
 use crate::rl::plot::{PathTrial, path_plot};
-use crate::rl::{ExperimentConfig, MetricSink, TrainError, Trainer};
+use crate::rl::{ExperimentConfig, IterationSummary, MetricSink, TrainError, Trainer};
 use crate::threads::Threads;
 
 /// What the trainer thread tells the job loop.
@@ -110,6 +111,87 @@ fn eval_plot(trainer: &mut Trainer) -> Result<String, TrainError> {
     Ok(path_plot(&title, &trials))
 }
 
+/// The job's side of [`drive::run`]: metrics and files become [`Event`]s for the async side;
+/// a cancel, a lost lease or a closed channel stops the run.
+struct JobHooks<'a> {
+    dir: &'a Path,
+    control: &'a Control,
+    tx: &'a mpsc::Sender<Event>,
+    sink: Collect,
+    /// The iteration of the last checkpoint sent.
+    saved_at: u64,
+}
+
+impl JobHooks<'_> {
+    fn send(&self, ev: Event) -> Flow {
+        if self.tx.blocking_send(ev).is_ok() {
+            Flow::Continue
+        } else {
+            Flow::Stop
+        }
+    }
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> TrainError {
+    TrainError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+impl RunHooks for JobHooks<'_> {
+    fn sink(&mut self) -> &mut dyn MetricSink {
+        &mut self.sink
+    }
+
+    fn before_iteration(&mut self) -> Flow {
+        if self.control.stop() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
+    }
+
+    fn after_iteration(
+        &mut self,
+        trainer: &mut Trainer,
+        summary: &IterationSummary,
+    ) -> Result<Flow, TrainError> {
+        self.control
+            .env_steps
+            .store(trainer.env_steps(), Ordering::SeqCst);
+        let points = std::mem::take(&mut self.sink.0);
+        if self.send(Event::Metrics(points)) == Flow::Stop {
+            return Ok(Flow::Stop);
+        }
+        if summary.eval.is_none() {
+            return Ok(Flow::Continue);
+        }
+        let path = self.dir.join(format!("eval-{}.svg", trainer.iteration()));
+        std::fs::write(&path, eval_plot(trainer)?).map_err(|e| io_error(&path, e))?;
+        let step = trainer.env_steps();
+        Ok(self.send(Event::Artifact {
+            kind: pb::ArtifactKind::EvalPlot,
+            path,
+            step,
+        }))
+    }
+
+    fn checkpoint(&mut self, trainer: &Trainer) -> Result<Flow, TrainError> {
+        let path = self
+            .dir
+            .join(format!("ckpt-{}.safetensors", trainer.iteration()));
+        trainer.save_checkpoint(&path)?;
+        self.saved_at = trainer.iteration();
+        let step = trainer.env_steps();
+        Ok(self.send(Event::Artifact {
+            kind: pb::ArtifactKind::Checkpoint,
+            path,
+            step,
+        }))
+    }
+}
+
 fn train(
     cfg: ExperimentConfig,
     resume: Option<&Path>,
@@ -120,70 +202,37 @@ fn train(
 ) -> Result<Event, TrainError> {
     let mut trainer = build(cfg, resume)?;
     trainer.set_threads(threads);
-    let send = |ev: Event| tx.blocking_send(ev).is_ok();
-    let mut saved_at = trainer.iteration();
-    while !trainer.is_done() {
-        if control.stop() {
-            return Ok(Event::Stopped);
-        }
-        let mut sink = Collect(Vec::new());
-        let summary = trainer.run_iteration(&mut sink)?;
-        control
-            .env_steps
-            .store(trainer.env_steps(), Ordering::SeqCst);
-        if !send(Event::Metrics(sink.0)) {
-            return Ok(Event::Stopped);
-        }
-        if summary.eval.is_some() {
-            let path = dir.join(format!("eval-{}.svg", trainer.iteration()));
-            std::fs::write(&path, eval_plot(&mut trainer)?).map_err(|source| TrainError::Io {
-                path: path.display().to_string(),
-                source,
-            })?;
-            let step = trainer.env_steps();
-            if !send(Event::Artifact {
-                kind: pb::ArtifactKind::EvalPlot,
-                path,
-                step,
-            }) {
-                return Ok(Event::Stopped);
-            }
-        }
-        // The trainer re-seeds at its checkpoint boundaries; saving exactly there lets a
-        // resumed run continue the same curve.
-        if summary.checkpoint_due && !trainer.is_done() {
-            let path = dir.join(format!("ckpt-{}.safetensors", trainer.iteration()));
-            trainer.save_checkpoint(&path)?;
-            saved_at = trainer.iteration();
-            let step = trainer.env_steps();
-            if !send(Event::Artifact {
-                kind: pb::ArtifactKind::Checkpoint,
-                path,
-                step,
-            }) {
-                return Ok(Event::Stopped);
-            }
-        }
+    let mut hooks = JobHooks {
+        dir,
+        control,
+        tx,
+        sink: Collect(Vec::new()),
+        saved_at: trainer.iteration(),
+    };
+    if drive::run(&mut trainer, &mut hooks)? == Ended::Stopped {
+        return Ok(Event::Stopped);
     }
     let step = trainer.env_steps();
-    if saved_at != trainer.iteration() || resume.is_none() {
+    if hooks.saved_at != trainer.iteration() || resume.is_none() {
         let path = dir.join("final.safetensors");
         trainer.save_checkpoint(&path)?;
-        if !send(Event::Artifact {
+        let ev = Event::Artifact {
             kind: pb::ArtifactKind::Checkpoint,
             path,
             step,
-        }) {
+        };
+        if hooks.send(ev) == Flow::Stop {
             return Ok(Event::Stopped);
         }
     }
     let path = dir.join("policy.safetensors");
     trainer.export_policy(&path)?;
-    if !send(Event::Artifact {
+    let ev = Event::Artifact {
         kind: pb::ArtifactKind::Policy,
         path,
         step,
-    }) {
+    };
+    if hooks.send(ev) == Flow::Stop {
         return Ok(Event::Stopped);
     }
     Ok(Event::Done { env_steps: step })

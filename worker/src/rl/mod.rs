@@ -13,6 +13,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod dagger;
 pub mod data;
+pub mod drive;
 pub mod env;
 pub mod error;
 pub mod eval;
