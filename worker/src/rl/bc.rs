@@ -13,7 +13,7 @@ use super::error::{TrainError, check_finite};
 use super::expert::BcRows;
 use super::gaussian;
 use super::metrics::keys;
-use super::nn::AdamW;
+use super::optim::AdamW;
 use super::policy::Policy;
 use super::rng::Rng;
 

@@ -7,7 +7,8 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 
 use super::config::PpoConfig;
-use super::nn::{AdamW, Mlp};
+use super::nn::Mlp;
+use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{self, Minibatch};
 use super::rng::Rng;

@@ -24,6 +24,7 @@ pub mod iadrl;
 pub mod metrics;
 pub mod nn;
 pub mod normalizer;
+pub mod optim;
 pub mod plot;
 pub mod policy;
 pub mod ppo;

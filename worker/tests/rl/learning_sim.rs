@@ -71,8 +71,9 @@ fn bc_fits_the_demonstrations() {
 fn discriminator_separates_demonstrations_from_random_actions() {
     use candle_core::{Device, Tensor};
     use coalition_worker::rl::gail::{self, Discriminator};
-    use coalition_worker::rl::nn::{AdamW, Mlp};
+    use coalition_worker::rl::nn::Mlp;
     use coalition_worker::rl::normalizer::ObsNormalizer;
+    use coalition_worker::rl::optim::AdamW;
     use coalition_worker::rl::rng::Rng;
     let e = expert();
     let (d, a) = (e.obs_dim, e.act_dim);

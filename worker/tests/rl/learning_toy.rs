@@ -75,7 +75,8 @@ fn discriminator_separates_expert_from_random_actions_on_the_toy_task() {
     // observations with uniformly random actions, the default gradient penalty.
     use candle_core::{Device, Tensor};
     use coalition_worker::rl::gail::Discriminator;
-    use coalition_worker::rl::nn::{AdamW, Mlp};
+    use coalition_worker::rl::nn::Mlp;
+    use coalition_worker::rl::optim::AdamW;
     use coalition_worker::rl::rng::Rng;
     let expert = crate::toy::record_expert(40, 11);
     let mut rng = Rng::new(1);

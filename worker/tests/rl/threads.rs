@@ -54,7 +54,8 @@ fn gradient_shards_not_threads_decide_the_result() {
 #[test]
 fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
     use candle_core::{Device, Tensor};
-    use coalition_worker::rl::nn::{AdamW, Mlp};
+    use coalition_worker::rl::nn::Mlp;
+    use coalition_worker::rl::optim::AdamW;
     use coalition_worker::rl::policy::Policy;
     use coalition_worker::rl::ppo::{self, Minibatch};
     use coalition_worker::rl::rng::Rng;

@@ -13,7 +13,7 @@ use crate::rl::checkpoint;
 use crate::rl::config::ExperimentConfig;
 use crate::rl::dagger::Relabelled;
 use crate::rl::error::TrainError;
-use crate::rl::nn::AdamW;
+use crate::rl::optim::AdamW;
 use crate::rl::rng::Rng;
 
 /// Checkpoint format tag.

@@ -1,0 +1,287 @@
+//! The networks' fused candle ops and their vectorised kernels: tanh, affine + bias +
+//! activation in one pass, the tanh backward, the bias gradient.
+
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor, backend::BackendStorage,
+};
+
+use crate::simd;
+
+/// tanh as one vectorisable pass (Eigen's `generic_fast_tanh_float` rational approximation,
+/// within a few ulp of `f32::tanh`); candle's own CPU `tanh` is a scalar libm call per
+/// element, ≈ 19 % of a 3 × 512 PPO update in `perf` (see BENCHMARKS.md). Backward:
+/// `grad · (1 − tanh²)`.
+#[derive(Debug, Clone, Copy)]
+pub struct FastTanh;
+
+/// The rational approximation of [`FastTanh`] for one value.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    const A: [f32; 7] = [
+        4.893_524_6e-3,
+        6.372_619_3e-4,
+        1.485_722_4e-5,
+        5.122_297e-8,
+        -8.604_672e-11,
+        2.000_188e-13,
+        -2.760_768_5e-16,
+    ];
+    const B: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347_1e-4, 1.198_258_4e-6];
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let mut p = x2 * A[6] + A[5];
+    p = x2 * p + A[4];
+    p = x2 * p + A[3];
+    p = x2 * p + A[2];
+    p = x2 * p + A[1];
+    p = x2 * p + A[0];
+    p *= x;
+    let mut q = x2 * B[3] + B[2];
+    q = x2 * q + B[1];
+    q = x2 * q + B[0];
+    p / q
+}
+
+impl CustomOp1 for FastTanh {
+    fn name(&self) -> &'static str {
+        "fast-tanh"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &CpuStorage,
+        layout: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let CpuStorage::F32(data) = storage else {
+            candle_core::bail!("fast-tanh: f32 only");
+        };
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("fast-tanh: contiguous input only");
+        };
+        let out = simd::dispatch(k_tanh, &data[start..end]);
+        Ok((CpuStorage::F32(out), layout.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some((grad_res * res.sqr()?.affine(-1.0, 1.0)?)?))
+    }
+}
+
+#[inline(always)]
+fn k_tanh(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|&x| fast_tanh(x)).collect()
+}
+
+#[inline(always)]
+fn k_bias_act((z, bias, tanh): (&mut [f32], &[f32], bool)) {
+    for row in z.chunks_exact_mut(bias.len()) {
+        for (v, &c) in row.iter_mut().zip(bias) {
+            let a = *v + c;
+            *v = if tanh { fast_tanh(a) } else { a };
+        }
+    }
+}
+
+#[inline(always)]
+fn k_tanh_grad((g, y): (&[f32], &[f32])) -> Vec<f32> {
+    g.iter()
+        .zip(y)
+        .map(|(&g, &y)| g * (-(y * y) + 1.0))
+        .collect()
+}
+
+#[inline(always)]
+fn k_column_sum((d, n): (&[f32], usize)) -> Vec<f32> {
+    let mut acc = vec![0f32; n];
+    for row in d.chunks_exact(n) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+    acc
+}
+
+/// The contiguous f32 slice of a CPU storage.
+pub(crate) fn f32_slice<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(d) = s else {
+        candle_core::bail!("{what}: f32 only");
+    };
+    let Some((a, b)) = l.contiguous_offsets() else {
+        candle_core::bail!("{what}: contiguous input only");
+    };
+    Ok(&d[a..b])
+}
+
+/// One affine layer `x · W + b`, optionally followed by [`fast_tanh`], as a single candle op:
+/// the forward writes the bias and the activation into the matmul's output in place (no
+/// broadcast tensor, no second pass), and the backward is `dz = g·(1 − y²)` in one pass,
+/// `dW = xᵀ·dz`, `db = Σ_rows dz` (in row order, as candle's `sum` over dim 0) and `dx = dz·Wᵀ`
+/// only when `x` needs a gradient — candle's own matmul backward always computes `dx`, which
+/// for a first layer on observations is wasted work. Bit-for-bit the same values as
+/// `x.matmul(W)?.broadcast_add(b)?` (then `FastTanh`) and their autograd.
+#[derive(Debug, Clone, Copy)]
+pub struct LinearOp {
+    /// Apply tanh after the affine map.
+    pub tanh: bool,
+}
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        if self.tanh { "linear-tanh" } else { "linear" }
+    }
+
+    fn cpu_fwd(
+        &self,
+        x: &CpuStorage,
+        xl: &Layout,
+        w: &CpuStorage,
+        wl: &Layout,
+        b: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (m, k) = xl.shape().dims2()?;
+        let (k2, n) = wl.shape().dims2()?;
+        if k != k2 || bl.shape().dims() != [n] {
+            candle_core::bail!(
+                "{}: shapes {:?} · {:?} + {:?}",
+                self.name(),
+                xl.shape(),
+                wl.shape(),
+                bl.shape()
+            );
+        }
+        let bias = f32_slice(b, bl, self.name())?;
+        let CpuStorage::F32(mut z) = x.matmul(w, (1, m, n, k), xl, wl)? else {
+            candle_core::bail!("{}: f32 only", self.name());
+        };
+        simd::dispatch(k_bias_act, (&mut z[..], bias, self.tanh));
+        Ok((CpuStorage::F32(z), Shape::from((m, n))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let dz = if self.tanh {
+            grad.contiguous()?
+                .apply_op2_no_bwd(&res.contiguous()?, &TanhGrad)?
+        } else {
+            grad.contiguous()?
+        };
+        let dw = x.t()?.matmul(&dz)?;
+        let db = dz.apply_op1_no_bwd(&ColumnSum)?;
+        let dx = if x.track_op() {
+            Some(dz.matmul(&w.t()?)?)
+        } else {
+            None
+        };
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+/// `(g, y) ↦ g·(1 − y²)`, the tanh backward in one pass (the same rounding as candle's
+/// `g * y.sqr().affine(-1, 1)`).
+#[derive(Debug, Clone, Copy)]
+struct TanhGrad;
+
+impl CustomOp2 for TanhGrad {
+    fn name(&self) -> &'static str {
+        "tanh-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        g: &CpuStorage,
+        gl: &Layout,
+        y: &CpuStorage,
+        yl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (g, y) = (
+            f32_slice(g, gl, "tanh-grad")?,
+            f32_slice(y, yl, "tanh-grad")?,
+        );
+        if g.len() != y.len() {
+            candle_core::bail!("tanh-grad: {} vs {} elements", g.len(), y.len());
+        }
+        let out = simd::dispatch(k_tanh_grad, (g, y));
+        Ok((CpuStorage::F32(out), gl.shape().clone()))
+    }
+}
+
+/// `[m, n] ↦ [n]`, the sum over rows, accumulated row by row (the order of candle's
+/// contiguous `sum_keepdim(0)`), vectorised across columns.
+#[derive(Debug, Clone, Copy)]
+struct ColumnSum;
+
+impl CustomOp1 for ColumnSum {
+    fn name(&self) -> &'static str {
+        "column-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (_, n) = l.shape().dims2()?;
+        let d = f32_slice(s, l, "column-sum")?;
+        let acc = simd::dispatch(k_column_sum, (d, n));
+        Ok((CpuStorage::F32(acc), Shape::from(n)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::rng::Rng;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn fast_tanh_matches_libm() {
+        let mut worst = 0f32;
+        for i in -20_000..=20_000 {
+            let x = i as f32 * 1e-3;
+            worst = worst.max((fast_tanh(x) - x.tanh()).abs());
+        }
+        assert!(worst < 2e-6, "max error {worst}");
+    }
+
+    #[test]
+    fn linear_op_matches_the_unfused_graph_bit_for_bit() -> candle_core::Result<()> {
+        let mut rng = Rng::new(5);
+        let dev = &Device::Cpu;
+        let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
+        let x = Var::from_tensor(&Tensor::from_vec(r(7 * 9), (7, 9), dev)?)?;
+        let w = Var::from_tensor(&Tensor::from_vec(r(9 * 6), (9, 6), dev)?)?;
+        let b = Var::from_tensor(&Tensor::from_vec(r(6), 6, dev)?)?;
+        let up = Tensor::from_vec(r(7 * 6), (7, 6), dev)?;
+        for tanh in [true, false] {
+            let fused = x
+                .as_tensor()
+                .apply_op3(w.as_tensor(), b.as_tensor(), LinearOp { tanh })?;
+            let z = x
+                .as_tensor()
+                .matmul(w.as_tensor())?
+                .broadcast_add(b.as_tensor())?;
+            let plain = if tanh { z.apply_op1(FastTanh)? } else { z };
+            let v = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+            assert_eq!(v(&fused)?, v(&plain)?);
+            let gf = (&fused * &up)?.sum_all()?.backward()?;
+            let gp = (&plain * &up)?.sum_all()?.backward()?;
+            for var in [&x, &w, &b] {
+                let (a, e) = (gf.get(var.as_tensor()), gp.get(var.as_tensor()));
+                assert_eq!(v(a.expect("fused grad"))?, v(e.expect("plain grad"))?);
+            }
+        }
+        Ok(())
+    }
+}

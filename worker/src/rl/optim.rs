@@ -1,0 +1,281 @@
+//! AdamW with moments we own, so that they checkpoint exactly, its global gradient-norm
+//! clipping, and the parameters updated side by side on the compute threads.
+
+use std::cell::{Cell, RefCell};
+
+use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Var, backprop::GradStore};
+
+use super::nn::f32_slice;
+use crate::simd;
+use crate::threads::Threads;
+
+#[inline(always)]
+fn k_sum_squares(g: &[f32]) -> f64 {
+    // Eight partial sums (vectorisable); f64 accumulation keeps it as exact as one.
+    let mut acc = [0f64; 8];
+    let mut chunks = g.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += (x as f64) * (x as f64);
+        }
+    }
+    for (a, &x) in acc.iter_mut().zip(chunks.remainder()) {
+        *a += (x as f64) * (x as f64);
+    }
+    acc.iter().sum()
+}
+
+/// The AdamW kernel's operands: parameter, first and second moments, gradient (`None`: zero).
+type AdamArgs<'a> = (
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [f32],
+    Option<&'a [f32]>,
+    AdamConsts,
+);
+
+#[inline(always)]
+fn k_adam((p, m, s, g, k): AdamArgs<'_>) {
+    match g {
+        Some(g) => {
+            for (((p, m), s), &g) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()).zip(g) {
+                let gj = g * k.scale;
+                *m = k.b1 * *m + (1.0 - k.b1) * gj;
+                *s = k.b2 * *s + (1.0 - k.b2) * gj * gj;
+                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+            }
+        }
+        None => {
+            for ((p, m), s) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()) {
+                *m *= k.b1;
+                *s *= k.b2;
+                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+            }
+        }
+    }
+}
+
+/// AdamW (Loshchilov & Hutter 2019) with decoupled weight decay, as `torch.optim.AdamW`; the
+/// moments are plain vectors so that a checkpoint restores them bit for bit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdamW {
+    /// Learning rate (changed by annealing).
+    pub lr: f64,
+    /// First-moment decay.
+    pub beta1: f64,
+    /// Second-moment decay.
+    pub beta2: f64,
+    /// Denominator ε (CleanRL uses 1e-5).
+    pub eps: f64,
+    /// Decoupled weight decay.
+    pub weight_decay: f64,
+    /// Steps taken.
+    pub t: u64,
+    /// First moments, one vector per parameter.
+    pub m: Vec<Vec<f32>>,
+    /// Second moments.
+    pub v: Vec<Vec<f32>>,
+}
+
+impl AdamW {
+    /// An optimiser for parameters with the given element counts.
+    pub fn new(sizes: &[usize], lr: f64, eps: f64, weight_decay: f64) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps,
+            weight_decay,
+            t: 0,
+            m: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            v: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+        }
+    }
+
+    /// An optimiser sized for `vars`.
+    pub fn for_vars(vars: &[&Var], lr: f64, eps: f64, weight_decay: f64) -> Self {
+        let sizes: Vec<usize> = vars.iter().map(|v| v.elem_count()).collect();
+        Self::new(&sizes, lr, eps, weight_decay)
+    }
+
+    /// One step on `vars` from `grads`, with the global gradient norm clipped to
+    /// `max_grad_norm` first (`torch.nn.utils.clip_grad_norm_`). Parameters without a
+    /// gradient are treated as having a zero gradient. Returns the norm before clipping.
+    pub fn step(
+        &mut self,
+        vars: &[&Var],
+        grads: &GradStore,
+        max_grad_norm: Option<f64>,
+    ) -> candle_core::Result<f64> {
+        self.step_on(vars, grads, max_grad_norm, &Threads::single())
+    }
+
+    /// [`step`](Self::step) with the parameters updated side by side on `threads` (each
+    /// parameter's update is independent, so the result is one thread's bit for bit).
+    pub fn step_on(
+        &mut self,
+        vars: &[&Var],
+        grads: &GradStore,
+        max_grad_norm: Option<f64>,
+        threads: &Threads,
+    ) -> candle_core::Result<f64> {
+        // Pass 1: the global norm, read straight from the gradients' storage (no copies).
+        let sq = Cell::new(0f64);
+        for v in vars {
+            if let Some(g) = grads.get(v.as_tensor()) {
+                g.inplace_op1(&SumSquares(&sq))?;
+            }
+        }
+        let norm = sq.get().sqrt();
+        let scale = match max_grad_norm {
+            Some(max) if norm > max => (max / (norm + 1e-6)) as f32,
+            _ => 1.0,
+        };
+        self.t += 1;
+        let t = self.t as i32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        let k = AdamConsts {
+            scale,
+            b1,
+            b2,
+            step_size: (self.lr / bc1) as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+            eps: self.eps as f32,
+            decay: (1.0 - self.lr * self.weight_decay) as f32,
+        };
+        // Pass 2: one fused loop per parameter, writing the parameter in place.
+        let jobs: Vec<_> = vars
+            .iter()
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            .collect();
+        threads
+            .map(jobs, |(v, (m, s))| {
+                let op = AdamUpdate {
+                    k,
+                    moments: RefCell::new((m, s)),
+                };
+                match grads.get(v.as_tensor()) {
+                    Some(g) => v.as_tensor().inplace_op2(g, &op),
+                    None => v.as_tensor().inplace_op1(&op),
+                }
+            })
+            .into_iter()
+            .collect::<candle_core::Result<()>>()?;
+        Ok(norm)
+    }
+}
+
+/// Adds `Σ g²` (in f64) of a tensor to the cell; reads only (an in-place op just to reach the
+/// storage without copying it out).
+struct SumSquares<'a>(&'a Cell<f64>);
+
+impl InplaceOp1 for SumSquares<'_> {
+    fn name(&self) -> &'static str {
+        "sum-squares"
+    }
+
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
+        let g = f32_slice(s, l, "sum-squares")?;
+        self.0.set(self.0.get() + simd::dispatch(k_sum_squares, g));
+        Ok(())
+    }
+}
+
+/// The per-step constants of [`AdamW::step`].
+#[derive(Debug, Clone, Copy)]
+struct AdamConsts {
+    scale: f32,
+    b1: f32,
+    b2: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+    decay: f32,
+}
+
+/// The AdamW update of one parameter, in place on its storage, with its moments; as an
+/// [`InplaceOp2`] with the gradient, or an [`InplaceOp1`] for a parameter without one (zero
+/// gradient).
+struct AdamUpdate<'a> {
+    k: AdamConsts,
+    moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+}
+
+fn f32_slice_mut<'a>(
+    s: &'a mut CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a mut [f32]> {
+    let CpuStorage::F32(d) = s else {
+        candle_core::bail!("{what}: f32 only");
+    };
+    let Some((a, b)) = l.contiguous_offsets() else {
+        candle_core::bail!("{what}: contiguous input only");
+    };
+    Ok(&mut d[a..b])
+}
+
+impl AdamUpdate<'_> {
+    fn run(&self, p: &mut [f32], g: Option<&[f32]>) -> candle_core::Result<()> {
+        let mut guard = self.moments.borrow_mut();
+        let (m, s) = &mut *guard;
+        if m.len() != p.len() || s.len() != p.len() || g.is_some_and(|g| g.len() != p.len()) {
+            candle_core::bail!("adamw: moment or gradient size does not match the parameter");
+        }
+        simd::dispatch(k_adam, (p, &mut m[..], &mut s[..], g, self.k));
+        Ok(())
+    }
+}
+
+impl InplaceOp2 for AdamUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "adamw"
+    }
+
+    fn cpu_fwd(
+        &self,
+        p: &mut CpuStorage,
+        pl: &Layout,
+        g: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<()> {
+        let g = f32_slice(g, gl, "adamw")?;
+        self.run(f32_slice_mut(p, pl, "adamw")?, Some(g))
+    }
+}
+
+impl InplaceOp1 for AdamUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "adamw"
+    }
+
+    fn cpu_fwd(&self, p: &mut CpuStorage, pl: &Layout) -> candle_core::Result<()> {
+        self.run(f32_slice_mut(p, pl, "adamw")?, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Tensor};
+
+    #[test]
+    fn adamw_first_step_moves_each_weight_by_lr() -> candle_core::Result<()> {
+        // With bias correction, Adam's first step is lr · g/|g| = ±lr per coordinate
+        // (ε negligible); weight decay 0.
+        let v = Var::from_tensor(&Tensor::new(&[1.0f32, -2.0], &Device::Cpu)?)?;
+        let loss = v.as_tensor().sqr()?.sum_all()?; // grad = 2v = [2, -4]
+        let grads = loss.backward()?;
+        let mut opt = AdamW::for_vars(&[&v], 0.1, 1e-8, 0.0);
+        let norm = opt.step(&[&v], &grads, None)?;
+        assert!((norm - 20f64.sqrt()).abs() < 1e-5);
+        let p = v.as_tensor().to_vec1::<f32>()?;
+        assert!(
+            (p[0] - 0.9).abs() < 1e-6 && (p[1] + 1.9).abs() < 1e-6,
+            "{p:?}"
+        );
+        Ok(())
+    }
+}
