@@ -36,6 +36,7 @@ pub mod reward;
 pub mod rng;
 pub mod sensors;
 pub mod tags;
+mod targets;
 pub mod vec_sim;
 pub mod warehouse;
 pub mod world;
