@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::gail::RewardForm;
 use super::iadrl::Algorithm;
 use crate::sim::SimConfig;
-use crate::sim::config::parse_toml;
+use crate::sim::config_error::{integer_in, number_in, parse_toml};
 
 /// A whole experiment: algorithm, environment, networks, hyper-parameters, data, budget.
 /// "Env steps" count coalition-steps: one step of one coalition (CleanRL's `global_step`).
@@ -309,17 +309,6 @@ impl Default for DatasetConfig {
 
 pub use crate::sim::ConfigError;
 
-fn real(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= lo && v <= hi {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be a finite number in [{lo}, {hi}] (got {v})"),
-        ))
-    }
-}
-
 fn open_above(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > lo && v <= hi {
         Ok(())
@@ -331,20 +320,9 @@ fn open_above(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> 
     }
 }
 
-fn int(field: &str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigError> {
-    if (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be an integer in [{lo}, {hi}] (got {v})"),
-        ))
-    }
-}
-
 fn mlp(field: &str, m: &MlpConfig) -> Result<(), ConfigError> {
-    int(&format!("{field}.layers"), m.layers as u64, 1, 16)?;
-    int(&format!("{field}.units"), m.units as u64, 1, 8192)
+    integer_in(&format!("{field}.layers"), m.layers as u64, 1, 16)?;
+    integer_in(&format!("{field}.units"), m.units as u64, 1, 8192)
 }
 
 impl ExperimentConfig {
@@ -390,46 +368,46 @@ impl ExperimentConfig {
                 "must be 1 to 128 characters (got an empty or longer name)",
             ));
         }
-        real("beta", self.beta, 0.0, 1.0)?;
+        number_in("beta", self.beta, 0.0, 1.0)?;
         self.env.validate().map_err(|e| e.within("env"))?;
         mlp("networks.policy", &self.networks.policy)?;
         mlp("networks.critic", &self.networks.critic)?;
         mlp("networks.discriminator", &self.networks.discriminator)?;
         let p = &self.ppo;
         open_above("ppo.learning_rate", p.learning_rate, 0.0, 1.0)?;
-        real("ppo.gamma", p.gamma, 0.0, 1.0)?;
-        real("ppo.gae_lambda", p.gae_lambda, 0.0, 1.0)?;
+        number_in("ppo.gamma", p.gamma, 0.0, 1.0)?;
+        number_in("ppo.gae_lambda", p.gae_lambda, 0.0, 1.0)?;
         open_above("ppo.clip_coef", p.clip_coef, 0.0, 1.0)?;
-        real("ppo.vf_clip_coef", p.vf_clip_coef, 0.0, 1.0e6)?;
-        real("ppo.ent_coef", p.ent_coef, 0.0, 1.0)?;
-        real("ppo.vf_coef", p.vf_coef, 0.0, 100.0)?;
+        number_in("ppo.vf_clip_coef", p.vf_clip_coef, 0.0, 1.0e6)?;
+        number_in("ppo.ent_coef", p.ent_coef, 0.0, 1.0)?;
+        number_in("ppo.vf_coef", p.vf_coef, 0.0, 100.0)?;
         open_above("ppo.max_grad_norm", p.max_grad_norm, 0.0, 1.0e6)?;
-        int("ppo.update_epochs", p.update_epochs as u64, 1, 100)?;
-        int("ppo.rollout_steps", p.rollout_steps as u64, 1, 1_000_000)?;
+        integer_in("ppo.update_epochs", p.update_epochs as u64, 1, 100)?;
+        integer_in("ppo.rollout_steps", p.rollout_steps as u64, 1, 1_000_000)?;
         let batch = (p.rollout_steps * self.num_agents().max(1)) as u64;
-        int("ppo.num_minibatches", p.num_minibatches as u64, 1, batch)?;
+        integer_in("ppo.num_minibatches", p.num_minibatches as u64, 1, batch)?;
         open_above("ppo.obs_clip", p.obs_clip, 0.0, 1.0e6)?;
-        real("ppo.obs_var_floor", p.obs_var_floor, 0.0, 100.0)?;
+        number_in("ppo.obs_var_floor", p.obs_var_floor, 0.0, 100.0)?;
         open_above("ppo.adam_eps", p.adam_eps, 0.0, 1.0)?;
-        real("ppo.init_log_std", p.init_log_std, -5.0, 2.0)?;
+        number_in("ppo.init_log_std", p.init_log_std, -5.0, 2.0)?;
         if let Some(f) = p.final_log_std {
-            real("ppo.final_log_std", f, -5.0, 2.0)?;
+            number_in("ppo.final_log_std", f, -5.0, 2.0)?;
         }
         let d = &self.discriminator;
         open_above("discriminator.learning_rate", d.learning_rate, 0.0, 1.0)?;
-        real(
+        number_in(
             "discriminator.gradient_penalty",
             d.gradient_penalty,
             0.0,
             1.0e4,
         )?;
-        int(
+        integer_in(
             "discriminator.update_epochs",
             d.update_epochs as u64,
             1,
             100,
         )?;
-        int(
+        integer_in(
             "discriminator.num_minibatches",
             d.num_minibatches as u64,
             1,
@@ -437,20 +415,20 @@ impl ExperimentConfig {
         )?;
         let b = &self.bc;
         open_above("bc.learning_rate", b.learning_rate, 0.0, 1.0)?;
-        int("bc.batch_size", b.batch_size as u64, 1, 1_000_000)?;
-        int(
+        integer_in("bc.batch_size", b.batch_size as u64, 1, 1_000_000)?;
+        integer_in(
             "bc.updates_per_iteration",
             b.updates_per_iteration as u64,
             1,
             1_000_000,
         )?;
-        int(
+        integer_in(
             "bc.pretrain_updates",
             b.pretrain_updates as u64,
             0,
             1_000_000,
         )?;
-        real("bc.regularization", b.regularization, 0.0, 1.0e4)?;
+        number_in("bc.regularization", b.regularization, 0.0, 1.0e4)?;
         // Both learn from τ_E beside the discriminator; PPO has no τ_E and BC is only the fit.
         let imitation_only = |field: &str, what: &str, set: bool, got: String| {
             if set && !self.algorithm.uses_discriminator() {
@@ -470,7 +448,7 @@ impl ExperimentConfig {
             b.regularization > 0.0,
             b.regularization.to_string(),
         )?;
-        int("bc.dagger_rows", b.dagger_rows as u64, 0, 10_000_000)?;
+        integer_in("bc.dagger_rows", b.dagger_rows as u64, 0, 10_000_000)?;
         // Labels feed a BC loss: BC's own, or IADRL/GAIL's regularization term.
         let no_bc_loss = match self.algorithm {
             Algorithm::Bc => None,
@@ -490,20 +468,20 @@ impl ExperimentConfig {
             b.pretrain_updates > 0,
             b.pretrain_updates.to_string(),
         )?;
-        int(
+        integer_in(
             "dataset.episodes_per_scenario",
             self.dataset.episodes_per_scenario as u64,
             1,
             10_000,
         )?;
-        int(
+        integer_in(
             "budget_env_steps",
             self.budget_env_steps,
             1,
             100_000_000_000,
         )?;
-        int("num_worlds", self.num_worlds as u64, 1, 1024)?;
-        int("eval_episodes", self.eval_episodes as u64, 1, 100_000)?;
+        integer_in("num_worlds", self.num_worlds as u64, 1, 1024)?;
+        integer_in("eval_episodes", self.eval_episodes as u64, 1, 100_000)?;
         Ok(())
     }
 }

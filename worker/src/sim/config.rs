@@ -6,6 +6,9 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
+pub use super::config_error::{ConfigError, parse_toml};
+use super::config_error::{integer_in, number_in};
+
 /// Largest number of coalitions in one world. Each coalition's targets get their own
 /// collision-group bit so that a coalition's rays see only its own targets (see
 /// `sensors.rs`); 16 leaves the other group bits for walls, floor, UGVs, UAVs and rays.
@@ -411,103 +414,6 @@ impl Default for SimConfig {
     }
 }
 
-/// An invalid configuration: which field (a dotted path), and what is allowed. The trainer's
-/// experiment spec reuses this type, so every config error of the project reads the same.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("`{field}` {message}")]
-pub struct ConfigError {
-    field: String,
-    message: String,
-}
-
-impl ConfigError {
-    /// A new error for `field` (a dotted path such as `reward.ugv_step`).
-    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self {
-            field: field.into(),
-            message: message.into(),
-        }
-    }
-
-    /// The dotted path of the offending field, e.g. `"reward.ugv_step"`.
-    pub fn field(&self) -> &str {
-        &self.field
-    }
-
-    /// What is allowed, and what was given.
-    pub fn message(&self) -> &str {
-        &self.message
-    }
-
-    /// The same error for a config nested under `prefix` (e.g. `env` ⇒ `env.reward.ugv_step`).
-    #[must_use]
-    pub fn within(self, prefix: &str) -> Self {
-        Self {
-            field: format!("{prefix}.{}", self.field),
-            message: self.message,
-        }
-    }
-}
-
-/// Parses a TOML document into `T` (unknown fields refused by `T`'s serde attributes), naming
-/// the field of a parse error by its dotted key, or `fallback` when the error has no position.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(
-    doc: &str,
-    fallback: &str,
-) -> Result<T, ConfigError> {
-    toml::from_str(doc).map_err(|e| {
-        let field = e
-            .span()
-            .map(|sp| toml_key_at(doc, sp.start))
-            .filter(|f| !f.is_empty())
-            .unwrap_or_else(|| fallback.to_string());
-        ConfigError::new(field, e.message().to_string())
-    })
-}
-
-/// The dotted key of the TOML line holding byte `pos`: the `[table]` header above it, then
-/// the key before `=`; a header line names its own table; empty when there is no key.
-fn toml_key_at(doc: &str, pos: usize) -> String {
-    let pos = pos.min(doc.len());
-    let line_start = doc[..pos].rfind('\n').map_or(0, |i| i + 1);
-    let line = doc[line_start..].lines().next().unwrap_or("");
-    let key = line.split('=').next().unwrap_or("").trim();
-    let key = key.trim_matches(['[', ']']).trim();
-    let table = doc[..line_start]
-        .lines()
-        .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('[') && l.ends_with(']'))
-        .map(|l| l.trim_matches(['[', ']']).trim());
-    match table {
-        Some(t) if !key.is_empty() && !line.trim_start().starts_with('[') => format!("{t}.{key}"),
-        _ => key.to_string(),
-    }
-}
-
-/// Checks that `v` is finite and in [lo, hi].
-fn range(field: &str, v: f32, lo: f32, hi: f32) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= lo && v <= hi {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be a finite number in [{lo}, {hi}] (got {v})"),
-        ))
-    }
-}
-
-fn count(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ConfigError> {
-    if (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(ConfigError::new(
-            field,
-            format!("must be an integer in [{lo}, {hi}] (got {v})"),
-        ))
-    }
-}
-
 impl SimConfig {
     /// Parses a TOML document (unknown fields and layouts are refused) and validates it.
     pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
@@ -518,16 +424,16 @@ impl SimConfig {
 
     /// Checks every field; the error names the first offending one and its allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        count("coalitions", self.coalitions, 1, MAX_COALITIONS)?;
-        count("max_targets", self.max_targets, 1, MAX_TARGET_SLOTS)?;
-        count("max_steps", self.max_steps, 1, 10_000_000)?;
-        range("dt", self.dt, 0.001, 0.5)?;
-        count("substeps", self.substeps, 1, 64)?;
+        integer_in("coalitions", self.coalitions, 1, MAX_COALITIONS)?;
+        integer_in("max_targets", self.max_targets, 1, MAX_TARGET_SLOTS)?;
+        integer_in("max_steps", self.max_steps, 1, 10_000_000)?;
+        number_in("dt", self.dt, 0.001, 0.5)?;
+        integer_in("substeps", self.substeps, 1, 64)?;
         let n = self.targets.num_targets();
         match &self.targets {
             TargetSelection::Random { low, high } => {
-                count("targets.low", *low, 0, MAX_TARGET_SLOTS)?;
-                count("targets.high", *high, 0, MAX_TARGET_SLOTS)?;
+                integer_in("targets.low", *low, 0, MAX_TARGET_SLOTS)?;
+                integer_in("targets.high", *high, 0, MAX_TARGET_SLOTS)?;
                 if low + high == 0 {
                     return Err(ConfigError::new(
                         "targets.high",
@@ -543,16 +449,16 @@ impl SimConfig {
                     ));
                 }
                 for (i, p) in positions.iter().enumerate() {
-                    range(&format!("targets.positions[{i}].x"), p[0], -24.5, 24.5)?;
-                    range(&format!("targets.positions[{i}].y"), p[1], -24.5, 24.5)?;
-                    range(&format!("targets.positions[{i}].z"), p[2], 0.1, 6.9)?;
+                    number_in(&format!("targets.positions[{i}].x"), p[0], -24.5, 24.5)?;
+                    number_in(&format!("targets.positions[{i}].y"), p[1], -24.5, 24.5)?;
+                    number_in(&format!("targets.positions[{i}].z"), p[2], 0.1, 6.9)?;
                 }
             }
             TargetSelection::Scenario { .. } | TargetSelection::PathTest => {}
         }
         if let SpawnSelection::Fixed { x, y } = self.spawn {
-            range("spawn.x", x, -24.0, 24.0)?;
-            range("spawn.y", y, -24.0, 24.0)?;
+            number_in("spawn.x", x, -24.0, 24.0)?;
+            number_in("spawn.y", y, -24.0, 24.0)?;
             if self.coalitions > 1 {
                 return Err(ConfigError::new(
                     "spawn.kind",
@@ -597,41 +503,41 @@ impl SimConfig {
             ("ugv_agent_collision", r.ugv_agent_collision),
             ("final_reward", r.final_reward),
         ] {
-            range(&format!("reward.{name}"), v, -1.0e4, 1.0e4)?;
+            number_in(&format!("reward.{name}"), v, -1.0e4, 1.0e4)?;
         }
         let g = &self.ugv;
-        range("ugv.max_speed", g.max_speed, 0.01, 20.0)?;
-        range("ugv.max_accel", g.max_accel, 0.01, 100.0)?;
+        number_in("ugv.max_speed", g.max_speed, 0.01, 20.0)?;
+        number_in("ugv.max_accel", g.max_accel, 0.01, 100.0)?;
         for (i, h) in g.half_extents.iter().enumerate() {
-            range(&format!("ugv.half_extents[{i}]"), *h, 0.05, 1.0)?;
+            number_in(&format!("ugv.half_extents[{i}]"), *h, 0.05, 1.0)?;
         }
-        range("ugv.reach_height", g.reach_height, 0.2, 3.0)?;
-        range("ugv.reach_radius", g.reach_radius, 0.1, 5.0)?;
+        number_in("ugv.reach_height", g.reach_height, 0.2, 3.0)?;
+        number_in("ugv.reach_radius", g.reach_radius, 0.1, 5.0)?;
         let a = &self.uav;
-        range("uav.max_speed", a.max_speed, 0.01, 20.0)?;
-        range("uav.max_accel", a.max_accel, 0.01, 100.0)?;
+        number_in("uav.max_speed", a.max_speed, 0.01, 20.0)?;
+        number_in("uav.max_accel", a.max_accel, 0.01, 100.0)?;
         for (i, h) in a.half_extents.iter().enumerate() {
-            range(&format!("uav.half_extents[{i}]"), *h, 0.02, 1.0)?;
+            number_in(&format!("uav.half_extents[{i}]"), *h, 0.02, 1.0)?;
         }
-        range("uav.reach_radius", a.reach_radius, 0.1, 5.0)?;
-        range("uav.dock_radius", a.dock_radius, 0.05, 2.0)?;
-        range("uav.dock_max_rel_speed", a.dock_max_rel_speed, 0.01, 20.0)?;
-        range("uav.takeoff_threshold", a.takeoff_threshold, 0.0, 0.99)?;
-        range("uav.takeoff_speed", a.takeoff_speed, 0.01, 20.0)?;
-        range(
+        number_in("uav.reach_radius", a.reach_radius, 0.1, 5.0)?;
+        number_in("uav.dock_radius", a.dock_radius, 0.05, 2.0)?;
+        number_in("uav.dock_max_rel_speed", a.dock_max_rel_speed, 0.01, 20.0)?;
+        number_in("uav.takeoff_threshold", a.takeoff_threshold, 0.0, 0.99)?;
+        number_in("uav.takeoff_speed", a.takeoff_speed, 0.01, 20.0)?;
+        number_in(
             "uav.forced_landing_speed",
             a.forced_landing_speed,
             0.01,
             20.0,
         )?;
         let b = &self.battery;
-        range("battery.capacity_s", b.capacity_s, 0.05, 1.0e5)?;
-        range("battery.recharge_rate", b.recharge_rate, 0.0, 1.0e3)?;
+        number_in("battery.capacity_s", b.capacity_s, 0.05, 1.0e5)?;
+        number_in("battery.recharge_rate", b.recharge_rate, 0.0, 1.0e3)?;
         let s = &self.sensors;
-        range("sensors.range", s.range, 0.5, 100.0)?;
-        count("sensors.ugv_rays", s.ugv_rays, 0, 256)?;
-        count("sensors.uav_rays_per_ring", s.uav_rays_per_ring, 0, 256)?;
-        range(
+        number_in("sensors.range", s.range, 0.5, 100.0)?;
+        integer_in("sensors.ugv_rays", s.ugv_rays, 0, 256)?;
+        integer_in("sensors.uav_rays_per_ring", s.uav_rays_per_ring, 0, 256)?;
+        number_in(
             "sensors.uav_ring_elevation_deg",
             s.uav_ring_elevation_deg,
             0.0,

@@ -27,6 +27,7 @@
 pub mod agents;
 pub mod bench;
 pub mod config;
+pub mod config_error;
 pub mod episode;
 pub mod navigation;
 pub mod obs;
