@@ -120,6 +120,73 @@ async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated
     );
 }
 
+/// `coalition tenant rotate-key` / `revoke-key NAME --json` against the running server's data
+/// directory.
+fn key_command(s: &TestServer, verb: &str, name: &str) -> (bool, serde_json::Value, String) {
+    let out = std::process::Command::new(BIN)
+        .args(["tenant", verb, name, "--json", "--data"])
+        .arg(s.data())
+        .output()
+        .unwrap();
+    let json = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    (
+        out.status.success(),
+        json,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[tokio::test]
+async fn a_rotated_key_replaces_every_earlier_one_and_a_revoked_tenant_is_refused() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let old = s.tenant("rotating", 1, 10);
+    let before = s.client(&old).await;
+    let e = before
+        .create(create_req("r1", tiny_spec("kept", 2, 32, 0)))
+        .await
+        .unwrap();
+    let (ok, v, err) = key_command(&s, "rotate-key", "rotating");
+    assert!(ok, "{err}");
+    assert_eq!(v["revoked"], 1);
+    let new = v["key"].as_str().unwrap().to_string();
+    assert_ne!(new, old);
+    // The running server refuses the old key on its next call and takes the new one, which
+    // sees the tenant's experiments as before.
+    assert_eq!(
+        client_code(before.get(&e.id).await).code(),
+        tonic::Code::Unauthenticated
+    );
+    let after = s.client(&new).await;
+    assert_eq!(after.get(&e.id).await.unwrap().name, "kept");
+    let rest = |key: &str| format!("Bearer {key}");
+    let path = format!("/api/v1/experiments/{}", e.id);
+    assert_eq!(
+        s.get(&path, &[("Authorization", &rest(&old))]).await.status,
+        401
+    );
+    assert_eq!(
+        s.get(&path, &[("Authorization", &rest(&new))]).await.status,
+        200
+    );
+    // Revoking locks the tenant out until the next rotation.
+    let (ok, v, err) = key_command(&s, "revoke-key", "rotating");
+    assert!(ok, "{err}");
+    assert_eq!(v["revoked"], 1);
+    assert_eq!(
+        client_code(after.get(&e.id).await).code(),
+        tonic::Code::Unauthenticated
+    );
+    let (ok, v, _) = key_command(&s, "rotate-key", "rotating");
+    assert!(ok);
+    assert_eq!(v["revoked"], 0, "nothing was live after the revoke");
+    let again = s.client(v["key"].as_str().unwrap()).await;
+    assert_eq!(again.get(&e.id).await.unwrap().name, "kept");
+    // An unknown tenant is an error that names it, and changes nothing.
+    let (ok, _, err) = key_command(&s, "revoke-key", "nobody");
+    assert!(!ok);
+    assert!(err.contains("tenant `nobody`"), "{err}");
+}
+
 #[tokio::test]
 async fn a_full_queue_quota_answers_resource_exhausted() {
     let s = spawn_server(ServeOpts::default()).await;

@@ -133,6 +133,23 @@ pub struct WorkerArgs {
 pub enum TenantCommand {
     /// Create a tenant and print its API key (shown once).
     Create(TenantCreateArgs),
+    /// Issue a new API key for a tenant and revoke all its earlier ones (print the new key).
+    RotateKey(TenantKeyArgs),
+    /// Revoke every API key of a tenant: it is refused until `rotate-key`.
+    RevokeKey(TenantKeyArgs),
+}
+
+/// `coalition tenant rotate-key` / `revoke-key`
+#[derive(Args, Debug)]
+pub struct TenantKeyArgs {
+    /// Tenant name.
+    pub name: String,
+    /// The server's data directory.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `coalition tenant create`
@@ -288,6 +305,8 @@ pub fn run(cmd: ServiceCommand) -> anyhow::Result<()> {
             ServiceCommand::Serve(a) => serve(a.opts).await,
             ServiceCommand::Worker(a) => worker(a).await,
             ServiceCommand::Tenant(TenantCommand::Create(a)) => tenant_create(a).await,
+            ServiceCommand::Tenant(TenantCommand::RotateKey(a)) => tenant_rotate_key(a).await,
+            ServiceCommand::Tenant(TenantCommand::RevokeKey(a)) => tenant_revoke_key(a).await,
             ServiceCommand::Submit(a) => submit(a).await,
             ServiceCommand::List(a) => list(a).await,
             ServiceCommand::Watch(a) => {
@@ -530,6 +549,43 @@ async fn tenant_create(a: TenantCreateArgs) -> anyhow::Result<()> {
     } else {
         println!("tenant {} ({})", k.tenant.name, k.tenant.id);
         println!("API key (shown once, store it now): {}", k.key);
+    }
+    store.close().await;
+    Ok(())
+}
+
+async fn tenant_rotate_key(a: TenantKeyArgs) -> anyhow::Result<()> {
+    let store = Store::open(&a.data, std::sync::Arc::new(SystemClock)).await?;
+    let (k, revoked) = store.rotate_key(&a.name).await?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"tenant": k.tenant.name, "tenant_id": k.tenant.id, "key": k.key, "revoked": revoked})
+        );
+    } else {
+        println!(
+            "tenant {} ({}): {revoked} earlier key(s) revoked",
+            k.tenant.name, k.tenant.id
+        );
+        println!("API key (shown once, store it now): {}", k.key);
+    }
+    store.close().await;
+    Ok(())
+}
+
+async fn tenant_revoke_key(a: TenantKeyArgs) -> anyhow::Result<()> {
+    let store = Store::open(&a.data, std::sync::Arc::new(SystemClock)).await?;
+    let (t, revoked) = store.revoke_keys(&a.name).await?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"tenant": t.name, "tenant_id": t.id, "revoked": revoked})
+        );
+    } else {
+        println!(
+            "tenant {} ({}): {revoked} key(s) revoked; `coalition tenant rotate-key {}` issues a new one",
+            t.name, t.id, t.name
+        );
     }
     store.close().await;
     Ok(())

@@ -111,6 +111,51 @@ impl Store {
         })
     }
 
+    /// Revokes every live API key of the tenant named `name` (it is locked out until a
+    /// [`rotate_key`](Self::rotate_key)); returns the tenant and how many keys were revoked.
+    /// Takes effect on the next call: keys are checked against the store on every request.
+    pub async fn revoke_keys(&self, name: &str) -> Result<(Tenant, u64)> {
+        let tenant = self.tenant_by_name(name).await?;
+        let n = sqlx::query(
+            "UPDATE api_keys SET revoked_at = ? WHERE tenant_id = ? AND revoked_at IS NULL",
+        )
+        .bind(self.now_ms())
+        .bind(&tenant.id)
+        .execute(&self.writer)
+        .await?
+        .rows_affected();
+        Ok((tenant, n))
+    }
+
+    /// A new API key for the tenant named `name`, every earlier key revoked in the same
+    /// transaction (a leaked key stops working the moment its replacement exists); returns
+    /// the new key and how many were revoked.
+    pub async fn rotate_key(&self, name: &str) -> Result<(ApiKey, u64)> {
+        let tenant = self.tenant_by_name(name).await?;
+        let now = self.now_ms();
+        let mut tx = self.writer.begin().await?;
+        let revoked = sqlx::query(
+            "UPDATE api_keys SET revoked_at = ? WHERE tenant_id = ? AND revoked_at IS NULL",
+        )
+        .bind(now)
+        .bind(&tenant.id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        let key = format!("coal_{}", random_hex(32));
+        sqlx::query(
+            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
+        )
+        .bind(sha256_hex(key.as_bytes()))
+        .bind(&tenant.id)
+        .bind(&key[..13])
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok((ApiKey { tenant, key }, revoked))
+    }
+
     /// The tenant a key belongs to; `Unauthenticated` for an unknown or revoked key.
     pub async fn authenticate(&self, key: &str) -> Result<Tenant> {
         let hash = sha256_hex(key.as_bytes());
