@@ -224,6 +224,8 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
     let st = w.heartbeat(hb(&old.lease_token)).await.unwrap_err();
     assert_eq!(st.code(), tonic::Code::FailedPrecondition);
     assert!(st.message().contains("lease"), "{}", st.message());
+    // Typed over the wire: what the worker tests to abandon the job.
+    assert!(coalition_proto::is_lease_lost(&st), "{:?}", st.metadata());
     let points = vec![pb::MetricPoint {
         key: "k".into(),
         step: 1,

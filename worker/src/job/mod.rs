@@ -51,8 +51,7 @@ pub enum JobError {
 
 impl JobError {
     fn rpc(call: &'static str, status: tonic::Status) -> Self {
-        if status.code() == tonic::Code::FailedPrecondition && status.message().starts_with("lease")
-        {
+        if coalition_proto::is_lease_lost(&status) {
             JobError::LeaseLost
         } else {
             JobError::Rpc { call, status }
