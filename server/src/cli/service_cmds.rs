@@ -71,13 +71,13 @@ pub struct ServiceOpts {
     #[arg(long, env = "COALITION_WORKER_TOKEN", hide_env_values = true)]
     pub worker_token: Option<String>,
     /// Lease length after each heartbeat, ms.
-    #[arg(long, default_value_t = 30_000)]
+    #[arg(long, default_value_t = QueueConfig::default().lease_ttl.as_millis() as u64)]
     pub lease_ttl_ms: u64,
     /// First retry delay after a failed or expired attempt, ms (doubles per attempt).
-    #[arg(long, default_value_t = 2_000)]
+    #[arg(long, default_value_t = QueueConfig::default().backoff_base.as_millis() as u64)]
     pub backoff_ms: u64,
     /// Attempts per experiment.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = QueueConfig::default().max_attempts)]
     pub max_attempts: u32,
     /// How often the rescuer looks for expired leases, ms.
     #[arg(long, default_value_t = 1_000)]
@@ -161,10 +161,10 @@ pub struct TenantCreateArgs {
     #[arg(long, default_value = "data")]
     pub data: PathBuf,
     /// Quota: experiments running at once.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = Quotas::default().max_running)]
     pub max_running: i64,
     /// Quota: experiments waiting in the queue.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = Quotas::default().max_queued)]
     pub max_queued: i64,
     /// Print `{"tenant":…,"key":…}`.
     #[arg(long)]
@@ -385,7 +385,7 @@ fn server_config(o: &ServiceOpts, worker_token: String) -> ServerConfig {
         queue: QueueConfig {
             lease_ttl: Duration::from_millis(o.lease_ttl_ms.max(100)),
             backoff_base: Duration::from_millis(o.backoff_ms),
-            backoff_max: Duration::from_secs(300),
+            backoff_max: QueueConfig::default().backoff_max,
             max_attempts: o.max_attempts.max(1),
         },
         rescue_interval: Duration::from_millis(o.rescue_interval_ms.max(10)),
