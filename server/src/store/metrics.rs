@@ -152,16 +152,7 @@ impl Store {
             }
         }
         let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let held: Option<i64> = sqlx::query_scalar(
-            "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
-        )
-        .bind(experiment_id)
-        .bind(lease_token)
-        .fetch_optional(&mut *tx)
-        .await?;
-        if held.is_none() {
-            return Err(Error::LeaseLost);
-        }
+        super::hold_lease(&mut tx, experiment_id, lease_token).await?;
         for chunk in points.chunks(ROWS_PER_STATEMENT) {
             let sql = if chunk.len() == ROWS_PER_STATEMENT {
                 FULL_UPSERT.clone()

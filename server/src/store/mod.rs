@@ -133,6 +133,24 @@ impl Drop for TmpDir {
     }
 }
 
+/// Inside a write transaction: `LeaseLost` unless `token` is the current lease of running
+/// experiment `id`. Writes a worker makes for its job (metrics, artifacts) check this in the
+/// same transaction as the write, so a re-leased job never takes a stale worker's rows.
+pub(crate) async fn hold_lease(
+    tx: &mut sqlx::SqliteConnection,
+    id: &str,
+    token: &str,
+) -> Result<()> {
+    let held: Option<i64> = sqlx::query_scalar(
+        "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
+    )
+    .bind(id)
+    .bind(token)
+    .fetch_optional(tx)
+    .await?;
+    held.map(|_| ()).ok_or(Error::LeaseLost)
+}
+
 fn older_than(meta: &std::fs::Metadata, age: Duration) -> bool {
     meta.modified()
         .ok()
