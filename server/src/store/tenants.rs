@@ -47,6 +47,26 @@ impl Default for Quotas {
     }
 }
 
+/// A new API key for tenant `tenant_id`, stored as its SHA-256 (and its first 13 characters,
+/// to tell keys apart); the key itself is returned once.
+async fn insert_key(
+    conn: &mut sqlx::SqliteConnection,
+    tenant_id: &str,
+    now: i64,
+) -> Result<String> {
+    let key = format!("coal_{}", random_hex(32));
+    sqlx::query(
+        "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
+    )
+    .bind(sha256_hex(key.as_bytes()))
+    .bind(tenant_id)
+    .bind(&key[..13])
+    .bind(now)
+    .execute(conn)
+    .await?;
+    Ok(key)
+}
+
 impl Store {
     /// Creates a tenant and its first API key.
     pub async fn create_tenant(&self, name: &str, quotas: Quotas) -> Result<ApiKey> {
@@ -72,16 +92,7 @@ impl Store {
             )));
         }
         res?;
-        let key = format!("coal_{}", random_hex(32));
-        sqlx::query(
-            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
-        )
-        .bind(sha256_hex(key.as_bytes()))
-        .bind(&id)
-        .bind(&key[..13])
-        .bind(now)
-        .execute(&mut *tx)
-        .await?;
+        let key = insert_key(&mut tx, &id, now).await?;
         tx.commit().await?;
         let tenant = Tenant {
             id,
@@ -95,16 +106,8 @@ impl Store {
 
     /// A further API key for an existing tenant (shown once, stored hashed).
     pub async fn create_api_key(&self, tenant: &Tenant) -> Result<ApiKey> {
-        let key = format!("coal_{}", random_hex(32));
-        sqlx::query(
-            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
-        )
-        .bind(sha256_hex(key.as_bytes()))
-        .bind(&tenant.id)
-        .bind(&key[..13])
-        .bind(self.now_ms())
-        .execute(&self.writer)
-        .await?;
+        let mut conn = self.writer.acquire().await?;
+        let key = insert_key(&mut conn, &tenant.id, self.now_ms()).await?;
         Ok(ApiKey {
             tenant: tenant.clone(),
             key,
@@ -142,16 +145,7 @@ impl Store {
         .execute(&mut *tx)
         .await?
         .rows_affected();
-        let key = format!("coal_{}", random_hex(32));
-        sqlx::query(
-            "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
-        )
-        .bind(sha256_hex(key.as_bytes()))
-        .bind(&tenant.id)
-        .bind(&key[..13])
-        .bind(now)
-        .execute(&mut *tx)
-        .await?;
+        let key = insert_key(&mut tx, &tenant.id, now).await?;
         tx.commit().await?;
         Ok((ApiKey { tenant, key }, revoked))
     }
