@@ -3,25 +3,9 @@
 use crate::{sim, step};
 use coalition_worker::sim::{RewardTable, SimConfig, TargetSelection, VecSim};
 
-/// Distinct values, so every sum identifies its events.
-fn table() -> RewardTable {
-    RewardTable {
-        ugv_step: -0.125,
-        uav_step: -0.5,
-        ugv_target: 7.0,
-        uav_bad_target: -11.0,
-        uav_good_target: 13.0,
-        uav_obstacle_collision: -17.0,
-        uav_agent_collision: -19.0,
-        ugv_obstacle_collision: -23.0,
-        ugv_agent_collision: -29.0,
-        final_reward: 31.0,
-    }
-}
-
 fn cfg(positions: Vec<[f32; 3]>, coalitions: usize) -> SimConfig {
     SimConfig {
-        reward: table(),
+        reward: T,
         coalitions,
         targets: TargetSelection::Fixed { positions },
         ..SimConfig::default()
@@ -37,6 +21,7 @@ fn start(positions: Vec<[f32; 3]>, coalitions: usize) -> (VecSim, Vec<f32>) {
 }
 
 const FAR: [f32; 3] = [20.0, -19.0, 0.8];
+/// Distinct values, so every sum identifies its events.
 const T: RewardTable = RewardTable {
     ugv_step: -0.125,
     uav_step: -0.5,
@@ -52,7 +37,6 @@ const T: RewardTable = RewardTable {
 
 #[test]
 fn step_costs_ugv_always_uav_only_airborne() {
-    assert_eq!(table(), T);
     let (mut s, mut obs) = start(vec![FAR], 1);
     let r = step(&mut s, &mut obs, &[0.0; 5]);
     assert_eq!(r.rewards[0], T.ugv_step, "a docked UAV rides for free");
