@@ -5,7 +5,7 @@
 //! drives it, instead of aborting on allocation on every attempt or pinning a worker for hours.
 //!
 //! The figures are upper-bound estimates from the shapes the trainer allocates
-//! (`worker/src/rl/trainer.rs`: the `T × N` rollout buffer, `[in, out]` weights with AdamW's two
+//! (`worker/src/rl/rollout.rs`: the `T × N` rollout buffer, `[in, out]` weights with AdamW's two
 //! moments and a gradient, minibatch activations); they are not measured, and are meant to be
 //! within a small factor, which is what a limit needs.
 

@@ -1,7 +1,7 @@
 //! Warehouse geometry (paper §IV-A-1, Figs. 3 and 13): walls, the cross with doorways, rack
 //! rows, aisle obstacles, rack faces for targets, spawn slots and the demonstrator's waypoints.
 //!
-//! Pure geometry, no physics: `world.rs` turns the boxes into rapier colliders and
+//! Pure geometry, no physics: `world/` turns the boxes into rapier colliders and
 //! `render.rs` draws them. Units are metres, z up, the floor is x, y ∈ [−25, 25].
 //!
 //! Each sub-zone is laid out in *zone-local* coordinates (u, v) ∈ [0, 25]², measured from
