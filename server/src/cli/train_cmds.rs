@@ -602,19 +602,26 @@ fn torch_reference(obs: usize, threads: usize) -> Option<serde_json::Value> {
 }
 
 /// Env steps per second of whole training iterations (rollout + update) for `cfg`.
+/// Env steps per second of `cfg`'s training: the median over `iterations` timed iterations
+/// (after one of warm-up: allocations, page faults), since single iterations on a shared VM
+/// swing by tens of percent.
 fn throughput(cfg: &ExperimentConfig, iterations: usize, threads: &Threads) -> anyhow::Result<f64> {
     let expert = rl::data::load_expert(cfg)?;
     let mut t = Trainer::for_sim(cfg.clone(), expert)?;
     t.set_threads(threads.clone());
-    // One iteration of warm-up (allocations, page faults), then timed ones.
     t.run_iteration(&mut rl::NullSink)?;
-    let start = std::time::Instant::now();
-    let s0 = t.env_steps();
+    let mut rates = Vec::with_capacity(iterations);
     for _ in 0..iterations {
+        let (start, s0) = (std::time::Instant::now(), t.env_steps());
         t.run_iteration(&mut rl::NullSink)?;
+        rates.push((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64());
     }
-    Ok((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64())
+    rates.sort_by(f64::total_cmp);
+    Ok(rates[rates.len() / 2])
 }
+
+/// Timed iterations per throughput figure.
+const THROUGHPUT_ITERATIONS: usize = 5;
 
 /// Training completion the time-to-completion figure waits for, and the iterations it averages.
 const COMPLETION_TARGET: f64 = 0.95;
@@ -718,7 +725,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         let mut paper = throughput_config(&ExperimentConfig::default());
         paper.algorithm = alg;
         paper.ppo.rollout_steps = 512;
-        let sps = throughput(&paper, 2, &threads)?;
+        let sps = throughput(&paper, THROUGHPUT_ITERATIONS, &threads)?;
         emit(
             &args,
             &serde_json::json!({
@@ -730,7 +737,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
         let quick = throughput_config(&super::reproduce::for_algorithm(&quick_spec, alg));
-        let sps = throughput(&quick, 2, &threads)?;
+        let sps = throughput(&quick, THROUGHPUT_ITERATIONS, &threads)?;
         emit(
             &args,
             &serde_json::json!({
