@@ -98,17 +98,21 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
+/// τ_E, or the error of a run that has none.
+fn expert_of(expert: &Option<ExpertData>) -> Result<&ExpertData, TrainError> {
+    expert
+        .as_ref()
+        .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))
+}
+
 /// The rows the BC losses sample: τ_E, then DAgger's.
 fn bc_rows<'a>(
     expert: &'a Option<ExpertData>,
     dagger: &'a Option<Relabelled>,
     norm: &'a ObsNormalizer,
 ) -> Result<BcRows<'a>, TrainError> {
-    let expert = expert
-        .as_ref()
-        .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))?;
     Ok(BcRows {
-        expert,
+        expert: expert_of(expert)?,
         dagger: dagger.as_ref(),
         norm,
     })
@@ -317,9 +321,7 @@ impl Trainer {
     }
 
     fn demonstrations(&self) -> Result<&ExpertData, TrainError> {
-        self.expert
-            .as_ref()
-            .ok_or_else(|| TrainError::Dataset("no demonstrations".into()))
+        expert_of(&self.expert)
     }
 
     /// τ_E's observations, normalised (what D sees as the expert's).
