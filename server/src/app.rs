@@ -1,6 +1,7 @@
 //! The running service: binds the gRPC and HTTP listeners (port 0 works, and the bound ports
 //! are exposed, as zero2prod's `Application::build` does), starts the rescuer, and serves
-//! until shut down.
+//! until shut down; [`start`] runs it with its supervised local workers, as `serve` and
+//! `quickstart` do.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -10,10 +11,12 @@ use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
+use anyhow::Context;
+
 use crate::queue::{Queue, QueueConfig};
 use crate::state::{AppState, Limits};
-use crate::store::{Store, SystemClock};
-use crate::supervisor::stopped;
+use crate::store::{Store, SystemClock, random_hex};
+use crate::supervisor::{SupervisorConfig, stopped, supervise};
 
 /// How to run the service.
 #[derive(Debug, Clone)]
@@ -46,7 +49,6 @@ pub struct Application {
 impl Application {
     /// Opens the store and binds both listeners.
     pub async fn build(cfg: ServerConfig) -> anyhow::Result<Self> {
-        use anyhow::Context;
         let store = Store::open(&cfg.data_dir, Arc::new(SystemClock))
             .await
             .with_context(|| format!("opening the store in {}", cfg.data_dir.display()))?;
@@ -149,4 +151,172 @@ async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Rec
             _ = stopped(&mut stop) => return,
         }
     }
+}
+
+/// Listener, queue, limit and local-worker options of a service as `serve` and `quickstart`
+/// run it (also their command-line flags).
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServiceOpts {
+    /// Data directory (SQLite file and artifacts).
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// gRPC listen address.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub grpc_addr: SocketAddr,
+    /// Dashboard (HTTP) listen address.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http_addr: SocketAddr,
+    /// Local worker processes to run and supervise.
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    /// Compute threads of the local workers in all, split evenly between them (at least one
+    /// each; default: the machine's cores).
+    #[arg(long, default_value_t = coalition_worker::threads::machine_threads())]
+    pub threads: usize,
+    /// Token remote workers must present (default: a fresh random one, printed at start).
+    #[arg(long, env = "COALITION_WORKER_TOKEN", hide_env_values = true)]
+    pub worker_token: Option<String>,
+    /// Lease length after each heartbeat, ms.
+    #[arg(long, default_value_t = QueueConfig::default().lease_ttl.as_millis() as u64)]
+    pub lease_ttl_ms: u64,
+    /// First retry delay after a failed or expired attempt, ms (doubles per attempt).
+    #[arg(long, default_value_t = QueueConfig::default().backoff_base.as_millis() as u64)]
+    pub backoff_ms: u64,
+    /// Attempts per experiment.
+    #[arg(long, default_value_t = QueueConfig::default().max_attempts)]
+    pub max_attempts: u32,
+    /// How often the rescuer looks for expired leases, ms.
+    #[arg(long, default_value_t = 1_000)]
+    pub rescue_interval_ms: u64,
+    /// Largest estimated worker memory of one experiment (e.g. 4GiB, 512M); a bigger spec is
+    /// refused at CreateExperiment naming the field that drives the estimate.
+    #[arg(long, default_value = "4GiB", value_parser = crate::resources::parse_size)]
+    pub max_job_memory: u64,
+    /// Largest estimated compute of one training iteration (initialisation included), FLOPs.
+    #[arg(long, default_value_t = crate::resources::JobLimits::default().max_iteration_flops)]
+    pub max_iteration_flops: f64,
+    /// WatchExperiment streams one tenant may hold open at once.
+    #[arg(long, default_value_t = Limits::default().max_watch_streams)]
+    pub max_watch_streams: usize,
+}
+
+impl ServiceOpts {
+    /// The application's part of these options, with `worker_token`.
+    pub fn server_config(&self, worker_token: String) -> ServerConfig {
+        let o = self;
+        ServerConfig {
+            data_dir: o.data.clone(),
+            grpc_addr: o.grpc_addr,
+            http_addr: o.http_addr,
+            queue: QueueConfig {
+                lease_ttl: Duration::from_millis(o.lease_ttl_ms.max(100)),
+                backoff_base: Duration::from_millis(o.backoff_ms),
+                backoff_max: QueueConfig::default().backoff_max,
+                max_attempts: o.max_attempts.max(1),
+            },
+            rescue_interval: Duration::from_millis(o.rescue_interval_ms.max(10)),
+            limits: Limits {
+                job: crate::resources::JobLimits {
+                    max_job_memory: o.max_job_memory,
+                    max_iteration_flops: o.max_iteration_flops,
+                },
+                max_watch_streams: o.max_watch_streams,
+                ..Limits::default()
+            },
+            worker_token,
+        }
+    }
+}
+
+/// A running service: the application task, the supervisor of its local workers, and the way
+/// to stop both.
+pub struct Running {
+    /// The bound gRPC address.
+    pub grpc: SocketAddr,
+    /// The bound HTTP address.
+    pub http: SocketAddr,
+    stop: watch::Sender<bool>,
+    app: tokio::task::JoinHandle<anyhow::Result<()>>,
+    workers: tokio::task::JoinHandle<()>,
+    /// The service's store (quickstart creates its tenant with it).
+    pub store: Store,
+}
+
+impl Running {
+    /// Stops the workers, then the application, and waits for both.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(true);
+        let _ = self.workers.await;
+        self.app.await.context("server task")?
+    }
+}
+
+/// Starts the service of `o`: the application on its listeners (on free ports instead when
+/// `fall_back_to_free_ports` and the given ones are busy) and `o.workers` supervised worker
+/// processes of this executable, logging with `worker_log`. The running service and its
+/// worker token.
+pub async fn start(
+    o: &ServiceOpts,
+    fall_back_to_free_ports: bool,
+    worker_log: Option<&str>,
+) -> anyhow::Result<(Running, String)> {
+    let token = o
+        .worker_token
+        .clone()
+        .unwrap_or_else(|| format!("wtok_{}", random_hex(24)));
+    let mut cfg = o.server_config(token.clone());
+    let app = match Application::build(cfg.clone()).await {
+        Ok(a) => a,
+        Err(e) if fall_back_to_free_ports => {
+            tracing::warn!(error = %e, "default ports busy; using free ones");
+            cfg.grpc_addr.set_port(0);
+            cfg.http_addr.set_port(0);
+            Application::build(cfg.clone()).await?
+        }
+        Err(e) => return Err(e),
+    };
+    let (grpc, http) = (app.grpc_addr(), app.http_addr());
+    let store = app.state().store.clone();
+    let (stop, stop_rx) = watch::channel(false);
+    let mut rx = stop_rx.clone();
+    let app = tokio::spawn(app.run(async move {
+        let _ = rx.wait_for(|s| *s).await;
+    }));
+    let sup = SupervisorConfig {
+        workers: o.workers,
+        exe: std::env::current_exe().context("locating the coalition executable")?,
+        server_url: format!("http://{grpc}"),
+        token: token.clone(),
+        work_dir: o.data.join("work"),
+        log_filter: worker_log.map(str::to_string),
+        threads_per_worker: (o.threads / o.workers.max(1)).max(1),
+    };
+    let workers = tokio::spawn(supervise(sup, stop_rx));
+    Ok((
+        Running {
+            grpc,
+            http,
+            stop,
+            app,
+            workers,
+            store,
+        },
+        token,
+    ))
+}
+
+/// Resolves at Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
 }

@@ -32,6 +32,21 @@ pub struct Figure {
     pub detail: String,
 }
 
+impl std::fmt::Display for Figure {
+    /// `name value unit (target …) — detail`, aligned for a column of figures.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let target = self
+            .target
+            .map(|t| format!(" (target {t} {})", self.unit))
+            .unwrap_or_default();
+        write!(
+            f,
+            "{:<32} {:>12.1} {}{target}  — {}",
+            self.name, self.value, self.unit, self.detail
+        )
+    }
+}
+
 /// Runs every service benchmark.
 pub async fn run() -> anyhow::Result<Vec<Figure>> {
     let root = std::env::temp_dir().join(format!("coalition-bench-{}", random_hex(4)));

@@ -114,6 +114,24 @@ impl Client {
         Ok(self.raw.clone().get_experiment(r).await?.into_inner())
     }
 
+    /// Cancels an experiment; the experiment as it is then.
+    pub async fn cancel(&self, id: &str) -> Result<pb::Experiment, ClientError> {
+        let r = pb::CancelExperimentRequest { id: id.into() };
+        Ok(self.raw.clone().cancel_experiment(r).await?.into_inner())
+    }
+
+    /// The caller's datasets.
+    pub async fn datasets(&self) -> Result<Vec<pb::Dataset>, ClientError> {
+        let r = pb::ListDatasetsRequest {};
+        Ok(self
+            .raw
+            .clone()
+            .list_datasets(r)
+            .await?
+            .into_inner()
+            .datasets)
+    }
+
     /// The full metric history of `keys` (all when empty).
     pub async fn metrics(
         &self,

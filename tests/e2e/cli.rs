@@ -92,3 +92,70 @@ async fn the_cli_submits_watches_lists_downloads_and_cancels() {
             .contains("unauthenticated")
     );
 }
+
+/// `coalition train` and a service run are one run loop (`rl::drive::run`) with two sets of
+/// hooks: the same spec and seed must give the same metric series (all but the wall-clock
+/// `charts/SPS`), checkpoints and resumes included.
+#[tokio::test]
+async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        extra: vec!["--threads".into(), "1".into()],
+        ..Default::default()
+    })
+    .await;
+    let key = s.tenant("same", 1, 10);
+    let spec = s.dir.path().join("same.toml");
+    std::fs::write(
+        &spec,
+        "name = \"same\"\nalgorithm = \"ppo\"\nseed = 7\nbudget_env_steps = 384\neval_interval = 2\n\
+         eval_episodes = 2\ncheckpoint_interval = 2\n[env]\nmax_steps = 40\n\
+         [networks]\npolicy = { layers = 1, units = 16 }\ncritic = { layers = 1, units = 16 }\n\
+         [ppo]\nrollout_steps = 64\nnum_minibatches = 2\nupdate_epochs = 2\n",
+    )
+    .unwrap();
+    let local = s.dir.path().join("local");
+    let trained = Command::new(BIN)
+        .args(["train", "--quiet", "--threads", "1", "--config"])
+        .arg(&spec)
+        .arg("--out")
+        .arg(&local)
+        .output()
+        .unwrap();
+    ok(&trained);
+    let out = ok(&cli(&s, &key, &["submit", spec.to_str().unwrap(), "--json"]));
+    let id = serde_json::from_str::<serde_json::Value>(out.trim()).unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    ok(&cli(&s, &key, &["watch", &id]));
+
+    let mut from_file: std::collections::BTreeMap<String, Vec<(u64, f64)>> = Default::default();
+    for line in std::fs::read_to_string(local.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+    {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        from_file
+            .entry(v["key"].as_str().unwrap().to_string())
+            .or_default()
+            .push((v["step"].as_u64().unwrap(), v["value"].as_f64().unwrap()));
+    }
+    let from_service: std::collections::BTreeMap<String, Vec<(u64, f64)>> = s
+        .client(&key)
+        .await
+        .metrics(&id, &[])
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|m| (m.key, m.steps.into_iter().zip(m.values).collect()))
+        .collect();
+    let timed = |k: &String| k != "charts/SPS";
+    let file_keys: Vec<_> = from_file.keys().filter(|k| timed(k)).collect();
+    let service_keys: Vec<_> = from_service.keys().filter(|k| timed(k)).collect();
+    assert_eq!(file_keys, service_keys);
+    assert!(file_keys.iter().any(|k| k.starts_with("eval/")), "{file_keys:?}");
+    for k in file_keys {
+        assert_eq!(from_file[k], from_service[k], "{k}");
+    }
+}

@@ -6,6 +6,7 @@
 
 pub mod demo;
 pub mod job;
+pub mod lab;
 pub mod rl;
 pub mod sim;
 mod simd;

@@ -1,7 +1,10 @@
-//! Command-line entry: the `coalition` subcommands, each group in its own module.
+//! Command-line entry: the `coalition` subcommands, each family in its own module. Each
+//! command parses its arguments and calls the library (`coalition_worker::lab` for local
+//! experiments, `app`, `client`, `console` and `quickstart` for the service).
 
-mod reproduce;
-mod service_cmds;
+mod bench_cmds;
+mod client_cmds;
+mod serve_cmds;
 mod sim_cmds;
 mod train_cmds;
 
@@ -23,23 +26,12 @@ pub enum Command {
     #[command(flatten)]
     Train(train_cmds::TrainCommand),
     #[command(flatten)]
-    Service(service_cmds::ServiceCommand),
+    Serve(serve_cmds::ServeCommand),
+    #[command(flatten)]
+    Client(client_cmds::ClientCommand),
     /// Benchmarks of BENCHMARKS.md (build with --release).
     #[command(subcommand)]
-    Bench(BenchCommand),
-}
-
-/// `coalition bench ...`
-#[derive(Subcommand, Debug)]
-pub enum BenchCommand {
-    /// Simulator throughput: world-steps/s and coalition-steps/s.
-    Sim(sim_cmds::BenchSimArgs),
-    /// Trainer: PPO update time vs PyTorch, training throughput, time to completion.
-    Train(train_cmds::BenchTrainArgs),
-    /// Service: queue claims/s, metric ingest points/s, REST series latency, download MB/s.
-    Service(service_cmds::BenchServiceArgs),
-    /// Load: N clients calling a mix of the public API for S seconds; calls/s, p50/p99, errors.
-    Load(service_cmds::BenchLoadArgs),
+    Bench(bench_cmds::BenchCommand),
 }
 
 /// Runs one parsed command line.
@@ -47,10 +39,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(c) => sim_cmds::run(c),
         Command::Train(c) => train_cmds::run(c),
-        Command::Service(c) => service_cmds::run(c),
-        Command::Bench(BenchCommand::Sim(a)) => sim_cmds::bench(a),
-        Command::Bench(BenchCommand::Train(a)) => train_cmds::bench(a),
-        Command::Bench(BenchCommand::Service(a)) => service_cmds::bench(a),
-        Command::Bench(BenchCommand::Load(a)) => service_cmds::bench_load(a),
+        Command::Serve(c) => serve_cmds::run(c),
+        Command::Client(c) => client_cmds::run(c),
+        Command::Bench(c) => bench_cmds::run(c),
     }
 }

@@ -1,15 +1,12 @@
 //! Simulator commands: `demos record`, `render`, and `bench sim`. Thin wrappers: the work is
-//! in `coalition_worker::{sim, demo}`.
+//! in `coalition_worker::{lab, sim}`.
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use coalition_worker::demo::{self, RecordConfig};
-use coalition_worker::sim::render::render_svg;
+use coalition_worker::demo::RecordConfig;
+use coalition_worker::lab;
 use coalition_worker::sim::sensors::RayCaster;
-use coalition_worker::sim::{
-    EpisodeInfo, Layout, Scenario, SimConfig, TargetSelection, Trajectory, Warehouse,
-    bench as sim_bench,
-};
+use coalition_worker::sim::{Layout, Scenario, bench as sim_bench};
 use std::path::PathBuf;
 
 /// Simulator and demonstration subcommands.
@@ -85,11 +82,7 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
     }
 }
 
-/// File name of the recorded dataset inside `--out`.
-pub const DATASET_FILE: &str = "tau_e.coaldemo";
-
 fn record(a: RecordArgs) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let scenarios = a
         .scenarios
         .iter()
@@ -101,71 +94,13 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         scenarios,
         ..RecordConfig::default()
     };
-    let ds = demo::record(&rc).context("recording demonstrations")?;
-    let path = a.out.join(DATASET_FILE);
-    ds.save(&path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    let summary_path = a.out.join("summary.json");
-    let summary = serde_json::json!({
-        "dataset": DATASET_FILE,
-        "seed": a.seed,
-        "episodes": ds.episodes().len(),
-        "steps": ds.len(),
-        "obs_dim": ds.obs_dim(),
-        "act_dim": ds.act_dim(),
-        "obs_layout": ds.header().obs_description,
-        "config_hash": ds.header().config_hash,
-        "scenarios": ds.summary(),
-    });
-    std::fs::write(
-        &summary_path,
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )
-    .with_context(|| format!("writing {}", summary_path.display()))?;
-    // The first episode of each scenario, with its trajectory, for `coalition render`.
-    for s in &rc.scenarios {
-        let Some(first) = ds
-            .episodes()
-            .iter()
-            .find(|e| e.scenario.as_deref() == Some(s.name()))
-        else {
-            continue;
-        };
-        let cfg = SimConfig {
-            targets: TargetSelection::Scenario { scenario: *s },
-            record_trajectory: true,
-            ..rc.sim.clone()
-        };
-        let ep = demo::run_episode(&cfg, first.seed)?;
-        let p = a.out.join(format!("episode_{}.json", s.name()));
-        std::fs::write(&p, serde_json::to_string(&ep.info)?)
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
+    let (ds, path) = lab::record_dir(&a.out, &rc)?;
     if a.json {
         for s in ds.summary() {
             println!("{}", serde_json::to_string(s)?);
         }
     } else {
-        println!(
-            "recorded {} episodes, {} steps (obs_dim {}, act_dim {}) -> {}",
-            ds.episodes().len(),
-            ds.len(),
-            ds.obs_dim(),
-            ds.act_dim(),
-            path.display()
-        );
-        println!("scenario  completed/attempts  success  steps   mean return");
-        for s in ds.summary() {
-            println!(
-                "{:<9} {:>9}/{:<8} {:>7.1}%  {:>6}  {:>10.1}",
-                s.scenario,
-                s.successes,
-                s.attempts,
-                100.0 * s.successes as f64 / s.attempts.max(1) as f64,
-                s.steps,
-                s.mean_return
-            );
-        }
+        print!("{}", lab::summary_table(&ds, &path));
     }
     let short: Vec<_> = ds
         .summary()
@@ -181,34 +116,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
 }
 
 fn render(a: RenderArgs) -> anyhow::Result<()> {
-    let layout: Layout = a.layout.parse()?;
-    let wh = Warehouse::new(layout);
-    let mut episodes = Vec::new();
-    let mut title = format!("{layout} layout");
-    if let Some(p) = &a.episode {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let traj: Trajectory = match serde_json::from_str::<EpisodeInfo>(&text) {
-            Ok(info) => info
-                .trajectory
-                .context("the episode has no trajectory (record it with record_trajectory)")?,
-            Err(_) => serde_json::from_str(&text).with_context(|| {
-                format!("{} is neither an episode nor a trajectory", p.display())
-            })?,
-        };
-        anyhow::ensure!(
-            traj.layout == layout,
-            "the episode ran in the {} layout, not {layout}",
-            traj.layout
-        );
-        title = format!(
-            "{layout} layout, {} steps, {} targets",
-            traj.points.len().saturating_sub(1),
-            traj.targets.len()
-        );
-        episodes.push(traj);
-    }
-    let svg = render_svg(&wh, &episodes, &title);
+    let svg = lab::render_file(a.layout.parse()?, a.episode.as_deref())?;
     std::fs::write(&a.out, svg).with_context(|| format!("writing {}", a.out.display()))?;
     println!("wrote {}", a.out.display());
     Ok(())

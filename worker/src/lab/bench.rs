@@ -1,0 +1,180 @@
+//! `coalition bench train`: the PPO update against PyTorch, training throughput and time to
+//! completion, as one JSON object per figure.
+
+use std::fs;
+
+use crate::rl::{self, ExperimentConfig, Trainer};
+use crate::threads::Threads;
+
+use super::reproduce::for_algorithm;
+
+/// The PyTorch reference of the update benchmark (DESIGN.md §7), embedded so the bench runs
+/// from any checkout; run with the interpreter named by `COALITION_TORCH_PYTHON`.
+const TORCH_SCRIPT: &str = include_str!("../../../specs/reference/torch_ppo_update.py");
+
+fn torch_reference(obs: usize, threads: usize) -> Option<serde_json::Value> {
+    let python = std::env::var("COALITION_TORCH_PYTHON").ok()?;
+    let script =
+        std::env::temp_dir().join(format!("coalition_torch_ppo_{}.py", std::process::id()));
+    fs::write(&script, TORCH_SCRIPT).ok()?;
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .arg(obs.to_string())
+        .arg(threads.to_string())
+        .output()
+        .ok();
+    let _ = fs::remove_file(&script);
+    let out = out?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+}
+
+/// Env steps per second of `cfg`'s training: the median over `iterations` timed iterations
+/// (after one of warm-up: allocations, page faults), since single iterations on a shared VM
+/// swing by tens of percent.
+fn throughput(cfg: &ExperimentConfig, iterations: usize, threads: &Threads) -> anyhow::Result<f64> {
+    let expert = rl::data::load_expert(cfg)?;
+    let mut t = Trainer::for_sim(cfg.clone(), expert)?;
+    t.set_threads(threads.clone());
+    t.run_iteration(&mut rl::NullSink)?;
+    let mut rates = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let (start, s0) = (std::time::Instant::now(), t.env_steps());
+        t.run_iteration(&mut rl::NullSink)?;
+        rates.push((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64());
+    }
+    rates.sort_by(f64::total_cmp);
+    Ok(rates[rates.len() / 2])
+}
+
+/// Timed iterations per throughput figure.
+const THROUGHPUT_ITERATIONS: usize = 5;
+
+/// Training completion the time-to-completion figure waits for, and the iterations it averages.
+const COMPLETION_TARGET: f64 = 0.95;
+const COMPLETION_WINDOW: usize = 5;
+
+/// Wall-clock seconds (recording τ_E included) and env steps until the training completion
+/// rate, averaged over the last `COMPLETION_WINDOW` iterations with episodes, first reaches
+/// `COMPLETION_TARGET`; `None` if the budget runs out first. No evaluation inside the timing.
+fn time_to_completion(
+    base: &ExperimentConfig,
+    threads: &Threads,
+) -> anyhow::Result<Option<(f64, u64)>> {
+    let mut cfg = base.clone();
+    cfg.eval_interval = 0;
+    let start = std::time::Instant::now();
+    let expert = rl::data::load_expert(&cfg)?;
+    let mut t = Trainer::for_sim(cfg, expert)?;
+    t.set_threads(threads.clone());
+    let mut recent = std::collections::VecDeque::new();
+    while !t.is_done() {
+        let s = t.run_iteration(&mut rl::NullSink)?;
+        if s.episodes.episodes == 0 {
+            continue;
+        }
+        recent.push_back(s.episodes.completion_rate);
+        if recent.len() > COMPLETION_WINDOW {
+            recent.pop_front();
+        }
+        let mean = recent.iter().sum::<f64>() / recent.len() as f64;
+        if recent.len() == COMPLETION_WINDOW && mean >= COMPLETION_TARGET {
+            return Ok(Some((start.elapsed().as_secs_f64(), s.env_steps)));
+        }
+    }
+    Ok(None)
+}
+
+/// The throughput configuration: 5 coalitions (random spawns, as the paper's experiments), no
+/// evaluation or checkpoints inside the timing.
+pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
+    let mut c = base.clone();
+    c.env.coalitions = 5;
+    c.env.spawn = crate::sim::SpawnSelection::Random;
+    // The warm start runs once before the first rollout, outside any steady-state timing (and
+    // PPO refuses it).
+    c.bc.pretrain_updates = 0;
+    c.eval_interval = 0;
+    c.checkpoint_interval = 0;
+    c.budget_env_steps = 100_000_000_000;
+    c
+}
+
+/// Runs the benchmark on `threads`, handing each figure to `emit` as soon as it is measured
+/// (the throughput runs take minutes); `update_only` stops after the PPO update figure.
+pub fn bench(
+    threads: &Threads,
+    update_only: bool,
+    emit: &mut dyn FnMut(&serde_json::Value),
+) -> anyhow::Result<()> {
+    let obs = crate::sim::ObsLayout::from_config(&Default::default()).dim();
+    let u = rl::bench::ppo_update(obs, 256, 512, 10, 50, threads)?;
+    let torch = torch_reference(obs, threads.count());
+    let torch_ms = torch.as_ref().and_then(|v| v["ppo_update_ms"].as_f64());
+    let mut fig = serde_json::json!({
+        "figure": "ppo_update",
+        "obs": u.obs, "batch": u.batch, "hidden": "3x512 policy + 3x512 critic",
+        "candle_ms": u.ms, "candle_gflops": u.gflops, "threads": u.threads,
+    });
+    match (&torch, torch_ms) {
+        (Some(t), Some(ms)) => {
+            fig["torch_ms"] = serde_json::json!(ms);
+            fig["torch_version"] = t["torch"].clone();
+            fig["torch_over_candle"] = serde_json::json!(ms / u.ms);
+        }
+        _ => {
+            fig["torch"] = serde_json::json!(
+                "torch not available (set COALITION_TORCH_PYTHON to a python with torch)"
+            )
+        }
+    }
+    emit(&fig);
+    if update_only {
+        return Ok(());
+    }
+
+    let quick_text = include_str!("../../../specs/quick.toml");
+    let quick_spec = ExperimentConfig::from_toml_str(quick_text)?;
+    let mut fig = serde_json::json!({
+        "figure": "time_to_completion", "spec": "specs/quick.toml",
+        "algorithm": quick_spec.algorithm.name(), "coalitions": quick_spec.env.coalitions,
+        "target_completion": COMPLETION_TARGET, "window_iterations": COMPLETION_WINDOW, "threads": threads.count(),
+    });
+    match time_to_completion(&quick_spec, threads)? {
+        Some((secs, steps)) => {
+            fig["seconds"] = serde_json::json!(secs);
+            fig["env_steps"] = serde_json::json!(steps);
+        }
+        None => fig["reached"] = serde_json::json!(false),
+    }
+    emit(&fig);
+
+    let mut algos = vec![rl::Algorithm::Ppo];
+    if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
+        algos.push(rl::Algorithm::Iadrl);
+    }
+    for alg in algos {
+        let mut paper = throughput_config(&ExperimentConfig::default());
+        paper.algorithm = alg;
+        paper.ppo.rollout_steps = 512;
+        let sps = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
+        emit(&serde_json::json!({
+            "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128)",
+            "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
+            "threads": threads.count(),
+        }));
+        // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
+        // in `reproduce`.
+        let quick = throughput_config(&for_algorithm(&quick_spec, alg));
+        let sps = throughput(&quick, THROUGHPUT_ITERATIONS, threads)?;
+        emit(&serde_json::json!({
+            "figure": "train_throughput", "spec": "specs/quick.toml",
+            "algorithm": alg.name(), "coalitions": 5,
+            "rollout_steps": quick.ppo.rollout_steps, "env_steps_per_s": sps,
+            "threads": threads.count(),
+        }));
+    }
+    Ok(())
+}

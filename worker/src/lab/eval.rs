@@ -1,0 +1,142 @@
+//! Deterministic evaluation of an exported policy, its path drawings, and the Fig. 12 path
+//! test (two fixed targets, one coalition, 5 trials).
+
+use std::path::Path;
+
+use anyhow::bail;
+
+use crate::rl::{self, EpisodeSummary, VecEnv, plot, sim_env::SimEnv};
+use crate::sim::{Layout, TargetSelection};
+
+/// Evaluates a policy file on `layout` (or its own), `episodes` deterministic episodes.
+pub fn eval_policy(
+    policy: &Path,
+    layout: Option<Layout>,
+    targets: Option<TargetSelection>,
+    coalitions: Option<usize>,
+    episodes: usize,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<(rl::EvalReport, String)> {
+    let pf = rl::policy::load(policy)?;
+    let mut env_cfg = pf.env.clone();
+    if let Some(l) = layout {
+        env_cfg.layout = l;
+    }
+    if let Some(t) = targets {
+        env_cfg.targets = t;
+    }
+    if let Some(c) = coalitions {
+        env_cfg.coalitions = c;
+    }
+    let lname = env_cfg.layout.name().to_string();
+    let mut env = SimEnv::new(env_cfg, 1).map_err(anyhow::Error::msg)?;
+    if env.obs_dim() != pf.policy.net.in_dim() {
+        bail!(
+            "the policy expects {} observation floats, this environment gives {}",
+            pf.policy.net.in_dim(),
+            env.obs_dim()
+        );
+    }
+    let rep =
+        rl::eval::run_deterministic(&mut env, &pf.policy, &pf.obs_norm, episodes, seed, record)?;
+    Ok((rep, lname))
+}
+
+/// A deterministic evaluation's summary on layout `lname`, as the lines `coalition eval` prints.
+pub fn eval_text(s: &EpisodeSummary, lname: &str) -> String {
+    format!(
+        "layout {lname}, {} episodes (deterministic policy)\n  completion rate  {:.3}\n  mean return      {:.2}\n  mean steps       {:.1}\n  collisions/ep    UGV {:.2} (obstacle {:.2}, agent {:.2}); UAV {:.2} (obstacle {:.2}, agent {:.2})\n  bad targets {:.2}, UAV airborne steps {:.1}, battery failures {:.2}\n",
+        s.episodes,
+        s.completion_rate,
+        s.mean_return,
+        s.mean_steps,
+        s.collisions_ugv,
+        s.collisions_ugv_obstacle,
+        s.collisions_ugv_agent,
+        s.collisions_uav,
+        s.collisions_uav_obstacle,
+        s.collisions_uav_agent,
+        s.bad_targets,
+        s.airborne_steps,
+        s.battery_failures
+    )
+}
+
+/// The first (up to 8) evaluation episodes of `rep` drawn over the layout `lname`, as SVG.
+pub fn paths_svg(rep: &rl::EvalReport, lname: &str) -> anyhow::Result<String> {
+    use crate::sim::{Target, Trajectory, TrajectoryPoint, Warehouse};
+    let layout: Layout = lname.parse()?;
+    let trajectories: Vec<Trajectory> = rep
+        .episodes
+        .iter()
+        .take(8)
+        .filter_map(|e| {
+            let points = e.trajectory.as_ref()?.iter().map(|p| TrajectoryPoint {
+                ugv: [p[0], p[1], p[2]],
+                uav: [p[3], p[4], p[5]],
+                docked: p[6] > 0.5,
+            });
+            Some(Trajectory {
+                layout,
+                targets: e
+                    .targets
+                    .iter()
+                    .map(|t| Target {
+                        pos: [t[0], t[1], t[2]],
+                        high: t[3] > 0.5,
+                        reached: false,
+                    })
+                    .collect(),
+                points: points.collect(),
+            })
+        })
+        .collect();
+    let done = rep.episodes.iter().take(8).filter(|e| e.success).count();
+    let title = format!(
+        "{lname} layout, {} evaluation episodes, {done} completed",
+        trajectories.len()
+    );
+    Ok(crate::sim::render::render_svg(
+        &Warehouse::new(layout),
+        &trajectories,
+        &title,
+    ))
+}
+
+/// The Fig. 12 test with trajectories: targets (−5, −5, 5) and (−5, −5, 1), one coalition,
+/// 5 trials of the deterministic policy.
+pub fn path_test_trials(policy: &Path) -> anyhow::Result<rl::EvalReport> {
+    let (rep, _) = eval_policy(
+        policy,
+        None,
+        Some(TargetSelection::PathTest),
+        Some(1),
+        5,
+        2020,
+        true,
+    )?;
+    Ok(rep)
+}
+
+/// The Fig. 12 path plot of [`path_test_trials`], and their summary.
+pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
+    let rep = path_test_trials(policy)?;
+    let trials: Vec<plot::PathTrial> = rep
+        .episodes
+        .iter()
+        .map(|e| plot::PathTrial {
+            points: e.trajectory.clone().unwrap_or_default(),
+            targets: e.targets.clone(),
+            success: e.success,
+        })
+        .collect();
+    let ok = trials.iter().filter(|t| t.success).count();
+    Ok((
+        plot::path_plot(
+            &format!("{title}: {ok}/5 trials reached both targets"),
+            &trials,
+        ),
+        rep.summary,
+    ))
+}
