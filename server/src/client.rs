@@ -132,6 +132,17 @@ impl Client {
             .datasets)
     }
 
+    /// `WatchExperiment` on `id` from its first step, every key: the experiment, then its
+    /// changes, metric points and checkpoints until it ends.
+    pub async fn watch(&self, id: &str) -> Result<tonic::Streaming<pb::WatchEvent>, ClientError> {
+        let r = pb::WatchExperimentRequest {
+            id: id.into(),
+            from_step: 0,
+            keys: vec![],
+        };
+        Ok(self.raw.clone().watch_experiment(r).await?.into_inner())
+    }
+
     /// The full metric history of `keys` (all when empty).
     pub async fn metrics(
         &self,

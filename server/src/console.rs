@@ -103,17 +103,7 @@ pub fn finish_line(e: &pb::Experiment) -> anyhow::Result<()> {
 /// Follows `WatchExperiment` with a progress bar showing env steps, completion rate and return.
 pub async fn watch_progress(c: &Client, id: &str) -> anyhow::Result<pb::Experiment> {
     use pb::watch_event::Event;
-    let mut s = c
-        .raw
-        .clone()
-        .watch_experiment(pb::WatchExperimentRequest {
-            id: id.into(),
-            from_step: 0,
-            keys: vec![],
-        })
-        .await
-        .map_err(ClientError::from)?
-        .into_inner();
+    let mut s = c.watch(id).await?;
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
         indicatif::ProgressStyle::with_template(

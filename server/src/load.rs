@@ -138,8 +138,9 @@ impl Mix {
     }
 }
 
-/// The tiny spec of seeded and created experiments (small nets, PPO: no dataset needed).
-fn tiny_spec(name: &str) -> pb::ExperimentSpec {
+/// The tiny spec of seeded and created experiments (small nets, PPO: no dataset needed; the
+/// e2e tests start from it too).
+pub fn tiny_spec(name: &str) -> pb::ExperimentSpec {
     let mlp = Some(pb::MlpSpec {
         layers: Some(1),
         units: Some(16),

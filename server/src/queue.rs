@@ -239,28 +239,28 @@ impl Queue {
     /// requested (the worker learns it at its next heartbeat); ended ⇒ FAILED_PRECONDITION.
     pub async fn cancel(&self, tenant_id: &str, id: &str) -> Result<Experiment> {
         let now = self.store.now_ms();
-        let done = sqlx::query(
+        // One of the two updates applies, whichever state the experiment is in.
+        let update = async |sql: &'static str| -> Result<u64> {
+            Ok(sqlx::query(sql)
+                .bind(now)
+                .bind(id)
+                .bind(tenant_id)
+                .execute(self.store.writer())
+                .await?
+                .rows_affected())
+        };
+        let done = update(
             "UPDATE experiments SET state = 'cancelled', finished_at = ?1, updated_at = ?1
              WHERE id = ?2 AND tenant_id = ?3 AND state = 'queued'",
         )
-        .bind(now)
-        .bind(id)
-        .bind(tenant_id)
-        .execute(self.store.writer())
-        .await?
-        .rows_affected();
+        .await?;
         if done == 0 {
-            let asked = sqlx::query(
+            let asked = update(
                 "UPDATE experiments SET cancel_requested = 1, updated_at = ?1,
                      cancel_requested_at = COALESCE(cancel_requested_at, ?1)
                  WHERE id = ?2 AND tenant_id = ?3 AND state = 'running'",
             )
-            .bind(now)
-            .bind(id)
-            .bind(tenant_id)
-            .execute(self.store.writer())
-            .await?
-            .rows_affected();
+            .await?;
             if asked == 0 {
                 let e = self.store.experiment(tenant_id, id).await?;
                 return Err(Error::FailedPrecondition(format!(

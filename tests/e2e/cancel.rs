@@ -14,13 +14,7 @@ async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() 
         .create(create_req("q", tiny_spec("q", 2, 32, 0)))
         .await
         .unwrap();
-    let x = c
-        .raw
-        .clone()
-        .cancel_experiment(pb::CancelExperimentRequest { id: e.id.clone() })
-        .await
-        .unwrap()
-        .into_inner();
+    let x = c.cancel(&e.id).await.unwrap();
     assert_eq!(x.state, pb::ExperimentState::Cancelled as i32);
     // Its page offers no policy download: there is none (the link would lead to a 404).
     let auth = format!("Bearer {key}");
@@ -32,12 +26,8 @@ async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() 
         .await;
     assert_eq!(page.status, 200);
     assert!(!page.text().contains("download policy"), "{}", page.text());
-    let again = c
-        .raw
-        .clone()
-        .cancel_experiment(pb::CancelExperimentRequest { id: e.id.clone() })
-        .await;
-    assert_eq!(code(again), tonic::Code::FailedPrecondition);
+    let again = c.cancel(&e.id).await;
+    assert_eq!(client_code(again).code(), tonic::Code::FailedPrecondition);
 }
 
 #[tokio::test]
@@ -58,13 +48,7 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
     })
     .await;
     assert!(running.checkpoint_step > 0);
-    let x = c
-        .raw
-        .clone()
-        .cancel_experiment(pb::CancelExperimentRequest { id: e.id.clone() })
-        .await
-        .unwrap()
-        .into_inner();
+    let x = c.cancel(&e.id).await.unwrap();
     assert!(x.cancel_requested);
     // Heartbeats come every lease_ttl / 4 = 0.5 s; an iteration takes milliseconds.
     let done = wait_for(&c, &e.id, 10, is_state(pb::ExperimentState::Cancelled)).await;

@@ -123,7 +123,11 @@ async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
         .output()
         .unwrap();
     ok(&trained);
-    let out = ok(&cli(&s, &key, &["submit", spec.to_str().unwrap(), "--json"]));
+    let out = ok(&cli(
+        &s,
+        &key,
+        &["submit", spec.to_str().unwrap(), "--json"],
+    ));
     let id = serde_json::from_str::<serde_json::Value>(out.trim()).unwrap()["id"]
         .as_str()
         .unwrap()
@@ -154,7 +158,10 @@ async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
     let file_keys: Vec<_> = from_file.keys().filter(|k| timed(k)).collect();
     let service_keys: Vec<_> = from_service.keys().filter(|k| timed(k)).collect();
     assert_eq!(file_keys, service_keys);
-    assert!(file_keys.iter().any(|k| k.starts_with("eval/")), "{file_keys:?}");
+    assert!(
+        file_keys.iter().any(|k| k.starts_with("eval/")),
+        "{file_keys:?}"
+    );
     for k in file_keys {
         assert_eq!(from_file[k], from_service[k], "{k}");
     }

@@ -52,18 +52,9 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
     let id = out.split_whitespace().next().unwrap().to_string();
     assert!(id.starts_with("ds_"), "{out}");
     let c = s.client(&key).await;
-    let listed = c
-        .raw
-        .clone()
-        .list_datasets(pb::ListDatasetsRequest {})
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(listed.datasets.len(), 1);
-    assert_eq!(
-        listed.datasets[0].sha256,
-        sha256_hex(&std::fs::read(&file).unwrap())
-    );
+    let listed = c.datasets().await.unwrap();
+    assert_eq!(listed.len(), 1);
+    assert_eq!(listed[0].sha256, sha256_hex(&std::fs::read(&file).unwrap()));
 
     let mut spec = tiny_spec("iadrl", 3, 64, 0);
     spec.algorithm = pb::Algorithm::Iadrl as i32;
@@ -83,16 +74,7 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
     );
 
     let e = c.create(create_req("iadrl", spec)).await.unwrap();
-    let done = wait_for(&c, &e.id, 120, |e| {
-        e.state >= pb::ExperimentState::Succeeded as i32
-    })
-    .await;
-    assert_eq!(
-        done.state,
-        pb::ExperimentState::Succeeded as i32,
-        "{}",
-        done.error
-    );
+    wait_succeeded(&c, &e.id, 120).await;
     let keys: Vec<String> = c
         .metrics(&e.id, &[])
         .await

@@ -15,6 +15,11 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 pub const BIN: &str = env!("CARGO_BIN_EXE_coalition");
 pub const WORKER_TOKEN: &str = "wtok_e2e_test_token";
 
+/// A `Workers` client presenting a bearer token.
+pub type WorkersClient = pb::workers_client::WorkersClient<
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>,
+>;
+
 /// Options of one `coalition serve`.
 #[derive(Clone, Debug)]
 pub struct ServeOpts {
@@ -195,18 +200,29 @@ impl TestServer {
     }
 
     /// `Workers` client presenting `token`.
-    pub async fn workers(
-        &self,
-        token: &str,
-    ) -> pb::workers_client::WorkersClient<
-        tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Bearer>,
-    > {
+    pub async fn workers(&self, token: &str) -> WorkersClient {
         let ch = tonic::transport::Endpoint::from_shared(self.grpc.clone())
             .unwrap()
             .connect()
             .await
             .unwrap();
         pb::workers_client::WorkersClient::with_interceptor(ch, Bearer(format!("Bearer {token}")))
+    }
+
+    /// Leases the next job as worker `worker_id` (with the worker token); the client it leased
+    /// with, and the job.
+    pub async fn lease(&self, worker_id: &str) -> (WorkersClient, pb::Job) {
+        let mut w = self.workers(WORKER_TOKEN).await;
+        let job = w
+            .lease(pb::LeaseRequest {
+                worker_id: worker_id.into(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .job
+            .expect("a job");
+        (w, job)
     }
 
     /// GET on the REST port.
@@ -318,21 +334,10 @@ pub async fn http(
 /// The tiny PPO spec e2e tests train: small nets, short episodes, `iterations` iterations of
 /// `rollout` steps, a checkpoint every `ckpt` iterations.
 pub fn tiny_spec(name: &str, iterations: u64, rollout: u32, ckpt: u64) -> pb::ExperimentSpec {
-    let mlp = Some(pb::MlpSpec {
-        layers: Some(1),
-        units: Some(16),
-    });
     pb::ExperimentSpec {
-        name: Some(name.into()),
-        algorithm: pb::Algorithm::Ppo as i32,
         env: Some(pb::EnvSpec {
             max_steps: Some(50),
             ..Default::default()
-        }),
-        networks: Some(pb::NetworkSpec {
-            policy: mlp,
-            critic: mlp,
-            discriminator: mlp,
         }),
         ppo: Some(pb::PpoSpec {
             rollout_steps: Some(rollout),
@@ -344,7 +349,7 @@ pub fn tiny_spec(name: &str, iterations: u64, rollout: u32, ckpt: u64) -> pb::Ex
         eval_interval: Some(0),
         eval_episodes: Some(1),
         checkpoint_interval: Some(ckpt),
-        ..Default::default()
+        ..coalition_server::load::tiny_spec(name)
     }
 }
 
@@ -378,6 +383,21 @@ pub async fn wait_for(
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+}
+
+/// Polls until the experiment ends and asserts it succeeded (its error otherwise).
+pub async fn wait_succeeded(c: &Client, id: &str, secs: u64) -> pb::Experiment {
+    let done = wait_for(c, id, secs, |e| {
+        e.state >= pb::ExperimentState::Succeeded as i32
+    })
+    .await;
+    assert_eq!(
+        done.state,
+        pb::ExperimentState::Succeeded as i32,
+        "{}",
+        done.error
+    );
+    done
 }
 
 pub fn is_state(s: pb::ExperimentState) -> impl Fn(&pb::Experiment) -> bool {

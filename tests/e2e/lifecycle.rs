@@ -25,17 +25,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert_eq!(e.budget_env_steps, 512);
 
     // Watch: state changes, metric points and checkpoints; the stream ends when it ends.
-    let mut stream = c
-        .raw
-        .clone()
-        .watch_experiment(pb::WatchExperimentRequest {
-            id: e.id.clone(),
-            from_step: 0,
-            keys: vec![],
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut stream = c.watch(&e.id).await.unwrap();
     let (mut states, mut watched, mut ckpts) = (vec![], BTreeMap::new(), 0);
     let watch = async {
         while let Some(ev) = stream.message().await.unwrap() {
@@ -286,9 +276,21 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     .await;
     assert_eq!(bad.status, 401);
 
-    // Ops endpoints.
+    // Ops endpoints. Every call is counted by route and status code (one layer around both
+    // gRPC services), a refused one too.
+    assert_eq!(
+        client_code(c.get("exp_0000000000000000").await).code(),
+        tonic::Code::NotFound
+    );
     assert_eq!(s.get("/healthz", &[]).await.status, 200);
     let prom = s.get("/metrics", &[]).await.text();
+    assert!(
+        prom.contains(
+            "coalition_requests_total{api=\"grpc\",route=\"Experiments/GetExperiment\",code=\"NotFound\"} 1"
+        ),
+        "{prom}"
+    );
+    assert!(prom.contains("route=\"Experiments/GetExperiment\",code=\"Ok\""));
     assert!(prom.contains("coalition_queue_depth 0"), "{prom}");
     assert!(prom.contains("coalition_experiments{state=\"succeeded\"} 1"));
     assert!(prom.contains("route=\"Workers/ReportMetrics\""));
@@ -376,16 +378,7 @@ async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
         .await
         .unwrap();
     // A worker (this test, with the worker token) leases it and reports some history.
-    let mut w = s.workers(WORKER_TOKEN).await;
-    let job = w
-        .lease(pb::LeaseRequest {
-            worker_id: "w-order".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .job
-        .expect("a job");
+    let (mut w, job) = s.lease("w-order").await;
     assert_eq!(job.experiment_id, e.id);
     let points = (1..=5)
         .map(|i| pb::MetricPoint {
@@ -401,17 +394,7 @@ async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
     })
     .await
     .unwrap();
-    let mut stream = c
-        .raw
-        .clone()
-        .watch_experiment(pb::WatchExperimentRequest {
-            id: e.id.clone(),
-            from_step: 0,
-            keys: vec![],
-        })
-        .await
-        .unwrap()
-        .into_inner();
+    let mut stream = c.watch(&e.id).await.unwrap();
     let first = stream.message().await.unwrap().unwrap();
     match first.event {
         Some(pb::watch_event::Event::Experiment(x)) => {
@@ -438,16 +421,7 @@ async fn infinite_metric_values_are_the_same_over_rest_and_grpc() {
         .create(create_req("i", tiny_spec("i", 1, 32, 0)))
         .await
         .unwrap();
-    let mut w = s.workers(WORKER_TOKEN).await;
-    let job = w
-        .lease(pb::LeaseRequest {
-            worker_id: "w-inf".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .job
-        .unwrap();
+    let (mut w, job) = s.lease("w-inf").await;
     let values = [f64::INFINITY, f64::NEG_INFINITY, 1.5];
     w.report_metrics(pb::ReportMetricsRequest {
         experiment_id: e.id.clone(),

@@ -48,16 +48,7 @@ async fn a_sigkilled_worker_job_is_re_leased_resumes_from_its_checkpoint_and_suc
         "the kill came before the end"
     );
     let _second = KillOnDrop(s.spawn_worker("worker-b"));
-    let done = wait_for(&c, &e.id, 120, |e| {
-        e.state >= pb::ExperimentState::Succeeded as i32
-    })
-    .await;
-    assert_eq!(
-        done.state,
-        pb::ExperimentState::Succeeded as i32,
-        "{}",
-        done.error
-    );
+    let done = wait_succeeded(&c, &e.id, 120).await;
     assert_eq!(done.attempt, 2, "re-leased once");
     assert!(
         s.log("worker-b").contains("resuming from checkpoint"),
@@ -188,16 +179,7 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
         .create(create_req("f", tiny_spec("f", 2, 32, 0)))
         .await
         .unwrap();
-    let mut w = s.workers(WORKER_TOKEN).await;
-    let old = w
-        .lease(pb::LeaseRequest {
-            worker_id: "slow".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .job
-        .unwrap();
+    let (mut w, old) = s.lease("slow").await;
     assert_eq!(old.experiment_id, e.id);
     // The slow worker stops heartbeating; the rescuer re-queues; another worker leases it.
     let new = loop {

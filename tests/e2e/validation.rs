@@ -265,14 +265,8 @@ async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
             Ok(d) => panic!("{field}: accepted {d:?}"),
         }
     }
-    let listed = c
-        .raw
-        .clone()
-        .list_datasets(pb::ListDatasetsRequest {})
-        .await
-        .unwrap()
-        .into_inner();
-    assert!(listed.datasets.is_empty());
+    let listed = c.datasets().await.unwrap();
+    assert!(listed.is_empty());
     assert_eq!(upload_files(&s.data().join("tmp")), Vec::<String>::new());
     assert_eq!(
         std::fs::read_dir(s.data().join("datasets"))

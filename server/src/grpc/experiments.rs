@@ -2,11 +2,9 @@
 //! tenant's experiments and datasets.
 
 use std::sync::Arc;
-use std::time::Instant;
 
 use coalition_proto::v1 as pb;
 use coalition_proto::v1::experiments_server::Experiments;
-use tokio_stream::StreamExt;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
@@ -27,15 +25,6 @@ impl ExperimentsService {
     /// A service over `state`.
     pub fn new(state: Arc<AppState>) -> Self {
         Self { state }
-    }
-
-    fn timed<T>(
-        &self,
-        route: &str,
-        started: Instant,
-        r: Result<T>,
-    ) -> std::result::Result<T, Status> {
-        super::observe(&self.state, &format!("Experiments/{route}"), started, r)
     }
 
     async fn create(
@@ -143,19 +132,17 @@ impl ExperimentsService {
             }
         };
         check_chars("header.name", &header.name, 128)?;
-        let mut up = Upload::begin(
+        let up = Upload::begin(
             &self.state.store,
             header.size_bytes,
             &header.sha256,
             self.state.limits.max_dataset_bytes,
         )?;
-        while let Some(m) = s.next().await {
-            match m.map_err(transfer::interrupted)?.part {
-                Some(Part::Data(d)) => up.write(&d)?,
-                _ => return Err(Error::invalid("data", "only data may follow the header")),
-            }
-        }
-        let file = up.finish()?;
+        let file = transfer::receive(up, s, |m| match m.part {
+            Some(Part::Data(d)) => Some(d),
+            _ => None,
+        })
+        .await?;
         let path = file.path().to_path_buf();
         let layout = tokio::task::spawn_blocking(move || crate::datasets::validate(&path))
             .await
@@ -284,10 +271,8 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::CreateExperimentRequest>,
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
-        let t = Instant::now();
         let (md, _, r) = req.into_parts();
-        let out = self.create(&md, r).await;
-        self.timed("CreateExperiment", t, out).map(Response::new)
+        Ok(Response::new(self.create(&md, r).await?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
@@ -295,8 +280,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::GetExperimentRequest>,
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let e = self
                 .state
@@ -306,7 +290,7 @@ impl Experiments for ExperimentsService {
             convert::experiment(&self.state.store, &e).await
         }
         .await;
-        self.timed("GetExperiment", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all)]
@@ -314,8 +298,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::ListExperimentsRequest>,
     ) -> std::result::Result<Response<pb::ListExperimentsResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let state = convert::state_from_pb(r.state)?;
@@ -331,7 +314,7 @@ impl Experiments for ExperimentsService {
             })
         }
         .await;
-        self.timed("ListExperiments", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
@@ -339,8 +322,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::CancelExperimentRequest>,
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let e = self
                 .state
@@ -352,7 +334,7 @@ impl Experiments for ExperimentsService {
             convert::experiment(&self.state.store, &e).await
         }
         .await;
-        self.timed("CancelExperiment", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     type WatchExperimentStream = WatchStream;
@@ -362,10 +344,8 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::WatchExperimentRequest>,
     ) -> std::result::Result<Response<Self::WatchExperimentStream>, Status> {
-        let t = Instant::now();
         let (md, _, r) = req.into_parts();
-        let out = self.watch(&md, r).await;
-        self.timed("WatchExperiment", t, out).map(Response::new)
+        Ok(Response::new(self.watch(&md, r).await?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
@@ -373,8 +353,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::GetMetricsRequest>,
     ) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let e = self.state.store.experiment(&tenant.id, &r.id).await?;
@@ -396,7 +375,7 @@ impl Experiments for ExperimentsService {
             })
         }
         .await;
-        self.timed("GetMetrics", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
@@ -404,8 +383,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::ListCheckpointsRequest>,
     ) -> std::result::Result<Response<pb::ListCheckpointsResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let e = self
                 .state
@@ -418,7 +396,7 @@ impl Experiments for ExperimentsService {
             })
         }
         .await;
-        self.timed("ListCheckpoints", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     type DownloadPolicyStream = DownloadStream;
@@ -428,8 +406,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::DownloadPolicyRequest>,
     ) -> std::result::Result<Response<Self::DownloadPolicyStream>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let e = self.state.store.experiment(&tenant.id, &r.id).await?;
@@ -448,7 +425,7 @@ impl Experiments for ExperimentsService {
             )
         }
         .await;
-        self.timed("DownloadPolicy", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all)]
@@ -456,10 +433,8 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<Streaming<pb::UploadDatasetRequest>>,
     ) -> std::result::Result<Response<pb::Dataset>, Status> {
-        let t = Instant::now();
         let (md, _, s) = req.into_parts();
-        let out = self.upload(&md, s).await;
-        self.timed("UploadDataset", t, out).map(Response::new)
+        Ok(Response::new(self.upload(&md, s).await?))
     }
 
     #[tracing::instrument(skip_all)]
@@ -467,8 +442,7 @@ impl Experiments for ExperimentsService {
         &self,
         req: Request<pb::ListDatasetsRequest>,
     ) -> std::result::Result<Response<pb::ListDatasetsResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let ds = self.state.store.datasets(&tenant.id).await?;
             Ok(pb::ListDatasetsResponse {
@@ -476,6 +450,6 @@ impl Experiments for ExperimentsService {
             })
         }
         .await;
-        self.timed("ListDatasets", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 }

@@ -15,28 +15,82 @@ use std::sync::Arc;
 use coalition_proto::v1::experiments_server::ExperimentsServer;
 use coalition_proto::v1::workers_server::WorkersServer;
 use tokio::net::TcpListener;
+use tonic::codegen::http;
 use tonic::transport::Server;
 use tonic::transport::server::TcpIncoming;
 
 use crate::state::AppState;
 
-/// Maps a handler's result to its gRPC status once, and records the call (route, code,
-/// latency) for `/metrics`; both services end every rpc here.
-fn observe<T>(
-    state: &AppState,
-    route: &str,
-    started: std::time::Instant,
-    r: crate::error::Result<T>,
-) -> Result<T, tonic::Status> {
-    let r = r.map_err(tonic::Status::from);
-    let code = match &r {
-        Ok(_) => "OK".to_string(),
-        Err(s) => format!("{:?}", s.code()),
-    };
-    state
-        .telemetry
-        .observe("grpc", route, &code, started.elapsed());
-    r
+/// Records every `coalition.v1` call for `/metrics` — route (`Experiments/GetExperiment`),
+/// status code and latency to the response head — and logs refused `Workers` calls: one layer
+/// around both services, so no handler names its route or times itself.
+#[derive(Clone)]
+struct RpcTiming<S> {
+    inner: S,
+    state: Arc<AppState>,
+}
+
+impl<S> tower::Layer<S> for RpcTimingLayer {
+    type Service = RpcTiming<S>;
+
+    fn layer(&self, inner: S) -> RpcTiming<S> {
+        RpcTiming {
+            inner,
+            state: self.0.clone(),
+        }
+    }
+}
+
+/// The layer of [`RpcTiming`].
+#[derive(Clone)]
+struct RpcTimingLayer(Arc<AppState>);
+
+impl<S, B> tower::Service<http::Request<B>> for RpcTiming<S>
+where
+    S: tower::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>,
+    S::Future: Send + 'static,
+{
+    type Response = S::Response;
+    type Error = S::Error;
+    type Future = std::pin::Pin<
+        Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send + 'static>,
+    >;
+
+    fn poll_ready(
+        &mut self,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, req: http::Request<B>) -> Self::Future {
+        let route = req
+            .uri()
+            .path()
+            .strip_prefix("/coalition.v1.")
+            .map(str::to_string);
+        let started = std::time::Instant::now();
+        let state = self.state.clone();
+        let call = self.inner.call(req);
+        Box::pin(async move {
+            let resp = call.await?;
+            if let Some(route) = route {
+                // A handler's error is a trailers-only response: its status is in the head. A
+                // success (and a stream's later end) carries it in the trailers.
+                let status = tonic::Status::from_header_map(resp.headers());
+                let code = status.as_ref().map_or(tonic::Code::Ok, tonic::Status::code);
+                if let Some(s) = status.filter(|_| route.starts_with("Workers/"))
+                    && code != tonic::Code::Ok
+                {
+                    tracing::warn!(route, error = s.message(), "worker call refused");
+                }
+                state
+                    .telemetry
+                    .observe("grpc", &route, &format!("{code:?}"), started.elapsed());
+            }
+            Ok(resp)
+        })
+    }
 }
 
 /// tonic answers a request message over [`MAX_MESSAGE`] with OUT_OF_RANGE; the limit is a
@@ -95,10 +149,11 @@ pub async fn serve(
     let reflection_v1alpha = reflection().build_v1alpha().map_err(log).ok();
     let experiments = ExperimentsServer::new(experiments::ExperimentsService::new(state.clone()))
         .max_decoding_message_size(MAX_MESSAGE);
-    let workers = WorkersServer::new(workers::WorkersService::new(state))
+    let workers = WorkersServer::new(workers::WorkersService::new(state.clone()))
         .max_decoding_message_size(MAX_MESSAGE);
     let mut router = Server::builder()
         .tcp_nodelay(true)
+        .layer(RpcTimingLayer(state))
         .layer(tower::util::MapResponseLayer::new(oversize_is_exhausted))
         .add_service(health_service)
         .add_service(experiments)

@@ -6,9 +6,11 @@ use std::path::PathBuf;
 
 use coalition_proto::v1 as pb;
 use tokio::io::{AsyncReadExt, AsyncSeekExt};
+use tokio_stream::StreamExt;
 use tokio_stream::wrappers::ReceiverStream;
 
 use crate::error::{Error, Result};
+use crate::store::artifacts::{Upload, Verified};
 
 /// Bytes per download chunk (well under gRPC's 4 MiB message limit).
 pub const CHUNK: usize = 1 << 20;
@@ -69,6 +71,22 @@ pub fn download(
         }
     });
     Ok(ReceiverStream::new(rx))
+}
+
+/// Writes the messages that follow an upload's header into `up` and finishes it; `data` is a
+/// message's bytes, `None` for anything but data (refused: only data may follow the header).
+pub async fn receive<M>(
+    mut up: Upload,
+    mut s: tonic::Streaming<M>,
+    data: impl Fn(M) -> Option<Vec<u8>>,
+) -> Result<Verified> {
+    while let Some(m) = s.next().await {
+        match data(m.map_err(interrupted)?) {
+            Some(d) => up.write(&d)?,
+            None => return Err(Error::invalid("data", "only data may follow the header")),
+        }
+    }
+    up.finish()
 }
 
 /// A stream error while receiving an upload: the client went away or sent garbage.

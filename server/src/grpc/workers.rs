@@ -3,11 +3,9 @@
 //! statement or transaction that acts on it.
 
 use std::sync::Arc;
-use std::time::Instant;
 
 use coalition_proto::v1 as pb;
 use coalition_proto::v1::workers_server::Workers;
-use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::transfer::{self, DownloadStream};
@@ -27,18 +25,6 @@ impl WorkersService {
     /// A service over `state`.
     pub fn new(state: Arc<AppState>) -> Self {
         Self { state }
-    }
-
-    fn timed<T>(
-        &self,
-        route: &str,
-        started: Instant,
-        r: Result<T>,
-    ) -> std::result::Result<T, Status> {
-        if let Err(e) = &r {
-            tracing::warn!(route, error = %e, "worker call refused");
-        }
-        super::observe(&self.state, &format!("Workers/{route}"), started, r)
     }
 
     async fn lease(
@@ -109,19 +95,17 @@ impl WorkersService {
             .queue
             .check_lease(&h.experiment_id, &h.lease_token)
             .await?;
-        let mut up = Upload::begin(
+        let up = Upload::begin(
             &self.state.store,
             h.size_bytes,
             &h.sha256,
             self.state.limits.max_checkpoint_bytes,
         )?;
-        while let Some(m) = s.next().await {
-            match m.map_err(transfer::interrupted)?.part {
-                Some(Part::Data(d)) => up.write(&d)?,
-                _ => return Err(Error::invalid("data", "only data may follow the header")),
-            }
-        }
-        let file = up.finish()?;
+        let file = transfer::receive(up, s, |m| match m.part {
+            Some(Part::Data(d)) => Some(d),
+            _ => None,
+        })
+        .await?;
         match kind {
             ArtifactKind::EvalPlot => check_svg(file.path())?,
             _ => check_safetensors(file.path())?,
@@ -144,10 +128,9 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::LeaseRequest>,
     ) -> std::result::Result<Response<pb::LeaseResponse>, Status> {
-        let t = Instant::now();
         let (md, _, r) = req.into_parts();
         let out = WorkersService::lease(self, &md, r).await;
-        self.timed("Lease", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
@@ -155,8 +138,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::HeartbeatRequest>,
     ) -> std::result::Result<Response<pb::HeartbeatResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
             let cancel = self
@@ -170,7 +152,7 @@ impl Workers for WorkersService {
             })
         }
         .await;
-        self.timed("Heartbeat", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
@@ -178,8 +160,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::ReportMetricsRequest>,
     ) -> std::result::Result<Response<pb::ReportMetricsResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.into_inner();
             let points: Vec<crate::store::MetricPoint> = r
@@ -200,7 +181,7 @@ impl Workers for WorkersService {
             Ok(pb::ReportMetricsResponse { accepted: n as u32 })
         }
         .await;
-        self.timed("ReportMetrics", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all)]
@@ -208,10 +189,8 @@ impl Workers for WorkersService {
         &self,
         req: Request<Streaming<pb::UploadCheckpointRequest>>,
     ) -> std::result::Result<Response<pb::Checkpoint>, Status> {
-        let t = Instant::now();
         let (md, _, s) = req.into_parts();
-        let out = self.upload(&md, s).await;
-        self.timed("UploadCheckpoint", t, out).map(Response::new)
+        Ok(Response::new(self.upload(&md, s).await?))
     }
 
     type DownloadCheckpointStream = DownloadStream;
@@ -221,8 +200,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::DownloadCheckpointRequest>,
     ) -> std::result::Result<Response<Self::DownloadCheckpointStream>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
             self.state
@@ -243,7 +221,7 @@ impl Workers for WorkersService {
             )
         }
         .await;
-        self.timed("DownloadCheckpoint", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     type DownloadDatasetStream = DownloadStream;
@@ -253,8 +231,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::DownloadDatasetRequest>,
     ) -> std::result::Result<Response<Self::DownloadDatasetStream>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
             let e = self
@@ -279,7 +256,7 @@ impl Workers for WorkersService {
             )
         }
         .await;
-        self.timed("DownloadDataset", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
@@ -287,8 +264,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::FinishRequest>,
     ) -> std::result::Result<Response<pb::FinishResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
             let s = self
@@ -303,7 +279,7 @@ impl Workers for WorkersService {
             })
         }
         .await;
-        self.timed("Finish", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 
     #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().experiment_id))]
@@ -311,8 +287,7 @@ impl Workers for WorkersService {
         &self,
         req: Request<pb::FailRequest>,
     ) -> std::result::Result<Response<pb::FailResponse>, Status> {
-        let t = Instant::now();
-        let out = async {
+        let out: Result<_> = async {
             auth::worker(&self.state, req.metadata())?;
             let r = req.get_ref();
             let s = self
@@ -330,6 +305,6 @@ impl Workers for WorkersService {
             })
         }
         .await;
-        self.timed("Fail", t, out).map(Response::new)
+        Ok(Response::new(out?))
     }
 }

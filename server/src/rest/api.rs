@@ -218,14 +218,23 @@ pub async fn list_experiments(
     )
 }
 
+/// The caller's experiment `id` (NOT_FOUND for another tenant's, as gRPC answers).
+async fn own_experiment(
+    s: &AppState,
+    headers: &HeaderMap,
+    id: &str,
+) -> ApiResult<store::Experiment> {
+    let t = auth::tenant(s, headers).await?;
+    Ok(s.store.experiment(&t.id, id).await?)
+}
+
 /// `GET /api/v1/experiments/{id}`
 pub async fn get_experiment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let t = auth::tenant(&s, &headers).await?;
-    let e = s.store.experiment(&t.id, &id).await?;
+    let e = own_experiment(&s, &headers, &id).await?;
     json_with_etag(&headers, &ExperimentJson::load(&s.store, &e, true).await?)
 }
 
@@ -263,8 +272,7 @@ pub async fn metrics(
     Path(id): Path<String>,
     q: Params,
 ) -> ApiResult<Response> {
-    let t = auth::tenant(&s, &headers).await?;
-    let e = s.store.experiment(&t.id, &id).await?;
+    let e = own_experiment(&s, &headers, &id).await?;
     let keys: Vec<String> = q
         .text("keys")
         .map(|k| {
@@ -330,8 +338,7 @@ pub async fn checkpoints(
     headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let t = auth::tenant(&s, &headers).await?;
-    let e = s.store.experiment(&t.id, &id).await?;
+    let e = own_experiment(&s, &headers, &id).await?;
     let cs: Vec<CheckpointJson> = s
         .store
         .checkpoints(&e.id)
@@ -392,8 +399,7 @@ pub async fn policy(
     headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let t = auth::tenant(&s, &headers).await?;
-    let e = s.store.experiment(&t.id, &id).await?;
+    let e = own_experiment(&s, &headers, &id).await?;
     let p = s
         .store
         .latest_checkpoint(&e.id, ArtifactKind::Policy)

@@ -152,16 +152,21 @@ fn ppo_improves_return_on_one_low_target() {
 /// PPO alone does not get there on this task (same spec, `algorithm = "ppo"`, no warm start:
 /// the UGV learns its target, the UAV learns to stay docked, completion 0): the UAV's airborne
 /// step cost makes taking off look bad until the demonstrations say when to take off.
+/// A trainer of `base` on `seed`, over the τ_E loaded once for every seed.
+fn on_seed(base: &ExperimentConfig, expert: &Option<ExpertData>, seed: u64) -> Trainer {
+    let c = ExperimentConfig {
+        seed,
+        ..base.clone()
+    };
+    Trainer::for_sim(c, expert.clone()).unwrap()
+}
+
 #[test]
 fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
     let base = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap();
     let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
     let train = |seed: u64| {
-        let c = ExperimentConfig {
-            seed,
-            ..base.clone()
-        };
-        let mut t = Trainer::for_sim(c, expert.clone()).unwrap();
+        let mut t = on_seed(&base, &expert, seed);
         let untrained = t.evaluate(10, 99, false).unwrap().summary;
         let mut sink = VecSink::default();
         while !t.is_done() {
@@ -210,11 +215,7 @@ fn bc_with_dagger_and_the_route_hint_reaches_random_targets_on_unchosen_seeds() 
         ExperimentConfig::from_toml_str(include_str!("../../../specs/random-hint.toml")).unwrap();
     let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
     let train = |seed: u64| {
-        let c = ExperimentConfig {
-            seed,
-            ..base.clone()
-        };
-        let mut t = Trainer::for_sim(c, expert.clone()).unwrap();
+        let mut t = on_seed(&base, &expert, seed);
         let untrained = t.evaluate(20, 99, false).unwrap().summary;
         while !t.is_done() {
             t.run_iteration(&mut NullSink).unwrap();
