@@ -31,6 +31,7 @@ use std::time::Duration;
 use crate::error::{Error, Result};
 use crate::store::experiments::COLUMNS;
 use crate::store::{Experiment, ExperimentState, Store, random_hex};
+use crate::store::{LeaseToken, TenantId};
 
 /// Queue timing.
 #[derive(Debug, Clone, Copy)]
@@ -62,7 +63,7 @@ pub struct Lease {
     /// The experiment, now running.
     pub experiment: Experiment,
     /// The token every later call must carry.
-    pub token: String,
+    pub token: LeaseToken,
 }
 
 /// What the rescuer did.
@@ -108,7 +109,7 @@ impl Queue {
     /// Claims the next job for `worker_id` in one atomic statement, or `None`.
     pub async fn claim(&self, worker_id: &str) -> Result<Option<Lease>> {
         let now = self.store.now_ms();
-        let token = format!("lease_{}", random_hex(16));
+        let token = LeaseToken::from(format!("lease_{}", random_hex(16)));
         let sql = format!(
             "UPDATE experiments
              SET state = 'running', attempt = attempt + 1, lease_token = ?1,
@@ -138,7 +139,7 @@ impl Queue {
     }
 
     /// Extends a lease and records progress; returns whether a cancel was asked.
-    pub async fn heartbeat(&self, id: &str, token: &str, env_steps: u64) -> Result<bool> {
+    pub async fn heartbeat(&self, id: &str, token: &LeaseToken, env_steps: u64) -> Result<bool> {
         let now = self.store.now_ms();
         let cancel: Option<bool> = sqlx::query_scalar(
             "UPDATE experiments SET lease_expires_at = ?1 + ?2, env_steps = ?3, updated_at = ?1
@@ -156,13 +157,14 @@ impl Queue {
     }
 
     /// Checks that `token` is the current lease of running experiment `id`.
-    pub async fn check_lease(&self, id: &str, token: &str) -> Result<Experiment> {
+    pub async fn check_lease(&self, id: &str, token: &LeaseToken) -> Result<Experiment> {
         let e = self
             .store
             .experiment_any(id)
             .await
             .map_err(|_| Error::LeaseLost)?;
-        if e.state() == ExperimentState::Running && e.lease_token.as_deref() == Some(token) {
+        if e.state() == ExperimentState::Running && e.lease_token.as_deref() == Some(token.as_str())
+        {
             Ok(e)
         } else {
             Err(Error::LeaseLost)
@@ -170,7 +172,12 @@ impl Queue {
     }
 
     /// Ends a job: succeeded (the policy must be stored), or cancelled if a cancel was asked.
-    pub async fn finish(&self, id: &str, token: &str, env_steps: u64) -> Result<ExperimentState> {
+    pub async fn finish(
+        &self,
+        id: &str,
+        token: &LeaseToken,
+        env_steps: u64,
+    ) -> Result<ExperimentState> {
         let now = self.store.now_ms();
         let state: Option<String> = sqlx::query_scalar(
             "UPDATE experiments
@@ -204,7 +211,7 @@ impl Queue {
     pub async fn fail(
         &self,
         id: &str,
-        token: &str,
+        token: &LeaseToken,
         error: &str,
         retryable: bool,
     ) -> Result<ExperimentState> {
@@ -237,7 +244,7 @@ impl Queue {
 
     /// Cancels one of the tenant's experiments: queued ⇒ cancelled now; running ⇒ cancel
     /// requested (the worker learns it at its next heartbeat); ended ⇒ FAILED_PRECONDITION.
-    pub async fn cancel(&self, tenant_id: &str, id: &str) -> Result<Experiment> {
+    pub async fn cancel(&self, tenant_id: &TenantId, id: &str) -> Result<Experiment> {
         let now = self.store.now_ms();
         // One of the two updates applies, whichever state the experiment is in.
         let update = async |sql: &'static str| -> Result<u64> {

@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::watch;
 
 use crate::error::{Error, Result};
+use crate::store::TenantId;
 
 use crate::queue::Queue;
 use crate::resources::JobLimits;
@@ -115,7 +116,7 @@ impl Watchers {
 
     /// Opens a stream of `tenant_id` on `experiment_id`; RESOURCE_EXHAUSTED when the tenant
     /// already holds its maximum.
-    pub fn open(&self, tenant_id: &str, experiment_id: &str) -> Result<WatchTicket> {
+    pub fn open(&self, tenant_id: &TenantId, experiment_id: &str) -> Result<WatchTicket> {
         {
             let mut streams = lock(&self.0.streams);
             let n = streams.entry(tenant_id.to_string()).or_insert(0);
@@ -152,8 +153,11 @@ impl Watchers {
     }
 
     /// Streams `tenant_id` holds open.
-    pub fn streams_of(&self, tenant_id: &str) -> usize {
-        lock(&self.0.streams).get(tenant_id).copied().unwrap_or(0)
+    pub fn streams_of(&self, tenant_id: &TenantId) -> usize {
+        lock(&self.0.streams)
+            .get(tenant_id.as_str())
+            .copied()
+            .unwrap_or(0)
     }
 }
 
@@ -185,9 +189,9 @@ mod tests {
     #[test]
     fn a_change_wakes_only_the_streams_of_that_experiment() {
         let w = Watchers::new(10);
-        let mut a1 = w.open("t1", "exp_a").unwrap();
-        let mut a2 = w.open("t2", "exp_a").unwrap();
-        let mut b = w.open("t1", "exp_b").unwrap();
+        let mut a1 = w.open(&"t1".into(), "exp_a").unwrap();
+        let mut a2 = w.open(&"t2".into(), "exp_a").unwrap();
+        let mut b = w.open(&"t1".into(), "exp_b").unwrap();
         let rx = |t: &mut WatchTicket| t.changes.as_mut().unwrap().has_changed().unwrap();
         w.notify("exp_b");
         assert!(!rx(&mut a1) && !rx(&mut a2), "exp_a's streams stay asleep");
@@ -202,22 +206,22 @@ mod tests {
         drop(a2);
         drop(b);
         assert_eq!(w.watched(), 0, "signals go with their last stream");
-        assert_eq!(w.streams_of("t1"), 0);
+        assert_eq!(w.streams_of(&"t1".into()), 0);
     }
 
     #[test]
     fn a_tenant_holds_at_most_its_limit_of_streams() {
         let w = Watchers::new(2);
-        let s1 = w.open("t1", "exp_a").unwrap();
-        let _s2 = w.open("t1", "exp_b").unwrap();
+        let s1 = w.open(&"t1".into(), "exp_a").unwrap();
+        let _s2 = w.open(&"t1".into(), "exp_b").unwrap();
         assert!(matches!(
-            w.open("t1", "exp_a"),
+            w.open(&"t1".into(), "exp_a"),
             Err(Error::ResourceExhausted(_))
         ));
         // Another tenant is not affected.
-        let _o = w.open("t2", "exp_a").unwrap();
+        let _o = w.open(&"t2".into(), "exp_a").unwrap();
         drop(s1);
-        w.open("t1", "exp_a")
+        w.open(&"t1".into(), "exp_a")
             .expect("a closed stream gives its slot back");
     }
 }

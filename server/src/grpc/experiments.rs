@@ -12,6 +12,7 @@ use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
 use crate::error::{Error, Result, check_chars};
 use crate::state::{AppState, WatchTicket};
+use crate::store::TenantId;
 use crate::store::artifacts::Upload;
 use crate::store::{ArtifactKind, NewExperiment};
 
@@ -161,7 +162,7 @@ type WatchStream = ReceiverStream<std::result::Result<pb::WatchEvent, Status>>;
 
 async fn watch_loop(
     state: &AppState,
-    tenant_id: &str,
+    tenant_id: &TenantId,
     r: pb::WatchExperimentRequest,
     mut ticket: WatchTicket,
     tx: &tokio::sync::mpsc::Sender<std::result::Result<pb::WatchEvent, Status>>,

@@ -13,7 +13,7 @@ use super::{auth, convert};
 use crate::error::{Error, Result};
 use crate::state::AppState;
 use crate::store::artifacts::{Upload, check_safetensors, check_svg};
-use crate::store::{ArtifactKind, ExperimentState};
+use crate::store::{ArtifactKind, ExperimentState, LeaseToken};
 
 /// The `Workers` implementation.
 #[derive(Debug, Clone)]
@@ -50,7 +50,7 @@ impl WorkersService {
         Ok(pb::LeaseResponse {
             job: Some(pb::Job {
                 experiment_id: e.id.clone(),
-                lease_token: lease.token.clone(),
+                lease_token: lease.token.to_string(),
                 attempt: e.attempt as u32,
                 spec_toml: e.spec_toml.clone(),
                 checkpoint: ckpt.as_ref().map(convert::checkpoint),
@@ -93,7 +93,7 @@ impl WorkersService {
         // Refuse a stale lease before accepting any bytes.
         self.state
             .queue
-            .check_lease(&h.experiment_id, &h.lease_token)
+            .check_lease(&h.experiment_id, &LeaseToken::from(h.lease_token.as_str()))
             .await?;
         let up = Upload::begin(
             &self.state.store,
@@ -113,7 +113,13 @@ impl WorkersService {
         let c = self
             .state
             .store
-            .store_checkpoint(&h.experiment_id, &h.lease_token, kind, h.step, file)
+            .store_checkpoint(
+                &h.experiment_id,
+                &LeaseToken::from(h.lease_token.as_str()),
+                kind,
+                h.step,
+                file,
+            )
             .await?;
         tracing::info!(experiment_id = %h.experiment_id, kind = %kind, step = h.step, "artifact stored");
         self.state.changed(&h.experiment_id);
@@ -144,7 +150,11 @@ impl Workers for WorkersService {
             let cancel = self
                 .state
                 .queue
-                .heartbeat(&r.experiment_id, &r.lease_token, r.env_steps)
+                .heartbeat(
+                    &r.experiment_id,
+                    &LeaseToken::from(r.lease_token.as_str()),
+                    r.env_steps,
+                )
                 .await?;
             self.state.changed(&r.experiment_id);
             Ok(pb::HeartbeatResponse {
@@ -175,7 +185,11 @@ impl Workers for WorkersService {
             let n = self
                 .state
                 .store
-                .report_metrics(&r.experiment_id, &r.lease_token, &points)
+                .report_metrics(
+                    &r.experiment_id,
+                    &LeaseToken::from(r.lease_token.as_str()),
+                    &points,
+                )
                 .await?;
             self.state.changed(&r.experiment_id);
             Ok(pb::ReportMetricsResponse { accepted: n as u32 })
@@ -205,7 +219,7 @@ impl Workers for WorkersService {
             let r = req.get_ref();
             self.state
                 .queue
-                .check_lease(&r.experiment_id, &r.lease_token)
+                .check_lease(&r.experiment_id, &LeaseToken::from(r.lease_token.as_str()))
                 .await?;
             let c = self
                 .state
@@ -237,7 +251,7 @@ impl Workers for WorkersService {
             let e = self
                 .state
                 .queue
-                .check_lease(&r.experiment_id, &r.lease_token)
+                .check_lease(&r.experiment_id, &LeaseToken::from(r.lease_token.as_str()))
                 .await?;
             if e.dataset_id.as_deref() != Some(r.dataset_id.as_str()) {
                 return Err(Error::NotFound(format!("dataset `{}`", r.dataset_id)));
@@ -270,7 +284,11 @@ impl Workers for WorkersService {
             let s = self
                 .state
                 .queue
-                .finish(&r.experiment_id, &r.lease_token, r.env_steps)
+                .finish(
+                    &r.experiment_id,
+                    &LeaseToken::from(r.lease_token.as_str()),
+                    r.env_steps,
+                )
                 .await?;
             tracing::info!(state = %s, "finished");
             self.state.changed(&r.experiment_id);
@@ -293,7 +311,12 @@ impl Workers for WorkersService {
             let s = self
                 .state
                 .queue
-                .fail(&r.experiment_id, &r.lease_token, &r.error, r.retryable)
+                .fail(
+                    &r.experiment_id,
+                    &LeaseToken::from(r.lease_token.as_str()),
+                    &r.error,
+                    r.retryable,
+                )
                 .await?;
             tracing::warn!(state = %s, error = %r.error, "attempt failed");
             if s == ExperimentState::Failed {

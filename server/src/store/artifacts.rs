@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use sha2::Digest;
 use sqlx::FromRow;
 
+use super::{LeaseToken, TenantId};
 use super::{Store, new_id, random_hex};
 use crate::error::{Error, Result};
 
@@ -68,7 +69,7 @@ pub struct Dataset {
     /// Id.
     pub id: String,
     /// Owning tenant.
-    pub tenant_id: String,
+    pub tenant_id: TenantId,
     /// Display name.
     pub name: String,
     /// Path relative to the data directory.
@@ -249,7 +250,7 @@ impl Store {
     pub async fn store_checkpoint(
         &self,
         experiment_id: &str,
-        lease_token: &str,
+        lease_token: &LeaseToken,
         kind: ArtifactKind,
         step: u64,
         file: Verified,
@@ -361,7 +362,7 @@ impl Store {
     /// Moves a verified dataset upload into place and records it for the tenant.
     pub async fn store_dataset(
         &self,
-        tenant_id: &str,
+        tenant_id: &TenantId,
         name: &str,
         obs_layout: &str,
         file: Verified,
@@ -392,7 +393,7 @@ impl Store {
         }
         Ok(Dataset {
             id,
-            tenant_id: tenant_id.to_string(),
+            tenant_id: tenant_id.clone(),
             name: name.to_string(),
             path: rel,
             size_bytes: file.size as i64,
@@ -403,7 +404,7 @@ impl Store {
     }
 
     /// One of the tenant's datasets; `NotFound` also for another tenant's.
-    pub async fn dataset(&self, tenant_id: &str, id: &str) -> Result<Dataset> {
+    pub async fn dataset(&self, tenant_id: &TenantId, id: &str) -> Result<Dataset> {
         sqlx::query_as::<_, Dataset>(
             "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
              WHERE id = ? AND tenant_id = ?",
@@ -416,7 +417,7 @@ impl Store {
     }
 
     /// The tenant's datasets, newest first.
-    pub async fn datasets(&self, tenant_id: &str) -> Result<Vec<Dataset>> {
+    pub async fn datasets(&self, tenant_id: &TenantId) -> Result<Vec<Dataset>> {
         Ok(sqlx::query_as::<_, Dataset>(
             "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
              WHERE tenant_id = ? ORDER BY created_at DESC, id DESC",

@@ -6,6 +6,7 @@ use std::str::FromStr;
 
 use sqlx::FromRow;
 
+use super::TenantId;
 use super::{Store, new_id};
 use crate::error::{Error, Result};
 
@@ -104,7 +105,7 @@ pub struct Experiment {
     /// Id.
     pub id: String,
     /// Owning tenant.
-    pub tenant_id: String,
+    pub tenant_id: TenantId,
     /// Idempotency key.
     pub request_id: String,
     /// Display name.
@@ -196,7 +197,7 @@ impl Store {
     /// `ResourceExhausted` when the tenant already has `max_queued` experiments waiting.
     pub async fn create_experiment(
         &self,
-        tenant_id: &str,
+        tenant_id: &TenantId,
         new: NewExperiment,
     ) -> Result<Experiment> {
         if let Some(e) = self
@@ -258,7 +259,7 @@ impl Store {
 
     async fn experiment_by_request(
         &self,
-        tenant_id: &str,
+        tenant_id: &TenantId,
         request_id: &str,
     ) -> Result<Option<Experiment>> {
         Ok(sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
@@ -271,7 +272,7 @@ impl Store {
     }
 
     /// One of the tenant's experiments; `NotFound` also for another tenant's.
-    pub async fn experiment(&self, tenant_id: &str, id: &str) -> Result<Experiment> {
+    pub async fn experiment(&self, tenant_id: &TenantId, id: &str) -> Result<Experiment> {
         sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
             "SELECT {COLUMNS} FROM experiments WHERE id = ? AND tenant_id = ?"
         )))
@@ -296,7 +297,7 @@ impl Store {
     /// A page of the tenant's experiments, newest first, optionally of one state.
     pub async fn list_experiments(
         &self,
-        tenant_id: &str,
+        tenant_id: &TenantId,
         state: Option<ExperimentState>,
         page_size: u32,
         page_token: Option<&str>,

@@ -7,7 +7,7 @@ use std::sync::LazyLock;
 
 use coalition_worker::rl::keys;
 
-use super::Store;
+use super::{LeaseToken, Store};
 use crate::error::{Error, Result};
 
 /// One `(key, step, value)`.
@@ -118,7 +118,7 @@ impl Store {
     pub async fn report_metrics(
         &self,
         experiment_id: &str,
-        lease_token: &str,
+        lease_token: &LeaseToken,
         points: &[MetricPoint],
     ) -> Result<usize> {
         if points.len() > MAX_POINTS_PER_BATCH {

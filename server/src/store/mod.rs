@@ -7,6 +7,7 @@
 
 pub mod artifacts;
 pub mod experiments;
+pub mod ids;
 pub mod metrics;
 pub mod tenants;
 
@@ -23,6 +24,7 @@ use crate::error::{Error, Result};
 
 pub use artifacts::{ArtifactKind, Checkpoint, Dataset};
 pub use experiments::{Experiment, ExperimentState, NewExperiment, Page};
+pub use ids::{LeaseToken, TenantId};
 pub use metrics::{Evaluation, MetricPoint, Series, Summary};
 pub use tenants::{ApiKey, Tenant};
 
@@ -139,7 +141,7 @@ impl Drop for TmpDir {
 pub(crate) async fn hold_lease(
     tx: &mut sqlx::SqliteConnection,
     id: &str,
-    token: &str,
+    token: &LeaseToken,
 ) -> Result<()> {
     let held: Option<i64> = sqlx::query_scalar(
         "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",

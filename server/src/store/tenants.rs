@@ -2,14 +2,14 @@
 
 use sqlx::FromRow;
 
-use super::{Store, new_id, random_hex, sha256_hex};
+use super::{Store, TenantId, new_id, random_hex, sha256_hex};
 use crate::error::{Error, Result};
 
 /// A tenant: the unit of isolation and of quotas.
 #[derive(Debug, Clone, PartialEq, Eq, FromRow)]
 pub struct Tenant {
     /// Tenant id.
-    pub id: String,
+    pub id: TenantId,
     /// Unique name.
     pub name: String,
     /// Quota: experiments running at once.
@@ -51,7 +51,7 @@ impl Default for Quotas {
 /// to tell keys apart); the key itself is returned once.
 async fn insert_key(
     conn: &mut sqlx::SqliteConnection,
-    tenant_id: &str,
+    tenant_id: &TenantId,
     now: i64,
 ) -> Result<String> {
     let key = format!("coal_{}", random_hex(32));
@@ -92,6 +92,7 @@ impl Store {
             )));
         }
         res?;
+        let id = TenantId::from(id);
         let key = insert_key(&mut tx, &id, now).await?;
         tx.commit().await?;
         let tenant = Tenant {

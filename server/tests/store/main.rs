@@ -10,7 +10,7 @@ use std::sync::Arc;
 use coalition_server::error::Error;
 use coalition_server::queue::{Queue, QueueConfig};
 use coalition_server::store::tenants::Quotas;
-use coalition_server::store::{ManualClock, NewExperiment, Store};
+use coalition_server::store::{ManualClock, NewExperiment, Store, TenantId};
 
 /// A store on a fresh temp dir with a manual clock.
 pub struct TestStore {
@@ -42,7 +42,7 @@ pub async fn spawn_store() -> TestStore {
     }
 }
 
-pub async fn tenant(t: &TestStore, name: &str, max_running: i64, max_queued: i64) -> String {
+pub async fn tenant(t: &TestStore, name: &str, max_running: i64, max_queued: i64) -> TenantId {
     t.store()
         .create_tenant(
             name,
@@ -70,7 +70,7 @@ pub fn new_exp(request_id: &str, priority: i64) -> NewExperiment {
     }
 }
 
-pub async fn submit(t: &TestStore, tenant: &str, request_id: &str, priority: i64) -> String {
+pub async fn submit(t: &TestStore, tenant: &TenantId, request_id: &str, priority: i64) -> String {
     let e = t
         .store()
         .create_experiment(tenant, new_exp(request_id, priority))

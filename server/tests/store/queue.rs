@@ -184,7 +184,7 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
     assert_lease_lost(t.store().report_metrics(&id, &old.token, &[]).await);
     assert_lease_lost(t.queue.fail(&id, &old.token, "x", true).await);
     assert_lease_lost(t.queue.finish(&id, &old.token, 1).await);
-    assert_lease_lost(t.queue.check_lease(&id, "lease_forged").await);
+    assert_lease_lost(t.queue.check_lease(&id, &"lease_forged".into()).await);
     // The current holder is unaffected.
     assert!(!t.queue.heartbeat(&id, &new.token, 1).await.unwrap());
 }
@@ -263,7 +263,7 @@ async fn the_running_counter_follows_claims_finishes_failures_and_the_rescuer() 
     assert_eq!(ids.len(), 4);
 }
 
-async fn submit_many(t: &TestStore, tenant_id: &str, n: usize) -> Vec<String> {
+async fn submit_many(t: &TestStore, tenant_id: &TenantId, n: usize) -> Vec<String> {
     let mut v = vec![];
     for i in 0..n {
         v.push(submit(t, tenant_id, &format!("c{i}"), 0).await);

@@ -28,6 +28,26 @@ impl Interceptor for Bearer {
 /// Points per `ReportMetrics` call.
 const BATCH: usize = 5_000;
 
+/// The job a worker holds: its experiment and the lease token every call about it carries,
+/// in one value so that the two strings cannot be passed in each other's place.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Held {
+    /// The leased experiment.
+    pub experiment_id: String,
+    /// Its lease token.
+    pub token: String,
+}
+
+impl Held {
+    /// What `job` holds.
+    pub fn of(job: &pb::Job) -> Self {
+        Self {
+            experiment_id: job.experiment_id.clone(),
+            token: job.lease_token.clone(),
+        }
+    }
+}
+
 /// A `Workers` client.
 #[derive(Debug, Clone)]
 pub struct WorkerClient {
@@ -64,13 +84,13 @@ impl WorkerClient {
     }
 
     /// Extends the lease; true if a cancel was asked.
-    pub async fn heartbeat(&self, id: &str, token: &str, env_steps: u64) -> Result<bool, JobError> {
+    pub async fn heartbeat(&self, lease: &Held, env_steps: u64) -> Result<bool, JobError> {
         let r = self
             .inner
             .clone()
             .heartbeat(pb::HeartbeatRequest {
-                experiment_id: id.into(),
-                lease_token: token.into(),
+                experiment_id: lease.experiment_id.clone(),
+                lease_token: lease.token.clone(),
                 env_steps,
             })
             .await
@@ -81,16 +101,15 @@ impl WorkerClient {
     /// Sends metric points in batches.
     pub async fn report_metrics(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         points: Vec<pb::MetricPoint>,
     ) -> Result<(), JobError> {
         for chunk in points.chunks(BATCH) {
             self.inner
                 .clone()
                 .report_metrics(pb::ReportMetricsRequest {
-                    experiment_id: id.into(),
-                    lease_token: token.into(),
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
                     points: chunk.to_vec(),
                 })
                 .await
@@ -102,16 +121,15 @@ impl WorkerClient {
     /// Uploads a checkpoint or policy file.
     pub async fn upload_artifact(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         kind: pb::ArtifactKind,
         step: u64,
         path: &Path,
     ) -> Result<pb::Checkpoint, JobError> {
         let bytes = std::fs::read(path)?;
         let header = pb::CheckpointHeader {
-            experiment_id: id.into(),
-            lease_token: token.into(),
+            experiment_id: lease.experiment_id.clone(),
+            lease_token: lease.token.clone(),
             kind: kind as i32,
             step,
             size_bytes: bytes.len() as u64,
@@ -139,8 +157,7 @@ impl WorkerClient {
     /// Downloads a checkpoint of the leased job to `out`, checking size and SHA-256.
     pub async fn download_checkpoint(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         checkpoint_id: &str,
         out: &Path,
     ) -> Result<(), JobError> {
@@ -148,8 +165,8 @@ impl WorkerClient {
             .inner
             .clone()
             .download_checkpoint(pb::DownloadCheckpointRequest {
-                experiment_id: id.into(),
-                lease_token: token.into(),
+                experiment_id: lease.experiment_id.clone(),
+                lease_token: lease.token.clone(),
                 checkpoint_id: checkpoint_id.into(),
             })
             .await
@@ -160,8 +177,7 @@ impl WorkerClient {
     /// Downloads the job's dataset to `out`, checking size and SHA-256.
     pub async fn download_dataset(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         dataset_id: &str,
         out: &Path,
     ) -> Result<(), JobError> {
@@ -169,8 +185,8 @@ impl WorkerClient {
             .inner
             .clone()
             .download_dataset(pb::DownloadDatasetRequest {
-                experiment_id: id.into(),
-                lease_token: token.into(),
+                experiment_id: lease.experiment_id.clone(),
+                lease_token: lease.token.clone(),
                 dataset_id: dataset_id.into(),
             })
             .await
@@ -181,16 +197,15 @@ impl WorkerClient {
     /// Ends the job.
     pub async fn finish(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         env_steps: u64,
     ) -> Result<pb::ExperimentState, JobError> {
         let r = self
             .inner
             .clone()
             .finish(pb::FinishRequest {
-                experiment_id: id.into(),
-                lease_token: token.into(),
+                experiment_id: lease.experiment_id.clone(),
+                lease_token: lease.token.clone(),
                 env_steps,
             })
             .await
@@ -201,8 +216,7 @@ impl WorkerClient {
     /// Ends the attempt with an error.
     pub async fn fail(
         &self,
-        id: &str,
-        token: &str,
+        lease: &Held,
         error: &str,
         retryable: bool,
     ) -> Result<pb::ExperimentState, JobError> {
@@ -210,8 +224,8 @@ impl WorkerClient {
             .inner
             .clone()
             .fail(pb::FailRequest {
-                experiment_id: id.into(),
-                lease_token: token.into(),
+                experiment_id: lease.experiment_id.clone(),
+                lease_token: lease.token.clone(),
                 error: error.into(),
                 retryable,
             })

@@ -18,7 +18,7 @@ use std::time::Duration;
 use coalition_proto::v1 as pb;
 use tokio::sync::mpsc;
 
-pub use client::WorkerClient;
+pub use client::{Held, WorkerClient};
 use runner::Event;
 
 /// What can stop the worker or one job.
@@ -147,9 +147,8 @@ impl Control {
 
 #[tracing::instrument(skip_all, fields(experiment_id = %job.experiment_id, attempt = job.attempt))]
 async fn run_job(client: &WorkerClient, cfg: &WorkerConfig, job: pb::Job) -> Result<(), JobError> {
-    let id = job.experiment_id.clone();
-    let token = job.lease_token.clone();
-    let dir = cfg.work_dir.join(&id);
+    let held = Held::of(&job);
+    let dir = cfg.work_dir.join(&held.experiment_id);
     std::fs::create_dir_all(&dir)?;
     let result = run_job_in(client, &job, &dir, &cfg.threads).await;
     let _ = std::fs::remove_dir_all(&dir);
@@ -158,10 +157,7 @@ async fn run_job(client: &WorkerClient, cfg: &WorkerConfig, job: pb::Job) -> Res
         Err(Failure::Lost) => Err(JobError::LeaseLost),
         Err(Failure::Job { error, retryable }) => {
             tracing::error!(%error, retryable, "attempt failed");
-            client
-                .fail(&id, &token, &error, retryable)
-                .await
-                .map(|_| ())
+            client.fail(&held, &error, retryable).await.map(|_| ())
         }
         Err(Failure::Transport(e)) => Err(e),
     }
@@ -204,20 +200,19 @@ async fn run_job_in(
     dir: &std::path::Path,
     threads: &crate::threads::Threads,
 ) -> Result<(), Failure> {
-    let id = job.experiment_id.as_str();
-    let token = job.lease_token.as_str();
+    let held = Held::of(job);
     let mut cfg = coalition_worker_config(&job.spec_toml)?;
     if !job.dataset_id.is_empty() {
         let path = dir.join("dataset.bin");
         client
-            .download_dataset(id, token, &job.dataset_id, &path)
+            .download_dataset(&held, &job.dataset_id, &path)
             .await?;
         cfg.dataset.path = Some(path);
     }
     let resume = match &job.checkpoint {
         Some(c) => {
             let path = dir.join("resume.safetensors");
-            client.download_checkpoint(id, token, &c.id, &path).await?;
+            client.download_checkpoint(&held, &c.id, &path).await?;
             tracing::info!(step = c.step, "resuming from checkpoint");
             Some(path)
         }
@@ -226,8 +221,7 @@ async fn run_job_in(
     let control = Arc::new(Control::default());
     let heartbeat = tokio::spawn(heartbeat_loop(
         client.clone(),
-        id.to_string(),
-        token.to_string(),
+        held.clone(),
         Duration::from_millis(job.heartbeat_interval_ms.max(50)),
         control.clone(),
     ));
@@ -248,23 +242,23 @@ async fn run_job_in(
         let r: Result<Option<Result<(), Failure>>, JobError> = async {
             match ev {
                 Event::Metrics(points) => {
-                    client.report_metrics(id, token, points).await?;
+                    client.report_metrics(&held, points).await?;
                     Ok(None)
                 }
                 Event::Artifact { kind, path, step } => {
-                    client.upload_artifact(id, token, kind, step, &path).await?;
+                    client.upload_artifact(&held, kind, step, &path).await?;
                     let _ = std::fs::remove_file(&path);
                     Ok(None)
                 }
                 Event::Done { env_steps } => {
-                    let state = client.finish(id, token, env_steps).await?;
+                    let state = client.finish(&held, env_steps).await?;
                     tracing::info!(?state, env_steps, "finished");
                     Ok(Some(Ok(())))
                 }
                 Event::Stopped => {
                     if control.cancel.load(Ordering::SeqCst) {
                         let steps = control.env_steps.load(Ordering::SeqCst);
-                        let state = client.finish(id, token, steps).await?;
+                        let state = client.finish(&held, steps).await?;
                         tracing::info!(?state, "stopped on cancel");
                         Ok(Some(Ok(())))
                     } else {
@@ -302,17 +296,11 @@ fn coalition_worker_config(spec_toml: &str) -> Result<crate::rl::ExperimentConfi
     crate::rl::ExperimentConfig::from_toml_str(spec_toml).map_err(|e| JobError::Spec(e.to_string()))
 }
 
-async fn heartbeat_loop(
-    client: WorkerClient,
-    id: String,
-    token: String,
-    every: Duration,
-    control: Arc<Control>,
-) {
+async fn heartbeat_loop(client: WorkerClient, held: Held, every: Duration, control: Arc<Control>) {
     loop {
         tokio::time::sleep(every).await;
         let steps = control.env_steps.load(Ordering::SeqCst);
-        match client.heartbeat(&id, &token, steps).await {
+        match client.heartbeat(&held, steps).await {
             Ok(true) => {
                 if !control.cancel.swap(true, Ordering::SeqCst) {
                     tracing::info!("cancel requested; stopping after this iteration");
