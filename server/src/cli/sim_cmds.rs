@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use coalition_worker::demo::RecordConfig;
 use coalition_worker::lab;
-use coalition_worker::sim::sensors::RayCaster;
+use coalition_worker::sim::RayCaster;
 use coalition_worker::sim::{Layout, Scenario, bench as sim_bench};
 use std::path::PathBuf;
 

@@ -9,11 +9,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunningMeanStd {
     /// Mean per component.
-    pub mean: Vec<f64>,
+    pub(crate) mean: Vec<f64>,
     /// Population variance per component.
-    pub var: Vec<f64>,
+    pub(crate) var: Vec<f64>,
     /// Samples seen (starts at 1e-4 to avoid division by zero, as SB3).
-    pub count: f64,
+    pub(crate) count: f64,
 }
 
 impl RunningMeanStd {

@@ -60,21 +60,21 @@ fn k_adam((p, m, s, g, k): AdamArgs<'_>) {
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdamW {
     /// Learning rate (changed by annealing).
-    pub lr: f64,
+    pub(crate) lr: f64,
     /// First-moment decay.
-    pub beta1: f64,
+    pub(crate) beta1: f64,
     /// Second-moment decay.
-    pub beta2: f64,
+    pub(crate) beta2: f64,
     /// Denominator ε (CleanRL uses 1e-5).
-    pub eps: f64,
+    pub(crate) eps: f64,
     /// Decoupled weight decay.
-    pub weight_decay: f64,
+    pub(crate) weight_decay: f64,
     /// Steps taken.
-    pub t: u64,
+    pub(crate) t: u64,
     /// First moments, one vector per parameter.
-    pub m: Vec<Vec<f32>>,
+    pub(crate) m: Vec<Vec<f32>>,
     /// Second moments.
-    pub v: Vec<Vec<f32>>,
+    pub(crate) v: Vec<Vec<f32>>,
 }
 
 impl AdamW {

@@ -24,19 +24,19 @@
 //! against the scene's boxes and balls directly (`ray_scene`), with rapier's hits. One physics step per 0.05 s control step by default
 //! (`substeps`); walls are ≥ 0.4 m thick so no agent (≤ 3 m/s, ≤ 0.15 m per step) tunnels.
 
-pub mod agents;
+pub(crate) mod agents;
 pub mod bench;
 pub mod config;
 pub mod config_error;
 pub mod episode;
 pub mod navigation;
 pub mod obs;
-pub mod ray_scene;
+pub(crate) mod ray_scene;
 pub mod render;
 pub mod reward;
 pub mod rng;
-pub mod sensors;
-pub mod tags;
+pub(crate) mod sensors;
+pub(crate) mod tags;
 mod targets;
 pub mod vec_sim;
 pub mod warehouse;
@@ -50,6 +50,7 @@ pub use episode::{Collisions, EpisodeInfo, Target, Trajectory, TrajectoryPoint};
 pub use obs::{ACT_DIM, ObsLayout};
 pub use reward::RewardEvent;
 pub use rng::Rng;
+pub use sensors::RayCaster;
 pub use vec_sim::{SimError, VecSim};
 pub use warehouse::Warehouse;
 pub use world::{CoalitionState, World};

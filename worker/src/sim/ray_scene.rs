@@ -145,16 +145,6 @@ impl RaySet {
             denom,
         }
     }
-
-    /// Number of rays.
-    pub fn len(&self) -> usize {
-        self.n
-    }
-
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
 }
 
 /// The distance from the origin to a box (`lo` = origin − centre, half-extents `h`), less a

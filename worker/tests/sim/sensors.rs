@@ -131,7 +131,7 @@ fn the_route_hint_leads_the_ugv_to_its_target() {
 /// elevations). The scene caster must report rapier's distances (to 1e-5 m) and classes.
 #[test]
 fn the_scene_caster_sees_what_rapiers_query_pipeline_sees() {
-    use coalition_worker::sim::sensors::RayCaster;
+    use coalition_worker::sim::RayCaster;
     use coalition_worker::sim::{Layout, Rng, VecSim};
     let mut rng = Rng::new(11);
     let (mut rays, mut worst) = (0usize, 0.0f32);
@@ -208,7 +208,7 @@ fn the_scene_caster_sees_what_rapiers_query_pipeline_sees() {
 #[test]
 fn both_casters_stop_seeing_a_target_on_the_step_it_is_reached() {
     use coalition_worker::demo::Demonstrator;
-    use coalition_worker::sim::sensors::RayCaster;
+    use coalition_worker::sim::RayCaster;
     use coalition_worker::sim::{SpawnSelection, VecSim};
     let cfg = SimConfig {
         targets: TargetSelection::PathTest,
