@@ -7,7 +7,7 @@ use crate::helpers::*;
 
 #[tokio::test]
 async fn cancelling_a_queued_experiment_is_immediate_and_an_ended_one_refuses() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let key = s.tenant("carol", 1, 10);
     let c = s.client(&key).await;
     let e = c

@@ -107,7 +107,7 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
 async fn a_dataset_with_a_nan_is_refused_at_upload() {
     use coalition_worker::demo::{Dataset, EpisodeMeta};
     use coalition_worker::sim::{ObsLayout, SimConfig};
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("nan", 1, 10)).await;
     let cfg = SimConfig::default();
     let dim = ObsLayout::from_config(&cfg).dim();

@@ -1,6 +1,8 @@
 //! `spawn_server()` and friends: the real `coalition` binary on a fresh temp data directory,
-//! listening on ports the OS picked (read back from its first stdout line), plus a tiny HTTP/1.1
-//! client for the REST API and direct `Workers` calls for the lease-fencing tests.
+//! listening on ports the OS picked (read back from its first stdout line) — what the crash and
+//! worker tests need — or `spawn_app()`, the same service built in this test process (no
+//! workers, no process to kill); plus a tiny HTTP/1.1 client for the REST API and direct
+//! `Workers` calls for the lease-fencing tests.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -41,9 +43,17 @@ impl Default for ServeOpts {
     }
 }
 
-/// A running `coalition serve`.
+/// Where a test's service runs.
+pub enum Host {
+    /// A `coalition serve` process.
+    Process(Child),
+    /// `Application::run` on this test's runtime, stopped through the sender.
+    InProcess(tokio::sync::watch::Sender<bool>),
+}
+
+/// A running service: `coalition serve`, or the application in this process.
 pub struct TestServer {
-    pub child: Child,
+    pub host: Host,
     pub dir: Arc<tempfile::TempDir>,
     pub grpc: String,
     pub http: String,
@@ -53,8 +63,15 @@ pub struct TestServer {
 
 impl Drop for TestServer {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        match &mut self.host {
+            Host::Process(child) => {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+            Host::InProcess(stop) => {
+                let _ = stop.send(true);
+            }
+        }
     }
 }
 
@@ -107,7 +124,59 @@ pub async fn spawn_server(opts: ServeOpts) -> TestServer {
     let dir = Arc::new(tempfile::tempdir().unwrap());
     let (child, grpc, http) = start(dir.path(), &opts, 0);
     TestServer {
-        child,
+        host: Host::Process(child),
+        dir,
+        grpc,
+        http,
+        opts,
+        runs: 1,
+    }
+}
+
+/// The service with no workers built in this test process (`Application::build` on port 0
+/// over a fresh data directory, the queue timing of `ServeOpts::default()`): for the gRPC and
+/// REST tests that need no worker process and no crash.
+pub async fn spawn_app() -> TestServer {
+    use coalition_server::app::{Application, ServerConfig};
+    let dir = Arc::new(tempfile::tempdir().unwrap());
+    let opts = ServeOpts::default();
+    let cfg = ServerConfig {
+        data_dir: data_dir(dir.path()),
+        grpc_addr: ([127, 0, 0, 1], 0).into(),
+        http_addr: ([127, 0, 0, 1], 0).into(),
+        queue: coalition_server::queue::QueueConfig {
+            lease_ttl: Duration::from_millis(opts.lease_ttl_ms),
+            backoff_base: Duration::from_millis(opts.backoff_ms),
+            ..Default::default()
+        },
+        rescue_interval: Duration::from_millis(100),
+        limits: Default::default(),
+        worker_token: WORKER_TOKEN.into(),
+    };
+    // On its own runtime and thread: a test blocking its own (current-thread) runtime — a
+    // `tenant create` child process, a sleep — must not stall the service mid-transaction.
+    let (stop, mut stopped) = tokio::sync::watch::channel(false);
+    let (bound, addrs) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async move {
+            let app = Application::build(cfg).await.expect("build the service");
+            let _ = bound.send((app.grpc_addr(), app.http_addr()));
+            let _ = app
+                .run(async move {
+                    let _ = stopped.wait_for(|s| *s).await;
+                })
+                .await;
+        });
+    });
+    let (grpc, http) = addrs.recv().expect("the service started");
+    let (grpc, http) = (format!("http://{grpc}"), http.to_string());
+    TestServer {
+        host: Host::InProcess(stop),
         dir,
         grpc,
         http,
@@ -117,17 +186,25 @@ pub async fn spawn_server(opts: ServeOpts) -> TestServer {
 }
 
 impl TestServer {
+    /// The process of a `spawn_server` service (the crash tests kill it).
+    fn child(&mut self) -> &mut Child {
+        match &mut self.host {
+            Host::Process(c) => c,
+            Host::InProcess(_) => panic!("an in-process service has no process; use spawn_server"),
+        }
+    }
+
     pub fn data(&self) -> PathBuf {
         data_dir(self.dir.path())
     }
 
     /// SIGKILLs the server (no clean shutdown) and starts it again on the same data directory.
     pub fn kill_and_restart(&mut self, opts: ServeOpts) {
-        self.child.kill().unwrap();
-        self.child.wait().unwrap();
+        self.child().kill().unwrap();
+        self.child().wait().unwrap();
         let (child, grpc, http) = start(self.dir.path(), &opts, self.runs);
         self.runs += 1;
-        self.child = child;
+        self.host = Host::Process(child);
         self.grpc = grpc;
         self.http = http;
         self.opts = opts;
@@ -186,7 +263,10 @@ impl TestServer {
 
     /// Pids of this server's child processes (its supervised workers).
     pub fn worker_pids(&self) -> Vec<u32> {
-        let pid = self.child.id();
+        let Host::Process(child) = &self.host else {
+            return vec![];
+        };
+        let pid = child.id();
         let mut out = vec![];
         if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
             for t in tasks.flatten() {
@@ -381,6 +461,22 @@ pub async fn wait_for(
             e.state(),
             e.error
         );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Calls `f` every 50 ms until it gives `Some`; fails the test naming `what` after `secs`.
+pub async fn poll<T, F: std::future::Future<Output = Option<T>>>(
+    secs: u64,
+    what: &str,
+    mut f: impl FnMut() -> F,
+) -> T {
+    let end = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Some(v) = f().await {
+            return v;
+        }
+        assert!(Instant::now() < end, "timed out waiting for {what}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }

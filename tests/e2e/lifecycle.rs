@@ -313,7 +313,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
 
 #[tokio::test]
 async fn create_is_idempotent_and_listing_pages_through_everything() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let key = s.tenant("bob", 1, 100);
     let c = s.client(&key).await;
     let a = c
@@ -371,7 +371,7 @@ async fn create_is_idempotent_and_listing_pages_through_everything() {
 /// the experiment that `experiments.proto` says is sent first.
 #[tokio::test]
 async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("order", 1, 10)).await;
     let e = c
         .create(create_req("o", tiny_spec("o", 1, 32, 0)))
@@ -414,7 +414,7 @@ async fn a_watch_on_an_experiment_with_history_sends_the_experiment_first() {
 /// over gRPC; REST now sends the strings "Infinity" / "-Infinity".
 #[tokio::test]
 async fn infinite_metric_values_are_the_same_over_rest_and_grpc() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let key = s.tenant("inf", 1, 10);
     let c = s.client(&key).await;
     let e = c

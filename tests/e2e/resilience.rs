@@ -182,20 +182,19 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
     let (mut w, old) = s.lease("slow").await;
     assert_eq!(old.experiment_id, e.id);
     // The slow worker stops heartbeating; the rescuer re-queues; another worker leases it.
-    let new = loop {
-        tokio::time::sleep(Duration::from_millis(100)).await;
-        if let Some(j) = w
-            .lease(pb::LeaseRequest {
+    let new = poll(30, "the rescuer to re-queue the job", || {
+        let mut w = w.clone();
+        async move {
+            w.lease(pb::LeaseRequest {
                 worker_id: "fast".into(),
             })
             .await
             .unwrap()
             .into_inner()
             .job
-        {
-            break j;
         }
-    };
+    })
+    .await;
     assert_eq!(new.experiment_id, e.id);
     assert_eq!(new.attempt, 2);
     let hb = |t: &str| pb::HeartbeatRequest {
@@ -259,13 +258,11 @@ async fn a_supervised_worker_that_dies_is_restarted() {
         ..Default::default()
     })
     .await;
-    let first = loop {
+    let first = poll(30, "the supervised worker to start", || {
         let p = s.worker_pids();
-        if !p.is_empty() {
-            break p;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+        async move { (!p.is_empty()).then_some(p) }
+    })
+    .await;
     assert_eq!(first.len(), 1);
     let st = std::process::Command::new("kill")
         .args(["-9", &first[0].to_string()])

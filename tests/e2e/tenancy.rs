@@ -8,7 +8,7 @@ use crate::helpers::*;
 
 #[tokio::test]
 async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let a = s.client(&s.tenant("tenant-a", 1, 10)).await;
     let key_b = s.tenant("tenant-b", 1, 10);
     let b = s.client(&key_b).await;
@@ -138,7 +138,7 @@ fn key_command(s: &TestServer, verb: &str, name: &str) -> (bool, serde_json::Val
 
 #[tokio::test]
 async fn a_rotated_key_replaces_every_earlier_one_and_a_revoked_tenant_is_refused() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let old = s.tenant("rotating", 1, 10);
     let before = s.client(&old).await;
     let e = before
@@ -189,7 +189,7 @@ async fn a_rotated_key_replaces_every_earlier_one_and_a_revoked_tenant_is_refuse
 
 #[tokio::test]
 async fn a_full_queue_quota_answers_resource_exhausted() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("small", 1, 2)).await;
     c.create(create_req("1", tiny_spec("1", 1, 32, 0)))
         .await
@@ -216,7 +216,7 @@ async fn health_and_reflection_answer_generic_grpc_tools() {
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let ch = tonic::transport::Endpoint::from_shared(s.grpc.clone())
         .unwrap()
         .connect()
@@ -267,7 +267,7 @@ async fn reflection_v1alpha_lists_services_and_resolves_symbols() {
     use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let ch = tonic::transport::Endpoint::from_shared(s.grpc.clone())
         .unwrap()
         .connect()
@@ -371,7 +371,7 @@ async fn a_tenant_can_hold_only_its_limit_of_watch_streams() {
 /// (`?page_size=-1`, `abc`), not as the documented JSON error naming the parameter.
 #[tokio::test]
 async fn bad_rest_query_parameters_answer_the_documented_json_error() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let key = s.tenant("rest", 1, 10);
     let c = s.client(&key).await;
     let e = c
@@ -436,7 +436,7 @@ async fn bad_rest_query_parameters_answer_the_documented_json_error() {
 /// Issue 13 (9): the HTML pages sent no Content-Security-Policy or X-Frame-Options.
 #[tokio::test]
 async fn dashboard_pages_forbid_framing_and_scripts() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     for path in ["/login", "/", "/healthz"] {
         let r = s.get(path, &[]).await;
         assert_eq!(r.header("x-frame-options"), Some("DENY"), "{path}");

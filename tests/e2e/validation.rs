@@ -134,7 +134,7 @@ const RULES: &[(&str, &str, Edit)] = &[
 
 #[tokio::test]
 async fn every_spec_rule_is_refused_naming_its_field_and_range() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("val", 1, 100)).await;
     let mut failures = vec![];
     for (i, (field, range, edit)) in RULES.iter().enumerate() {
@@ -162,7 +162,7 @@ async fn every_spec_rule_is_refused_naming_its_field_and_range() {
 
 #[tokio::test]
 async fn bad_request_fields_are_refused_naming_the_field() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("req", 1, 100)).await;
     let cases: Vec<(&str, pb::CreateExperimentRequest)> = vec![
         ("request_id", create_req("", tiny_spec("x", 1, 32, 0))),
@@ -226,7 +226,7 @@ async fn bad_request_fields_are_refused_naming_the_field() {
 #[tokio::test]
 async fn malformed_dataset_uploads_are_refused_and_leave_nothing_behind() {
     use pb::upload_dataset_request::Part;
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("up", 1, 10)).await;
     let data = vec![7u8; 3000];
     let header = |sha: String, size: u64| pb::UploadDatasetRequest {
@@ -343,7 +343,7 @@ async fn specs_no_worker_can_run_are_refused_at_submit_with_the_estimate() {
 #[tokio::test]
 async fn length_limits_count_characters_not_bytes() {
     use pb::upload_dataset_request::Part;
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let e = |n: usize| "é".repeat(n);
     // Tenant names: 1–64 characters.
     let c = s.client(&s.tenant(&e(64), 1, 10)).await;
@@ -409,7 +409,7 @@ async fn length_limits_count_characters_not_bytes() {
 /// bound is RESOURCE_EXHAUSTED in gRPC (as the quotas and upload limits answer).
 #[tokio::test]
 async fn an_oversize_message_answers_resource_exhausted() {
-    let s = spawn_server(ServeOpts::default()).await;
+    let s = spawn_app().await;
     let c = s.client(&s.tenant("big", 1, 10)).await;
     let req = pb::CreateExperimentRequest {
         tags: vec!["x".repeat(1 << 20); 17],
