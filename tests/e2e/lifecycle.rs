@@ -8,7 +8,7 @@ use coalition_proto::v1 as pb;
 use crate::helpers::*;
 
 #[tokio::test]
-async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
+async fn a_submitted_experiment_runs_to_success_and_its_watch_history_and_series_agree() {
     let s = spawn_server(ServeOpts {
         workers: 1,
         ..Default::default()
@@ -16,9 +16,8 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     .await;
     let key = s.tenant("alice", 2, 10);
     let c = s.client(&key).await;
-    let name = "<script>alert('x')</script> & co";
     let e = c
-        .create(create_req("r1", tiny_spec(name, 8, 64, 3)))
+        .create(create_req("r1", tiny_spec(HOSTILE_NAME, 8, 64, 3)))
         .await
         .unwrap();
     assert_eq!(e.state, pb::ExperimentState::Queued as i32);
@@ -80,10 +79,11 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     }
     assert_eq!(grpc, watched);
     let auth = format!("Bearer {key}");
+    let auth = auth.as_str();
     let rest = s
         .get(
             &format!("/api/v1/experiments/{}/metrics", e.id),
-            &[("Authorization", &auth)],
+            &[("Authorization", auth)],
         )
         .await;
     assert_eq!(rest.status, 200);
@@ -99,19 +99,9 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
             over_rest.insert((k.clone(), st.as_u64().unwrap()), v.as_f64().unwrap());
         }
     }
-    // JSON numbers are compared to 1e-12 relative: serde_json's default float parser may be
-    // one ulp off (its exact mode is a feature we do not enable); keys and steps must match.
-    assert_eq!(
-        over_rest.keys().collect::<Vec<_>>(),
-        grpc.keys().collect::<Vec<_>>()
-    );
-    for (k, v) in &grpc {
-        let r = over_rest[k];
-        assert!(
-            (r - v).abs() <= 1e-12 * v.abs().max(1.0),
-            "{k:?}: {r} vs {v}"
-        );
-    }
+    // Exactly equal: the server writes the shortest round-trip form and serde_json reads it
+    // back exactly (`float_roundtrip`; its default parser may be one ulp off).
+    assert_eq!(over_rest, grpc);
     let steps: Vec<u64> = history
         .iter()
         .find(|s| s.key == "losses/policy_loss")
@@ -121,13 +111,46 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     assert_eq!(steps, (1..=8).map(|i| i * 64).collect::<Vec<_>>());
 
     let listed = s
-        .get("/api/v1/experiments", &[("Authorization", &auth)])
+        .get("/api/v1/experiments", &[("Authorization", auth)])
         .await
         .json();
     let row = &listed["experiments"][0]["latest_eval"];
     assert_eq!(row["step"].as_u64(), Some(512), "{row}");
     assert_eq!(row["completion_rate"].as_f64(), Some(ev.completion_rate));
+}
 
+/// The name every view must escape.
+const HOSTILE_NAME: &str = "<script>alert('x')</script> & co";
+
+/// A tenant's tiny experiment (8 iterations of 64 steps, a checkpoint every 3) run to success
+/// by one supervised worker: the server, the tenant's key, its client and the ended experiment.
+async fn finished_experiment() -> (
+    TestServer,
+    String,
+    coalition_server::client::Client,
+    pb::Experiment,
+) {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        ..Default::default()
+    })
+    .await;
+    let key = s.tenant("alice", 2, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("r1", tiny_spec(HOSTILE_NAME, 8, 64, 3)))
+        .await
+        .unwrap();
+    let e = wait_succeeded(&c, &e.id, 120).await;
+    (s, key, c, e)
+}
+
+/// gRPC download, REST download (ranges, If-Range, resume) and the checkpoint list agree.
+#[tokio::test]
+async fn the_policy_downloads_over_grpc_and_rest_agree_and_resume_from_an_offset() {
+    let (s, key, c, e) = finished_experiment().await;
+    let auth = format!("Bearer {key}");
+    let auth = auth.as_str();
     // The policy: gRPC download, REST download and the checkpoint list agree on the SHA-256,
     // and the file is safetensors.
     let listed = c
@@ -163,7 +186,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     let rest = s
         .get(
             &format!("/api/v1/experiments/{}/policy", e.id),
-            &[("Authorization", &auth)],
+            &[("Authorization", auth)],
         )
         .await;
     assert_eq!(rest.status, 200);
@@ -172,7 +195,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     let part = s
         .get(
             &format!("/api/v1/experiments/{}/policy", e.id),
-            &[("Authorization", &auth), ("Range", "bytes=10-99")],
+            &[("Authorization", auth), ("Range", "bytes=10-99")],
         )
         .await;
     assert_eq!(part.status, 206);
@@ -193,7 +216,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
             .get(
                 &format!("/api/v1/experiments/{}/policy", e.id),
                 &[
-                    ("Authorization", &auth),
+                    ("Authorization", auth),
                     ("Range", "bytes=10-99"),
                     ("If-Range", validator),
                 ],
@@ -225,7 +248,12 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
         }
     }
     assert_eq!(got, bytes[100..].to_vec());
+}
 
+/// The dashboard's login, pages and their escaping.
+#[tokio::test]
+async fn the_dashboard_logs_in_with_an_http_only_cookie_and_escapes_names() {
+    let (s, key, _, e) = finished_experiment().await;
     // Dashboard: login sets an HttpOnly cookie; the name is escaped.
     let login = http(
         &s.http,
@@ -275,7 +303,14 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
     )
     .await;
     assert_eq!(bad.status, 401);
+}
 
+/// Health, Prometheus counters by route and code, OpenAPI, down-sampled series.
+#[tokio::test]
+async fn ops_endpoints_count_every_call_and_downsample_series() {
+    let (s, key, c, e) = finished_experiment().await;
+    let auth = format!("Bearer {key}");
+    let auth = auth.as_str();
     // Ops endpoints. Every call is counted by route and status code (one layer around both
     // gRPC services), a refused one too.
     assert_eq!(
@@ -303,7 +338,7 @@ async fn a_submitted_experiment_runs_to_success_and_every_view_agrees() {
                 "/api/v1/experiments/{}/metrics?keys=losses/policy_loss&max_points=4",
                 e.id
             ),
-            &[("Authorization", &auth)],
+            &[("Authorization", auth)],
         )
         .await
         .json();
