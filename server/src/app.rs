@@ -198,6 +198,13 @@ pub struct ServiceOpts {
     /// WatchExperiment streams one tenant may hold open at once.
     #[arg(long, default_value_t = Limits::default().max_watch_streams)]
     pub max_watch_streams: usize,
+    /// Bytes of datasets one tenant may store in all (e.g. 8GiB); an upload that would go over
+    /// is refused with RESOURCE_EXHAUSTED before its bytes are sent.
+    #[arg(long, default_value = "8GiB", value_parser = crate::resources::parse_size)]
+    pub max_tenant_dataset_bytes: u64,
+    /// Dataset uploads one tenant may have in flight at once.
+    #[arg(long, default_value_t = Limits::default().max_uploads_per_tenant)]
+    pub max_uploads_per_tenant: usize,
 }
 
 impl ServiceOpts {
@@ -221,6 +228,8 @@ impl ServiceOpts {
                     max_iteration_flops: o.max_iteration_flops,
                 },
                 max_watch_streams: o.max_watch_streams,
+                max_tenant_dataset_bytes: o.max_tenant_dataset_bytes,
+                max_uploads_per_tenant: o.max_uploads_per_tenant,
                 ..Limits::default()
             },
             worker_token,

@@ -25,6 +25,10 @@ pub struct Limits {
     pub job: JobLimits,
     /// WatchExperiment streams one tenant may hold open at once. Default 128.
     pub max_watch_streams: usize,
+    /// Bytes of datasets one tenant may store in all. Default 8 GiB.
+    pub max_tenant_dataset_bytes: u64,
+    /// Dataset uploads one tenant may have in flight at once. Default 2.
+    pub max_uploads_per_tenant: usize,
 }
 
 impl Default for Limits {
@@ -34,6 +38,8 @@ impl Default for Limits {
             max_checkpoint_bytes: 1 << 30,
             job: JobLimits::default(),
             max_watch_streams: 128,
+            max_tenant_dataset_bytes: 8 << 30,
+            max_uploads_per_tenant: 2,
         }
     }
 }
@@ -53,6 +59,8 @@ pub struct AppState {
     pub worker_token_hash: String,
     /// Upload limits.
     pub limits: Limits,
+    /// Dataset uploads in flight, per tenant.
+    pub uploads: UploadSlots,
 }
 
 impl AppState {
@@ -64,6 +72,7 @@ impl AppState {
             watchers: Watchers::new(limits.max_watch_streams),
             telemetry: Telemetry::default(),
             worker_token_hash: sha256_hex(worker_token.as_bytes()),
+            uploads: UploadSlots::new(limits.max_uploads_per_tenant),
             limits,
         })
     }
@@ -71,6 +80,60 @@ impl AppState {
     /// Wakes the watchers of experiment `id` (and no others).
     pub fn changed(&self, id: &str) {
         self.watchers.notify(id);
+    }
+}
+
+/// The dataset uploads each tenant has in flight, at most `max` at once: one tenant's uploads
+/// cannot fill the server's disk bandwidth and temporary space for everyone.
+#[derive(Debug)]
+pub struct UploadSlots {
+    held: Arc<Mutex<HashMap<TenantId, usize>>>,
+    max: usize,
+}
+
+/// One upload's slot, given back when it is dropped (the upload ended, however it ended).
+#[derive(Debug)]
+pub struct UploadSlot {
+    held: Arc<Mutex<HashMap<TenantId, usize>>>,
+    tenant_id: TenantId,
+}
+
+impl UploadSlots {
+    /// Slots allowing `max` uploads per tenant.
+    pub fn new(max: usize) -> Self {
+        Self {
+            held: Arc::default(),
+            max,
+        }
+    }
+
+    /// A slot for an upload of `tenant_id`; RESOURCE_EXHAUSTED when it has `max` in flight.
+    pub fn begin(&self, tenant_id: &TenantId) -> Result<UploadSlot> {
+        let mut held = lock(&self.held);
+        let n = held.entry(tenant_id.clone()).or_insert(0);
+        if *n >= self.max {
+            return Err(Error::ResourceExhausted(format!(
+                "at most {} dataset uploads per tenant at once; wait for one to finish",
+                self.max
+            )));
+        }
+        *n += 1;
+        Ok(UploadSlot {
+            held: self.held.clone(),
+            tenant_id: tenant_id.clone(),
+        })
+    }
+}
+
+impl Drop for UploadSlot {
+    fn drop(&mut self) {
+        let mut held = lock(&self.held);
+        if let Some(n) = held.get_mut(&self.tenant_id) {
+            *n -= 1;
+            if *n == 0 {
+                held.remove(&self.tenant_id);
+            }
+        }
     }
 }
 
@@ -207,6 +270,20 @@ mod tests {
         drop(b);
         assert_eq!(w.watched(), 0, "signals go with their last stream");
         assert_eq!(w.streams_of(&"t1".into()), 0);
+    }
+
+    #[test]
+    fn a_tenant_has_at_most_its_limit_of_uploads_in_flight() {
+        let slots = UploadSlots::new(2);
+        let (a, b) = (TenantId::from("t1"), TenantId::from("t2"));
+        let first = slots.begin(&a).unwrap();
+        let _second = slots.begin(&a).unwrap();
+        assert!(matches!(slots.begin(&a), Err(Error::ResourceExhausted(_))));
+        let _other = slots.begin(&b).expect("another tenant is not affected");
+        drop(first);
+        slots
+            .begin(&a)
+            .expect("an ended upload gives its slot back");
     }
 
     #[test]

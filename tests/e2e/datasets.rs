@@ -101,6 +101,58 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
     );
 }
 
+/// A tenant's datasets are held to `--max-tenant-dataset-bytes` in all: an upload whose header
+/// says it would go over is refused before its bytes are sent, and another tenant is not
+/// affected.
+#[tokio::test]
+async fn an_upload_over_the_tenants_dataset_quota_is_refused() {
+    use coalition_worker::demo::{Dataset, EpisodeMeta};
+    use coalition_worker::sim::{ObsLayout, SimConfig};
+    let cfg = SimConfig::default();
+    let dim = ObsLayout::from_config(&cfg).dim();
+    let ep = EpisodeMeta {
+        scenario: None,
+        seed: 0,
+        start: 0,
+        len: 2,
+        success: true,
+        episode_return: 0.0,
+        collisions: 0,
+        bad_targets: 0,
+        uav_airborne_steps: 0,
+    };
+    let bytes = Dataset::new(
+        cfg,
+        "e2e",
+        vec![ep],
+        vec![],
+        vec![0.1; 2 * dim],
+        vec![0.0; 10],
+    )
+    .unwrap()
+    .to_bytes();
+    // Room for one such dataset, not two.
+    let quota = (bytes.len() * 3 / 2).to_string();
+    let s = spawn_server(ServeOpts {
+        extra: vec!["--max-tenant-dataset-bytes".into(), quota],
+        ..Default::default()
+    })
+    .await;
+    let path = s.dir.path().join("small.coaldemo");
+    std::fs::write(&path, &bytes).unwrap();
+    let c = s.client(&s.tenant("quota", 1, 10)).await;
+    c.upload_dataset("one", &path).await.expect("one fits");
+    let st = client_code(c.upload_dataset("two", &path).await);
+    assert_eq!(st.code(), tonic::Code::ResourceExhausted, "{st:?}");
+    assert!(st.message().contains("quota"), "{}", st.message());
+    assert_eq!(c.datasets().await.unwrap().len(), 1);
+    let other = s.client(&s.tenant("other", 1, 10)).await;
+    other
+        .upload_dataset("one", &path)
+        .await
+        .expect("another tenant has its own quota");
+}
+
 /// Issue 13 (5): a dataset holding a NaN passed every upload check and failed only when a
 /// worker trained on it; now the upload itself is refused, naming where the value is.
 #[tokio::test]

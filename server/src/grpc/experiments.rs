@@ -133,6 +133,17 @@ impl ExperimentsService {
             }
         };
         check_chars("header.name", &header.name, 128)?;
+        let _slot = self.state.uploads.begin(&tenant.id)?;
+        // Refused before any byte is received when the header's size cannot fit the quota.
+        let quota = self.state.limits.max_tenant_dataset_bytes;
+        let stored = self.state.store.dataset_bytes(&tenant.id).await?;
+        if stored.saturating_add(header.size_bytes) > quota {
+            return Err(Error::ResourceExhausted(format!(
+                "header.size_bytes: {} more bytes would put the tenant's datasets at {}, over its quota of {quota} bytes",
+                header.size_bytes,
+                stored.saturating_add(header.size_bytes)
+            )));
+        }
         let up = Upload::begin(
             &self.state.store,
             header.size_bytes,
@@ -151,7 +162,7 @@ impl ExperimentsService {
         let d = self
             .state
             .store
-            .store_dataset(&tenant.id, &header.name, &layout, file)
+            .store_dataset(&tenant.id, &header.name, &layout, file, quota)
             .await?;
         tracing::info!(dataset_id = %d.id, tenant = %tenant.name, "dataset stored");
         Ok(convert::dataset(&d))

@@ -366,6 +366,7 @@ impl Store {
         name: &str,
         obs_layout: &str,
         file: Verified,
+        quota: u64,
     ) -> Result<Dataset> {
         crate::error::check_chars("name", name, 128)?;
         let id = new_id("ds");
@@ -373,9 +374,12 @@ impl Store {
         let abs = self.data_dir().join(&rel);
         std::fs::rename(&file.tmp, &abs)?;
         let now = self.now_ms();
+        // The quota is checked in the insert itself: two uploads finishing together cannot
+        // both fit under it.
         let res = sqlx::query(
             "INSERT INTO datasets (id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8
+             WHERE (SELECT COALESCE(SUM(size_bytes), 0) FROM datasets WHERE tenant_id = ?2) + ?5 <= ?9",
         )
         .bind(&id)
         .bind(tenant_id)
@@ -385,11 +389,19 @@ impl Store {
         .bind(&file.sha256)
         .bind(obs_layout)
         .bind(now)
+        .bind(i64::try_from(quota).unwrap_or(i64::MAX))
         .execute(&self.writer)
         .await;
-        if let Err(e) = res {
+        let refused = match res {
+            Ok(r) if r.rows_affected() == 1 => None,
+            Ok(_) => Some(Error::ResourceExhausted(format!(
+                "the tenant's datasets would hold more than its quota of {quota} bytes; delete one or ask for a larger quota"
+            ))),
+            Err(e) => Some(e.into()),
+        };
+        if let Some(e) = refused {
             let _ = std::fs::remove_file(&abs);
-            return Err(e.into());
+            return Err(e);
         }
         Ok(Dataset {
             id,
@@ -414,6 +426,17 @@ impl Store {
         .fetch_optional(&self.pool)
         .await?
         .ok_or_else(|| Error::NotFound(format!("dataset `{id}`")))
+    }
+
+    /// Bytes of the datasets `tenant_id` stores.
+    pub async fn dataset_bytes(&self, tenant_id: &TenantId) -> Result<u64> {
+        let n: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(size_bytes), 0) FROM datasets WHERE tenant_id = ?",
+        )
+        .bind(tenant_id)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(n.max(0) as u64)
     }
 
     /// The tenant's datasets, newest first.

@@ -153,7 +153,7 @@ async fn downsampling_keeps_the_extremes_and_the_point_budget() {
 }
 
 #[tokio::test]
-async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
+async fn an_interrupted_mismatched_or_over_quota_upload_leaves_nothing_behind() {
     let t = spawn_store().await;
     // Uploads go to this store's own directory under tmp/.
     let tmp = t.store().tmp_dir().to_path_buf();
@@ -188,9 +188,10 @@ async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
     let a = tenant(&t, "a", 1, 10).await;
     let mut up = Upload::begin(t.store(), data.len() as u64, &sha, 1024).unwrap();
     up.write(&data).unwrap();
+    let quota = data.len() as u64 + 10;
     let d = t
         .store()
-        .store_dataset(&a, "demo", "layout", up.finish().unwrap())
+        .store_dataset(&a, "demo", "layout", up.finish().unwrap(), quota)
         .await
         .unwrap();
     assert_eq!(count(), 0);
@@ -199,4 +200,24 @@ async fn an_interrupted_or_mismatched_upload_leaves_nothing_behind() {
         data
     );
     assert_eq!(d.sha256, sha);
+    assert_eq!(
+        t.store().dataset_bytes(&a).await.unwrap(),
+        data.len() as u64
+    );
+    // A second one would go over the tenant's quota: refused, and its file is not kept.
+    let mut up = Upload::begin(t.store(), data.len() as u64, &sha, 1024).unwrap();
+    up.write(&data).unwrap();
+    let over = t
+        .store()
+        .store_dataset(&a, "again", "layout", up.finish().unwrap(), quota)
+        .await;
+    assert!(matches!(over, Err(Error::ResourceExhausted(_))), "{over:?}");
+    assert_eq!(t.store().datasets(&a).await.unwrap().len(), 1);
+    assert_eq!(
+        std::fs::read_dir(t.store().artifact_path("datasets"))
+            .unwrap()
+            .count(),
+        1,
+        "the refused file is removed"
+    );
 }

@@ -42,7 +42,7 @@ async fn a_second_store_on_the_same_directory_leaves_uploads_in_flight_alone() {
     up.write(&data[2048..]).unwrap();
     let file = up.finish().expect("the upload survives the second open");
     let d = server
-        .store_dataset(&tenant.id, "ds", "layout", file)
+        .store_dataset(&tenant.id, "ds", "layout", file, u64::MAX)
         .await
         .expect("stored");
     assert_eq!(std::fs::read(server.artifact_path(&d.path)).unwrap(), data);
