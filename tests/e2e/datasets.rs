@@ -101,6 +101,31 @@ async fn an_uploaded_dataset_trains_an_iadrl_experiment_and_a_mismatched_spec_is
     );
 }
 
+/// A dataset file of one two-step episode for the default simulator, every observation 0.1
+/// and every action 0 before `edit` changes the observations.
+fn two_row_dataset(edit: &mut dyn FnMut(&mut [f32])) -> Vec<u8> {
+    use coalition_worker::demo::{Dataset, EpisodeMeta};
+    use coalition_worker::sim::{ObsLayout, SimConfig};
+    let cfg = SimConfig::default();
+    let dim = ObsLayout::from_config(&cfg).dim();
+    let mut obs = vec![0.1f32; 2 * dim];
+    edit(&mut obs);
+    let ep = EpisodeMeta {
+        scenario: None,
+        seed: 0,
+        start: 0,
+        len: 2,
+        success: true,
+        episode_return: 0.0,
+        collisions: 0,
+        bad_targets: 0,
+        uav_airborne_steps: 0,
+    };
+    Dataset::new(cfg, "e2e", vec![ep], vec![], obs, vec![0.0; 10])
+        .unwrap()
+        .to_bytes()
+}
+
 /// A tenant's datasets are held to `--max-tenant-dataset-bytes` in all: an upload whose header
 /// says it would go over is refused before its bytes are sent, and another tenant is not
 /// affected.
@@ -157,28 +182,14 @@ async fn an_upload_over_the_tenants_dataset_quota_is_refused() {
 /// worker trained on it; now the upload itself is refused, naming where the value is.
 #[tokio::test]
 async fn a_dataset_with_a_nan_is_refused_at_upload() {
-    use coalition_worker::demo::{Dataset, EpisodeMeta};
-    use coalition_worker::sim::{ObsLayout, SimConfig};
     let s = spawn_app().await;
     let c = s.client(&s.tenant("nan", 1, 10)).await;
-    let cfg = SimConfig::default();
-    let dim = ObsLayout::from_config(&cfg).dim();
-    let mut obs = vec![0.1f32; 2 * dim];
-    obs[dim + 3] = f32::NAN;
-    let ep = EpisodeMeta {
-        scenario: None,
-        seed: 0,
-        start: 0,
-        len: 2,
-        success: true,
-        episode_return: 0.0,
-        collisions: 0,
-        bad_targets: 0,
-        uav_airborne_steps: 0,
-    };
-    let ds = Dataset::new(cfg, "e2e", vec![ep], vec![], obs, vec![0.0; 10]).unwrap();
+    let bytes = two_row_dataset(&mut |obs| {
+        let dim = obs.len() / 2;
+        obs[dim + 3] = f32::NAN;
+    });
     let path = s.dir.path().join("nan.coaldemo");
-    std::fs::write(&path, ds.to_bytes()).unwrap();
+    std::fs::write(&path, bytes).unwrap();
     let st = client_code(c.upload_dataset("nan", &path).await);
     assert_eq!(st.code(), tonic::Code::InvalidArgument, "{st:?}");
     assert!(

@@ -9,17 +9,7 @@ use crate::helpers::*;
 
 #[tokio::test]
 async fn a_submitted_experiment_runs_to_success_and_its_watch_history_and_series_agree() {
-    let s = spawn_server(ServeOpts {
-        workers: 1,
-        ..Default::default()
-    })
-    .await;
-    let key = s.tenant("alice", 2, 10);
-    let c = s.client(&key).await;
-    let e = c
-        .create(create_req("r1", tiny_spec(HOSTILE_NAME, 8, 64, 3)))
-        .await
-        .unwrap();
+    let (s, key, c, e) = submitted_experiment().await;
     assert_eq!(e.state, pb::ExperimentState::Queued as i32);
     assert_eq!(e.budget_env_steps, 512);
 
@@ -122,14 +112,17 @@ async fn a_submitted_experiment_runs_to_success_and_its_watch_history_and_series
 /// The name every view must escape.
 const HOSTILE_NAME: &str = "<script>alert('x')</script> & co";
 
-/// A tenant's tiny experiment (8 iterations of 64 steps, a checkpoint every 3) run to success
-/// by one supervised worker: the server, the tenant's key, its client and the ended experiment.
-async fn finished_experiment() -> (
+type Submitted = (
     TestServer,
     String,
     coalition_server::client::Client,
     pb::Experiment,
-) {
+);
+
+/// A tenant's tiny experiment (8 iterations of 64 steps, a checkpoint every 3) just submitted
+/// to a server with one supervised worker: the server, the tenant's key, its client and the
+/// experiment as created.
+async fn submitted_experiment() -> Submitted {
     let s = spawn_server(ServeOpts {
         workers: 1,
         ..Default::default()
@@ -141,6 +134,12 @@ async fn finished_experiment() -> (
         .create(create_req("r1", tiny_spec(HOSTILE_NAME, 8, 64, 3)))
         .await
         .unwrap();
+    (s, key, c, e)
+}
+
+/// [`submitted_experiment`] run to success.
+async fn finished_experiment() -> Submitted {
+    let (s, key, c, e) = submitted_experiment().await;
     let e = wait_succeeded(&c, &e.id, 120).await;
     (s, key, c, e)
 }
