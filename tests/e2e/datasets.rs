@@ -131,31 +131,7 @@ fn two_row_dataset(edit: &mut dyn FnMut(&mut [f32])) -> Vec<u8> {
 /// affected.
 #[tokio::test]
 async fn an_upload_over_the_tenants_dataset_quota_is_refused() {
-    use coalition_worker::demo::{Dataset, EpisodeMeta};
-    use coalition_worker::sim::{ObsLayout, SimConfig};
-    let cfg = SimConfig::default();
-    let dim = ObsLayout::from_config(&cfg).dim();
-    let ep = EpisodeMeta {
-        scenario: None,
-        seed: 0,
-        start: 0,
-        len: 2,
-        success: true,
-        episode_return: 0.0,
-        collisions: 0,
-        bad_targets: 0,
-        uav_airborne_steps: 0,
-    };
-    let bytes = Dataset::new(
-        cfg,
-        "e2e",
-        vec![ep],
-        vec![],
-        vec![0.1; 2 * dim],
-        vec![0.0; 10],
-    )
-    .unwrap()
-    .to_bytes();
+    let bytes = two_row_dataset(&mut |_| {});
     // Room for one such dataset, not two.
     let quota = (bytes.len() * 3 / 2).to_string();
     let s = spawn_server(ServeOpts {
