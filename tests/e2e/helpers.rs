@@ -43,6 +43,16 @@ impl Default for ServeOpts {
     }
 }
 
+/// A child process killed when the test lets go of it.
+pub struct KillOnDrop(pub Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// Where a test's service runs.
 pub enum Host {
     /// A `coalition serve` process.
@@ -238,6 +248,11 @@ impl TestServer {
 
     /// A `coalition worker` process of this test (so it can be SIGKILLed).
     pub fn spawn_worker(&self, name: &str) -> Child {
+        self.spawn_worker_with(name, &[])
+    }
+
+    /// [`Self::spawn_worker`] with more `worker` flags.
+    pub fn spawn_worker_with(&self, name: &str, extra: &[&str]) -> Child {
         let log = std::fs::File::create(self.dir.path().join(format!("{name}.log"))).unwrap();
         Command::new(BIN)
             .args([
@@ -251,6 +266,7 @@ impl TestServer {
                 "--work-dir",
             ])
             .arg(self.dir.path().join(name))
+            .args(extra)
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()

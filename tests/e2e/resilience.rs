@@ -8,15 +8,6 @@ use coalition_proto::v1 as pb;
 
 use crate::helpers::*;
 
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[tokio::test]
 async fn a_sigkilled_worker_job_is_re_leased_resumes_from_its_checkpoint_and_succeeds() {
     let s = spawn_server(ServeOpts {

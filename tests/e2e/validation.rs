@@ -422,3 +422,24 @@ async fn an_oversize_message_answers_resource_exhausted() {
         .await
         .unwrap();
 }
+
+/// Issue 13 (3): a spec under the server's limits but over one worker's memory (here
+/// `--max-memory 1MiB`) fails each attempt before allocating, naming both figures, and the
+/// experiment ends failed with that reason — the worker neither aborts nor hangs.
+#[tokio::test]
+async fn a_spec_over_a_workers_memory_fails_its_attempts_naming_both_figures() {
+    let s = spawn_server(ServeOpts::default()).await;
+    let c = s.client(&s.tenant("mem", 1, 10)).await;
+    let _w = KillOnDrop(s.spawn_worker_with("small", &["--max-memory", "1MiB"]));
+    let e = c
+        .create(create_req("m", tiny_spec("m", 2, 32, 0)))
+        .await
+        .unwrap();
+    let done = wait_for(&c, &e.id, 60, is_state(pb::ExperimentState::Failed)).await;
+    assert!(
+        done.error.contains("this worker has 1.0 MiB available"),
+        "{}",
+        done.error
+    );
+    assert!(done.error.contains("needs an estimated"), "{}", done.error);
+}

@@ -54,6 +54,10 @@ pub struct WorkerArgs {
     /// Compute threads each job trains on (default: the machine's cores).
     #[arg(long, default_value_t = coalition_worker::threads::machine_threads())]
     pub threads: usize,
+    /// Most memory a job may use here (e.g. 8GiB; default: what the machine and its cgroup
+    /// have available); a spec estimated over it fails its attempt naming both figures.
+    #[arg(long, value_parser = crate::resources::parse_size)]
+    pub max_memory: Option<u64>,
 }
 
 /// `coalition tenant ...`
@@ -171,6 +175,7 @@ async fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         exit_with_parent: a.exit_with_parent,
         max_jobs: None,
         threads: coalition_worker::threads::Threads::new(a.threads).map_err(anyhow::Error::msg)?,
+        max_memory: a.max_memory,
     };
     tokio::select! {
         r = coalition_worker::job::run(cfg) => Ok(r?),

@@ -53,7 +53,10 @@ impl ExperimentsService {
         let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
         // Within every documented range is not enough: refuse what no worker of this server
         // could hold or finish an iteration of, before it is queued.
-        crate::resources::Estimate::of(&parsed.config).check(&self.state.limits.job)?;
+        crate::resources::check(
+            &crate::resources::Estimate::of(&parsed.config),
+            &self.state.limits.job,
+        )?;
         if let Some(ds) = &parsed.dataset_id {
             let d = self
                 .state

@@ -10,7 +10,7 @@
 use coalition_proto::v1 as pb;
 use coalition_server::error::Error;
 use coalition_server::grpc::spec::{config_from_spec, spec_from_config};
-use coalition_server::resources::{Estimate, JobLimits};
+use coalition_server::resources::{self, Estimate, JobLimits};
 use proptest::prelude::*;
 
 fn cases() -> u32 {
@@ -287,7 +287,7 @@ fn any_spec_is_accepted_or_refused_naming_a_field() {
                 let e = Estimate::of(c);
                 prop_assert!(e.memory_bytes().is_finite() && e.memory_bytes() > 0.0);
                 prop_assert!(e.iteration_flops().is_finite() && e.iteration_flops() >= 0.0);
-                if let Err(err) = e.check(&JobLimits::default()) {
+                if let Err(err) = resources::check(&e, &JobLimits::default()) {
                     match err {
                         Error::InvalidArgument { field, message } => {
                             prop_assert!(is_field_path(&field), "{field:?}: {message}");

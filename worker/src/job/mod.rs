@@ -7,6 +7,7 @@
 //! service), never its database, so it can run on another machine.
 
 mod client;
+mod memory;
 mod runner;
 mod transfer;
 
@@ -78,6 +79,9 @@ pub struct WorkerConfig {
     pub max_jobs: Option<u64>,
     /// Compute threads each job trains on.
     pub threads: crate::threads::Threads,
+    /// Most memory a job may use on this worker, bytes (`--max-memory`); the machine's
+    /// available memory bounds it too (`memory::available`).
+    pub max_memory: Option<u64>,
 }
 
 /// Runs jobs until `max_jobs` are done (or forever).
@@ -150,7 +154,7 @@ async fn run_job(client: &WorkerClient, cfg: &WorkerConfig, job: pb::Job) -> Res
     let held = Held::of(&job);
     let dir = cfg.work_dir.join(&held.experiment_id);
     std::fs::create_dir_all(&dir)?;
-    let result = run_job_in(client, &job, &dir, &cfg.threads).await;
+    let result = run_job_in(client, &job, &dir, cfg).await;
     let _ = std::fs::remove_dir_all(&dir);
     match result {
         Ok(()) => Ok(()),
@@ -198,10 +202,15 @@ async fn run_job_in(
     client: &WorkerClient,
     job: &pb::Job,
     dir: &std::path::Path,
-    threads: &crate::threads::Threads,
+    worker: &WorkerConfig,
 ) -> Result<(), Failure> {
     let held = Held::of(job);
     let mut cfg = coalition_worker_config(&job.spec_toml)?;
+    // Before anything is allocated; another worker may have the memory this one lacks.
+    memory::check(&cfg, memory::available(worker.max_memory)).map_err(|error| Failure::Job {
+        error,
+        retryable: true,
+    })?;
     if !job.dataset_id.is_empty() {
         let path = dir.join("dataset.bin");
         client
@@ -230,7 +239,7 @@ async fn run_job_in(
         cfg,
         resume,
         dir.to_path_buf(),
-        threads.clone(),
+        worker.threads.clone(),
         control.clone(),
         tx,
     );

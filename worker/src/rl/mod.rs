@@ -18,6 +18,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod expert;
+pub mod footprint;
 pub mod gail;
 pub mod gaussian;
 pub mod iadrl;
