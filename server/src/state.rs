@@ -60,7 +60,7 @@ pub struct AppState {
     /// Upload limits.
     pub limits: Limits,
     /// Dataset uploads in flight, per tenant.
-    pub uploads: UploadSlots,
+    pub uploads: TenantSlots,
 }
 
 impl AppState {
@@ -72,7 +72,11 @@ impl AppState {
             watchers: Watchers::new(limits.max_watch_streams),
             telemetry: Telemetry::default(),
             worker_token_hash: sha256_hex(worker_token.as_bytes()),
-            uploads: UploadSlots::new(limits.max_uploads_per_tenant),
+            uploads: TenantSlots::new(
+                limits.max_uploads_per_tenant,
+                "dataset uploads",
+                "wait for one to finish",
+            ),
             limits,
         })
     }
@@ -83,49 +87,59 @@ impl AppState {
     }
 }
 
-/// The dataset uploads each tenant has in flight, at most `max` at once: one tenant's uploads
-/// cannot fill the server's disk bandwidth and temporary space for everyone.
+/// A per-tenant count of something held open (watch streams, uploads in flight), at most
+/// `max` per tenant: one tenant cannot take a shared resource from the others.
 #[derive(Debug)]
-pub struct UploadSlots {
+pub struct TenantSlots {
     held: Arc<Mutex<HashMap<TenantId, usize>>>,
     max: usize,
+    /// What is counted, and what to do when refused: for the error message.
+    what: &'static str,
+    advice: &'static str,
 }
 
-/// One upload's slot, given back when it is dropped (the upload ended, however it ended).
+/// One held slot, given back when it is dropped (however what it stands for ended).
 #[derive(Debug)]
-pub struct UploadSlot {
+pub struct TenantSlot {
     held: Arc<Mutex<HashMap<TenantId, usize>>>,
     tenant_id: TenantId,
 }
 
-impl UploadSlots {
-    /// Slots allowing `max` uploads per tenant.
-    pub fn new(max: usize) -> Self {
+impl TenantSlots {
+    /// `max` slots per tenant of `what`; a refusal says `advice`.
+    pub fn new(max: usize, what: &'static str, advice: &'static str) -> Self {
         Self {
             held: Arc::default(),
             max,
+            what,
+            advice,
         }
     }
 
-    /// A slot for an upload of `tenant_id`; RESOURCE_EXHAUSTED when it has `max` in flight.
-    pub fn begin(&self, tenant_id: &TenantId) -> Result<UploadSlot> {
+    /// A slot of `tenant_id`; RESOURCE_EXHAUSTED when it holds `max` already.
+    pub fn take(&self, tenant_id: &TenantId) -> Result<TenantSlot> {
         let mut held = lock(&self.held);
         let n = held.entry(tenant_id.clone()).or_insert(0);
         if *n >= self.max {
             return Err(Error::ResourceExhausted(format!(
-                "at most {} dataset uploads per tenant at once; wait for one to finish",
-                self.max
+                "at most {} {} per tenant at once; {}",
+                self.max, self.what, self.advice
             )));
         }
         *n += 1;
-        Ok(UploadSlot {
+        Ok(TenantSlot {
             held: self.held.clone(),
             tenant_id: tenant_id.clone(),
         })
     }
+
+    /// Slots `tenant_id` holds.
+    pub fn held_by(&self, tenant_id: &TenantId) -> usize {
+        lock(&self.held).get(tenant_id).copied().unwrap_or(0)
+    }
 }
 
-impl Drop for UploadSlot {
+impl Drop for TenantSlot {
     fn drop(&mut self) {
         let mut held = lock(&self.held);
         if let Some(n) = held.get_mut(&self.tenant_id) {
@@ -147,8 +161,7 @@ pub struct Watchers(Arc<Signals>);
 #[derive(Debug)]
 struct Signals {
     signals: Mutex<HashMap<String, watch::Sender<u64>>>,
-    streams: Mutex<HashMap<String, usize>>,
-    max_per_tenant: usize,
+    streams: TenantSlots,
 }
 
 /// One open watch stream: its experiment's change signal and its tenant's slot, both given
@@ -156,7 +169,7 @@ struct Signals {
 #[derive(Debug)]
 pub struct WatchTicket {
     watchers: Arc<Signals>,
-    tenant_id: String,
+    _slot: TenantSlot,
     experiment_id: String,
     /// Changes when the experiment does.
     pub changes: Option<watch::Receiver<u64>>,
@@ -172,32 +185,21 @@ impl Watchers {
     pub fn new(max_per_tenant: usize) -> Self {
         Self(Arc::new(Signals {
             signals: Mutex::new(HashMap::new()),
-            streams: Mutex::new(HashMap::new()),
-            max_per_tenant,
+            streams: TenantSlots::new(max_per_tenant, "WatchExperiment streams", "close one first"),
         }))
     }
 
     /// Opens a stream of `tenant_id` on `experiment_id`; RESOURCE_EXHAUSTED when the tenant
     /// already holds its maximum.
     pub fn open(&self, tenant_id: &TenantId, experiment_id: &str) -> Result<WatchTicket> {
-        {
-            let mut streams = lock(&self.0.streams);
-            let n = streams.entry(tenant_id.to_string()).or_insert(0);
-            if *n >= self.0.max_per_tenant {
-                return Err(Error::ResourceExhausted(format!(
-                    "at most {} WatchExperiment streams per tenant are open at once; close one first",
-                    self.0.max_per_tenant
-                )));
-            }
-            *n += 1;
-        }
+        let slot = self.0.streams.take(tenant_id)?;
         let rx = lock(&self.0.signals)
             .entry(experiment_id.to_string())
             .or_insert_with(|| watch::channel(0).0)
             .subscribe();
         Ok(WatchTicket {
             watchers: self.0.clone(),
-            tenant_id: tenant_id.to_string(),
+            _slot: slot,
             experiment_id: experiment_id.to_string(),
             changes: Some(rx),
         })
@@ -217,10 +219,7 @@ impl Watchers {
 
     /// Streams `tenant_id` holds open.
     pub fn streams_of(&self, tenant_id: &TenantId) -> usize {
-        lock(&self.0.streams)
-            .get(tenant_id.as_str())
-            .copied()
-            .unwrap_or(0)
+        self.0.streams.held_by(tenant_id)
     }
 }
 
@@ -234,14 +233,7 @@ impl Drop for WatchTicket {
         {
             signals.remove(&self.experiment_id);
         }
-        drop(signals);
-        let mut streams = lock(&self.watchers.streams);
-        if let Some(n) = streams.get_mut(&self.tenant_id) {
-            *n = n.saturating_sub(1);
-            if *n == 0 {
-                streams.remove(&self.tenant_id);
-            }
-        }
+        // The tenant's slot goes back as `_slot` drops.
     }
 }
 
@@ -274,16 +266,20 @@ mod tests {
 
     #[test]
     fn a_tenant_has_at_most_its_limit_of_uploads_in_flight() {
-        let slots = UploadSlots::new(2);
+        let slots = TenantSlots::new(2, "dataset uploads", "wait");
         let (a, b) = (TenantId::from("t1"), TenantId::from("t2"));
-        let first = slots.begin(&a).unwrap();
-        let _second = slots.begin(&a).unwrap();
-        assert!(matches!(slots.begin(&a), Err(Error::ResourceExhausted(_))));
-        let _other = slots.begin(&b).expect("another tenant is not affected");
+        let first = slots.take(&a).unwrap();
+        let _second = slots.take(&a).unwrap();
+        match slots.take(&a) {
+            Err(Error::ResourceExhausted(m)) => {
+                assert!(m.contains("at most 2 dataset uploads per tenant"), "{m}")
+            }
+            other => panic!("expected RESOURCE_EXHAUSTED, got {other:?}"),
+        }
+        let _other = slots.take(&b).expect("another tenant is not affected");
         drop(first);
-        slots
-            .begin(&a)
-            .expect("an ended upload gives its slot back");
+        let _third = slots.take(&a).expect("an ended upload gives its slot back");
+        assert_eq!(slots.held_by(&a), 2);
     }
 
     #[test]

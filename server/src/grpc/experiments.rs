@@ -136,7 +136,7 @@ impl ExperimentsService {
             }
         };
         check_chars("header.name", &header.name, 128)?;
-        let _slot = self.state.uploads.begin(&tenant.id)?;
+        let _slot = self.state.uploads.take(&tenant.id)?;
         // Refused before any byte is received when the header's size cannot fit the quota.
         let quota = self.state.limits.max_tenant_dataset_bytes;
         let stored = self.state.store.dataset_bytes(&tenant.id).await?;
