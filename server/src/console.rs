@@ -191,7 +191,7 @@ impl TrainProgress for TrainBar {
         );
     }
 
-    fn started(&mut self, env_steps: u64, _budget: u64) {
+    fn started(&mut self, env_steps: u64) {
         self.bar.set_position(env_steps);
     }
 

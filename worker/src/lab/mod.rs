@@ -17,7 +17,7 @@ pub use demos::{DATASET_FILE, record_dir, render_file, summary_table};
 pub use eval::{eval_policy, eval_text, path_test_svg, path_test_trials, paths_svg};
 pub use figures::plot_dir;
 pub use metrics_file::{Metrics, read_metrics, smooth};
-pub use train::{NoProgress, TrainOutcome, TrainProgress, train_dir};
+pub use train::{TrainOutcome, TrainProgress, train_dir};
 
 /// The spec the directory was trained from.
 pub const SPEC: &str = "spec.toml";

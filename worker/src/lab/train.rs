@@ -31,20 +31,12 @@ pub trait TrainProgress {
     fn resumed(&mut self, checkpoint: &Path, iteration: u64, env_steps: u64) {
         let _ = (checkpoint, iteration, env_steps);
     }
-    /// The run starts at `env_steps` (non-zero after a resume) of `budget`.
-    fn started(&mut self, env_steps: u64, budget: u64);
+    /// The run starts at `env_steps` (non-zero after a resume).
+    fn started(&mut self, env_steps: u64);
     /// An iteration ended; `completion` and `ret` are the latest training figures, if any.
     fn iteration(&mut self, s: &rl::IterationSummary, completion: Option<f64>, ret: Option<f64>);
     /// The run ended.
     fn finished(&mut self) {}
-}
-
-/// Shows nothing.
-pub struct NoProgress;
-
-impl TrainProgress for NoProgress {
-    fn started(&mut self, _: u64, _: u64) {}
-    fn iteration(&mut self, _: &rl::IterationSummary, _: Option<f64>, _: Option<f64>) {}
 }
 
 /// Trains `cfg` into `dir` (resuming from its checkpoint if present), saving checkpoints at
@@ -74,7 +66,7 @@ pub fn train_dir(
         .create(true)
         .append(true)
         .open(&metrics_path)?;
-    progress.started(trainer.env_steps(), cfg.budget_env_steps);
+    progress.started(trainer.env_steps());
     let mut hooks = DirHooks {
         sink: TeeSink {
             file: JsonlSink::new(std::io::BufWriter::new(file)),
