@@ -91,9 +91,10 @@ impl WorkersService {
             }
         };
         // Refuse a stale lease before accepting any bytes.
+        let token = LeaseToken::from(h.lease_token.as_str());
         self.state
             .queue
-            .check_lease(&h.experiment_id, &LeaseToken::from(h.lease_token.as_str()))
+            .check_lease(&h.experiment_id, &token)
             .await?;
         let up = Upload::begin(
             &self.state.store,
@@ -113,13 +114,7 @@ impl WorkersService {
         let c = self
             .state
             .store
-            .store_checkpoint(
-                &h.experiment_id,
-                &LeaseToken::from(h.lease_token.as_str()),
-                kind,
-                h.step,
-                file,
-            )
+            .store_checkpoint(&h.experiment_id, &token, kind, h.step, file)
             .await?;
         tracing::info!(experiment_id = %h.experiment_id, kind = %kind, step = h.step, "artifact stored");
         self.state.changed(&h.experiment_id);
