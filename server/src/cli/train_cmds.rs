@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// Also draw the paths of the first episodes (up to 8) over the layout, as an SVG file.
     #[arg(long)]
     pub paths: Option<PathBuf>,
+    /// Run the paper's Fig. 12 path test instead: targets (−5, −5, 5) and (−5, −5, 1), one
+    /// coalition, 5 trials (`--layout` and `--paths` apply; `--episodes` and `--seed` do not).
+    #[arg(long)]
+    pub path_test: bool,
 }
 
 /// `coalition plot`
@@ -150,19 +154,37 @@ fn train(a: &TrainArgs) -> anyhow::Result<()> {
 fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     let layout = a.layout.as_deref().map(str::parse::<Layout>).transpose()?;
     let record = a.paths.is_some();
-    let (rep, lname) = lab::eval_policy(&a.policy, layout, None, None, a.episodes, a.seed, record)?;
+    let (rep, lname) = if a.path_test {
+        lab::path_test_trials(&a.policy, layout)?
+    } else {
+        lab::eval_policy(&a.policy, layout, None, None, a.episodes, a.seed, record)?
+    };
     if let Some(out) = &a.paths {
         fs::write(out, lab::paths_svg(&rep, &lname)?)
             .with_context(|| format!("writing {}", out.display()))?;
         eprintln!("wrote {}", out.display());
     }
     let s = &rep.summary;
+    // Fig. 12's pattern: trials that reached both targets, and whose UAV rode, then flew.
+    let path_test = a.path_test.then(|| {
+        let both = rep.episodes.iter().filter(|e| e.success).count();
+        (both, lab::rode_then_flew(&rep), rep.episodes.len())
+    });
     if a.json {
         let mut v = serde_json::to_value(s)?;
         v["layout"] = serde_json::json!(lname);
         v["policy"] = serde_json::json!(a.policy.display().to_string());
+        if let Some((both, rode, trials)) = path_test {
+            v["path_test"] =
+                serde_json::json!({"trials": trials, "both_targets": both, "rode_then_flew": rode});
+        }
         println!("{}", serde_json::to_string(&v)?);
         return Ok(());
+    }
+    if let Some((both, rode, trials)) = path_test {
+        println!(
+            "Fig. 12 path test: both targets reached in {both}/{trials} trials; the UAV rode ≥ 2 m docked before its first flight in {rode}/{trials}"
+        );
     }
     print!("{}", lab::eval_text(s, &lname));
     Ok(())

@@ -46,11 +46,13 @@ pub fn eval_policy(
 /// A deterministic evaluation's summary on layout `lname`, as the lines `coalition eval` prints.
 pub fn eval_text(s: &EpisodeSummary, lname: &str) -> String {
     format!(
-        "layout {lname}, {} episodes (deterministic policy)\n  completion rate  {:.3}\n  mean return      {:.2}\n  mean steps       {:.1}\n  collisions/ep    UGV {:.2} (obstacle {:.2}, agent {:.2}); UAV {:.2} (obstacle {:.2}, agent {:.2})\n  bad targets {:.2}, UAV airborne steps {:.1}, battery failures {:.2}\n",
+        "layout {lname}, {} episodes (deterministic policy)\n  completion rate  {:.3}\n  mean return      {:.2}\n  mean steps       {:.1} (completed episodes: {})\n  collisions/ep    UGV {:.2} (obstacle {:.2}, agent {:.2}); UAV {:.2} (obstacle {:.2}, agent {:.2})\n  bad targets {:.2}, UAV airborne steps {:.1}, battery failures {:.2}\n",
         s.episodes,
         s.completion_rate,
         s.mean_return,
         s.mean_steps,
+        s.mean_steps_completed
+            .map_or("none".to_string(), |m| format!("{m:.1}")),
         s.collisions_ugv,
         s.collisions_ugv_obstacle,
         s.collisions_ugv_agent,
@@ -105,23 +107,43 @@ pub fn paths_svg(rep: &rl::EvalReport, lname: &str) -> anyhow::Result<String> {
 }
 
 /// The Fig. 12 test with trajectories: targets (−5, −5, 5) and (−5, −5, 1), one coalition,
-/// 5 trials of the deterministic policy.
-pub fn path_test_trials(policy: &Path) -> anyhow::Result<rl::EvalReport> {
-    let (rep, _) = eval_policy(
+/// 5 trials of the deterministic policy, on `layout` (or the policy's own); the layout's name.
+pub fn path_test_trials(
+    policy: &Path,
+    layout: Option<Layout>,
+) -> anyhow::Result<(rl::EvalReport, String)> {
+    eval_policy(
         policy,
-        None,
+        layout,
         Some(TargetSelection::PathTest),
         Some(1),
         5,
         2020,
         true,
-    )?;
-    Ok(rep)
+    )
+}
+
+/// Recorded episodes of `rep` whose UAV first rode ≥ 2 m docked on its UGV and later flew
+/// (the pattern of the paper's Fig. 12: carried towards the targets, then launched).
+pub fn rode_then_flew(rep: &rl::EvalReport) -> usize {
+    rep.episodes
+        .iter()
+        .filter(|e| {
+            let pts = e.trajectory.as_deref().unwrap_or_default();
+            // Point layout: UGV x, y, z, UAV x, y, z, docked.
+            pts.iter()
+                .position(|p| p[6] < 0.5)
+                .is_some_and(|first_air| {
+                    let (a, b) = (pts[0], pts[first_air]);
+                    (b[0] - a[0]).hypot(b[1] - a[1]) >= 2.0
+                })
+        })
+        .count()
 }
 
 /// The Fig. 12 path plot of [`path_test_trials`], and their summary.
 pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
-    let rep = path_test_trials(policy)?;
+    let (rep, _) = path_test_trials(policy, None)?;
     let trials: Vec<plot::PathTrial> = rep
         .episodes
         .iter()

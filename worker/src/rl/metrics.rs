@@ -176,8 +176,12 @@ pub struct EpisodeSummary {
     pub completion_rate: f64,
     /// Mean extrinsic return.
     pub mean_return: f64,
-    /// Mean steps.
+    /// Mean steps, a timed-out episode counted as its `max_steps`.
     pub mean_steps: f64,
+    /// Mean steps of the completed episodes only (the paper's Fig. 9 measure); `None` when
+    /// none completed.
+    #[serde(default)]
+    pub mean_steps_completed: Option<f64>,
     /// Mean UGV–obstacle collisions.
     pub collisions_ugv_obstacle: f64,
     /// Mean UGV–agent collisions.
@@ -213,6 +217,14 @@ impl EpisodeSummary {
             completion_rate: mean(&|e| e.success as u8 as f64),
             mean_return: mean(&|e| e.ret),
             mean_steps: mean(&|e| e.steps as f64),
+            mean_steps_completed: {
+                let done: Vec<f64> = eps
+                    .iter()
+                    .filter(|e| e.success)
+                    .map(|e| e.steps as f64)
+                    .collect();
+                (!done.is_empty()).then(|| done.iter().sum::<f64>() / done.len() as f64)
+            },
             collisions_ugv_obstacle: mean(&|e| e.ugv_obstacle as f64),
             collisions_ugv_agent: mean(&|e| e.ugv_agent as f64),
             collisions_uav_obstacle: mean(&|e| e.uav_obstacle as f64),

@@ -7,7 +7,7 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use crate::lab::{METRICS, Metrics, POLICY, path_test_trials, read_metrics};
+use crate::lab::{METRICS, Metrics, POLICY, path_test_trials, read_metrics, rode_then_flew};
 use crate::rl::{EpisodeSummary, ExperimentConfig};
 
 use super::EVAL_SEED;
@@ -121,20 +121,8 @@ fn run_job(exe: &Path, job: &Job) -> anyhow::Result<Outcome> {
     })
 }
 
-/// Trials (of the recorded path test) whose UAV first rides ≥ 2 m docked and later flies.
+/// Trials of the path test whose UAV first rides ≥ 2 m docked and later flies; trials.
 pub(super) fn ride_then_fly(policy: &Path) -> anyhow::Result<(usize, usize)> {
-    let rep = path_test_trials(policy)?;
-    let mut n = 0;
-    for e in &rep.episodes {
-        let pts = e.trajectory.clone().unwrap_or_default();
-        let Some(first_air) = pts.iter().position(|p| p[6] < 0.5) else {
-            continue;
-        };
-        let (a, b) = (pts[0], pts[first_air]);
-        let ride = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-        if ride >= 2.0 {
-            n += 1;
-        }
-    }
-    Ok((n, rep.episodes.len()))
+    let (rep, _) = path_test_trials(policy, None)?;
+    Ok((rode_then_flew(&rep), rep.episodes.len()))
 }

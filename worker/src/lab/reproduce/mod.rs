@@ -105,6 +105,15 @@ fn ablations(base: &ExperimentConfig) -> Vec<(&'static str, &'static str, Experi
             }),
         ),
         (
+            "20-hz",
+            "decisions at the paper's 20 Hz sensor rate: `env.dt = 0.05`, `env.substeps = 1`, `env.max_steps = 3000` (the same 150 s)",
+            with("20-hz", &|c| {
+                c.env.dt = paper.env.dt;
+                c.env.substeps = paper.env.substeps;
+                c.env.max_steps = paper.env.max_steps;
+            }),
+        ),
+        (
             "no-warm-start",
             "`bc.pretrain_updates = 0`",
             with("no-warm-start", &|c| c.bc.pretrain_updates = 0),

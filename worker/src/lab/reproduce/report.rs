@@ -72,12 +72,15 @@ pub(super) fn report(
     let row = |label: String, r: &Outcome| {
         let c = r.complex.clone().unwrap_or_default();
         format!(
-            "| {label} | {:.2} | {:.1} | {:.0} | {:.2} | {:.0} | {:.1} | {:.2} / {:.2} | {:.2} | {:.0} | {:.0} s |",
+            "| {label} | {:.2} | {:.1} | {:.0} | {:.2} | {:.0} | {} | {:.1} | {:.2} / {:.2} | {:.2} | {:.0} | {:.0} s |",
             r.tail(keys::COMPLETION_RATE),
             r.tail(keys::EPISODIC_RETURN),
             r.tail(keys::EPISODIC_LENGTH),
             r.eval.completion_rate,
             r.eval.mean_steps,
+            r.eval
+                .mean_steps_completed
+                .map_or("—".to_string(), |m| format!("{m:.0}")),
             r.eval.mean_return,
             r.eval.collisions_ugv,
             r.eval.collisions_uav,
@@ -86,10 +89,10 @@ pub(super) fn report(
             r.seconds
         )
     };
-    let header = "| run | train completion | train return | train steps | eval completion | eval steps | eval return | eval collisions UGV / UAV | complex completion | complex steps | run time |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
+    let header = "| run | train completion | train return | train steps | eval completion | eval steps | eval steps, completed episodes | eval return | eval collisions UGV / UAV | complex completion | complex steps | run time |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
     let _ = writeln!(
         s,
-        "## Every run\n\n*Train* columns: the last 20 % of iterations (stochastic policy, the paper's measure). *Eval*: the deterministic policy; *complex*: the same policy on the Fig. 13 layout. Steps count every episode, a timed-out one as `max_steps`.\n\n{header}"
+        "## Every run\n\n*Train* columns: the last 20 % of iterations (stochastic policy, the paper's measure). *Eval*: the deterministic policy; *complex*: the same policy on the Fig. 13 layout. *Eval steps* count every episode, a timed-out one as `max_steps`; *completed episodes* only those that reached every target (the paper's Fig. 9).\n\n{header}"
     );
     for r in runs {
         let _ = writeln!(
@@ -122,22 +125,35 @@ pub(super) fn report(
         |r: &Outcome| last_mean(&r.metrics, keys::EPISODIC_RETURN, 0.2).map_or(f64::NAN, |v| v.1);
     let eval_c = |r: &Outcome| r.eval.completion_rate;
     let eval_steps = |r: &Outcome| r.eval.mean_steps;
+    let eval_steps_done = |r: &Outcome| r.eval.mean_steps_completed.unwrap_or(f64::NAN);
     let eval_coll = |r: &Outcome| r.eval.collisions_ugv + r.eval.collisions_uav;
     let complex_c = |r: &Outcome| r.complex.as_ref().map_or(f64::NAN, |c| c.completion_rate);
     let complex_steps = |r: &Outcome| r.complex.as_ref().map_or(f64::NAN, |c| c.mean_steps);
     let _ = writeln!(
         s,
-        "\n## Over seeds\n\nMean ± the half-width of its 95 % confidence interval (Student's t, {n} seed(s); one seed has no interval).\n\n| algorithm | train completion | train return | eval completion | eval steps | eval collisions | complex completion | complex steps |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "\n## Over seeds\n\nMean ± the half-width of its 95 % confidence interval (Student's t, {n} seed(s); one seed has no interval).\n\n| algorithm | train completion | train return | eval completion | eval steps | eval steps, completed episodes | eval collisions | complex completion | complex steps |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     );
     for alg in algs {
+        // Seeds with no completed episode have no figure; "—" when none has one.
+        let done: Vec<f64> = runs
+            .iter()
+            .filter(|r| r.alg == alg)
+            .map(|r| eval_steps_done(&r.out))
+            .filter(|x| x.is_finite())
+            .collect();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             alg.name().to_uppercase(),
             over(alg, &train_c).show(2),
             over(alg, &train_r).show(1),
             over(alg, &eval_c).show(2),
             over(alg, &eval_steps).show(0),
+            if done.is_empty() {
+                "—".to_string()
+            } else {
+                Interval::of(&done).show(0)
+            },
             over(alg, &eval_coll).show(2),
             over(alg, &complex_c).show(2),
             over(alg, &complex_steps).show(0),
@@ -225,6 +241,15 @@ pub(super) fn report(
         over(g, &eval_steps).show(0),
         over(b, &eval_steps).show(0),
         over(p, &eval_steps).show(0)
+    );
+    // The paper's Fig. 9 text: "IADRL achieves the given tasks within 600 steps".
+    let _ = writeln!(
+        s,
+        "   *And completes within 600 steps (Fig. 9)* (mean steps of every evaluation episode, a timed-out one as `max_steps`, ≤ 600): {}: IADRL {} (completed episodes only: {}) at a control step of {} s.",
+        verdict(ist.hi() <= 600.0, ist.lo() > 600.0, n),
+        ist.show(0),
+        over(i, &eval_steps_done).show(0),
+        base.env.dt
     );
     let ico = over(i, &eval_coll);
     let (ugv, uav) = (
@@ -354,6 +379,11 @@ pub fn departures(
                     };
                     flatten(&key, v, out);
                 }
+            }
+            // Spec floats are f32: print the shortest form that reads back as the same f32
+            // (`0.05`, not the f64 widening `0.05000000074505806`).
+            toml::Value::Float(x) if f64::from(*x as f32) == *x => {
+                out.insert(prefix.to_string(), format!("{:?}", *x as f32));
             }
             other => {
                 out.insert(prefix.to_string(), other.to_string());
