@@ -27,9 +27,11 @@ pub enum ClientError {
         /// Why.
         source: tonic::transport::Error,
     },
-    /// The server refused the call.
-    #[error("{:?}: {}", .0.code(), .0.message())]
-    Status(#[from] tonic::Status),
+    /// The server refused the call: its code name and message, one line (the status is not
+    /// also chained as a source, which printed it twice), with a hint where the cause is
+    /// likely to be the address.
+    #[error("{:?}: {}{}", .0.code(), .0.message(), status_hint(.0))]
+    Status(tonic::Status),
     /// A downloaded file does not match its SHA-256.
     #[error("download corrupt: expected SHA-256 {expected}, got {got}")]
     Corrupt {
@@ -41,6 +43,30 @@ pub enum ClientError {
     /// Local file trouble.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
+}
+
+impl From<tonic::Status> for ClientError {
+    fn from(s: tonic::Status) -> Self {
+        Self::Status(s)
+    }
+}
+
+/// What to check when a status says the peer is not our gRPC server.
+fn status_hint(s: &tonic::Status) -> &'static str {
+    if s.message().contains("grpc-status header missing") {
+        " (is --server the HTTP dashboard port? The gRPC port is the one `serve` prints as \"grpc\", 50051 by default)"
+    } else {
+        ""
+    }
+}
+
+/// `addr` with `http://` added when it names no scheme (`host:port`).
+pub fn with_scheme(addr: &str) -> String {
+    if addr.contains("://") {
+        addr.to_string()
+    } else {
+        format!("http://{addr}")
+    }
 }
 
 /// Adds `authorization: Bearer <key>`.
@@ -77,8 +103,10 @@ pub struct Client {
 }
 
 impl Client {
-    /// Connects to `addr` (`http://host:port`) with API key `key` (None: no credentials).
+    /// Connects to `addr` (`http://host:port`, or `host:port`) with API key `key` (None: no
+    /// credentials).
     pub async fn connect(addr: &str, key: Option<&str>) -> Result<Self, ClientError> {
+        let addr = &with_scheme(addr);
         let ep = Endpoint::from_shared(addr.to_string())
             .map_err(|_| ClientError::Config(format!("bad server address `{addr}`")))?
             .connect_timeout(Duration::from_secs(5))

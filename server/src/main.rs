@@ -2,9 +2,17 @@
 
 use clap::Parser;
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     process_setup();
-    coalition_server::cli::run(coalition_server::cli::Cli::parse())
+    match coalition_server::cli::run(coalition_server::cli::Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the context and its causes joined by ": " (anyhow's `{:#}`), rather
+            // than the Debug form's "Caused by:" block.
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 /// Process-wide settings for training, made before any thread exists.

@@ -73,7 +73,38 @@ async fn the_cli_submits_watches_lists_downloads_and_cancels() {
         !again.status.success(),
         "cancelling an ended experiment fails"
     );
-    assert!(String::from_utf8_lossy(&again.stderr).contains("already ended"));
+    let again_err = String::from_utf8_lossy(&again.stderr);
+    // One line: the gRPC code's name and the message, not repeated as a "Caused by" block.
+    assert_eq!(again_err.trim().lines().count(), 1, "{again_err}");
+    assert!(
+        again_err.starts_with("error: FailedPrecondition: ") && again_err.contains("already ended"),
+        "{again_err}"
+    );
+    // An address without a scheme is taken as http://host:port.
+    let bare = s.grpc.trim_start_matches("http://");
+    let listed_bare = Command::new(BIN)
+        .args(["list", "--server", bare])
+        .env("COALITION_KEY", &key)
+        .output()
+        .unwrap();
+    assert!(ok(&listed_bare).contains(&id));
+    // Pointed at the HTTP port, the CLI says which port it wants.
+    let wrong_port = Command::new(BIN)
+        .args(["list", "--server", &s.http])
+        .env("COALITION_KEY", &key)
+        .output()
+        .unwrap();
+    assert!(!wrong_port.status.success());
+    let wrong = String::from_utf8_lossy(&wrong_port.stderr);
+    assert!(wrong.contains("HTTP dashboard port"), "{wrong}");
+    // An unknown state is refused with the valid ones listed.
+    let bad_state = cli(&s, &key, &["list", "--state", "bad"]);
+    assert!(!bad_state.status.success());
+    let bad_state = String::from_utf8_lossy(&bad_state.stderr);
+    assert!(
+        bad_state.contains("queued") && bad_state.contains("cancelled"),
+        "{bad_state}"
+    );
     // A bad spec file is refused by the CLI naming the field, before anything is sent.
     std::fs::write(&spec, "name = \"x\"\nbeta = 3.0\n").unwrap();
     let bad = cli(&s, &key, &["submit", spec.to_str().unwrap()]);

@@ -38,15 +38,20 @@ pub enum ClientCommand {
 /// Server address and API key of the client commands.
 #[derive(Args, Debug, Clone)]
 pub struct ClientOpts {
-    /// The server's gRPC address.
+    /// The server's gRPC address (`http://host:port` or `host:port`; or set COALITION_SERVER).
     #[arg(
         long,
         env = "COALITION_SERVER",
         default_value = "http://127.0.0.1:50051"
     )]
     pub server: String,
-    /// Your API key.
-    #[arg(long, env = "COALITION_KEY", hide_env_values = true)]
+    /// Your API key (or set COALITION_KEY).
+    #[arg(
+        long,
+        env = "COALITION_KEY",
+        hide_env_values = true,
+        value_name = "KEY or $COALITION_KEY"
+    )]
     pub key: String,
 }
 
@@ -85,8 +90,8 @@ pub struct SubmitArgs {
 pub struct ListArgs {
     #[command(flatten)]
     pub client: ClientOpts,
-    /// Only this state (queued, running, succeeded, failed, cancelled).
-    #[arg(long)]
+    /// Only this state.
+    #[arg(long, value_parser = ["queued", "running", "succeeded", "failed", "cancelled"])]
     pub state: Option<String>,
     /// One JSON object per experiment.
     #[arg(long)]
@@ -170,7 +175,14 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
             }
             ClientCommand::Cancel(a) => {
                 let e = a.client.connect().await?.cancel(&a.id).await?;
-                println!("{} {}", e.id, state_name(e.state));
+                if e.state == pb::ExperimentState::Running as i32 {
+                    println!(
+                        "{} running: cancel requested; its worker stops at its next heartbeat",
+                        e.id
+                    );
+                } else {
+                    println!("{} {}", e.id, state_name(e.state));
+                }
                 Ok(())
             }
             ClientCommand::Download(a) => {
