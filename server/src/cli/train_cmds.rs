@@ -166,24 +166,21 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     }
     let s = &rep.summary;
     // Fig. 12's pattern: trials that reached both targets, and whose UAV rode, then flew.
-    let path_test = a.path_test.then(|| {
-        let both = rep.episodes.iter().filter(|e| e.success).count();
-        (both, lab::rode_then_flew(&rep), rep.episodes.len())
-    });
+    let path_test = a.path_test.then(|| lab::PathTestCounts::of(&rep));
     if a.json {
         let mut v = serde_json::to_value(s)?;
         v["layout"] = serde_json::json!(lname);
         v["policy"] = serde_json::json!(a.policy.display().to_string());
-        if let Some((both, rode, trials)) = path_test {
-            v["path_test"] =
-                serde_json::json!({"trials": trials, "both_targets": both, "rode_then_flew": rode});
+        if let Some(p) = path_test {
+            v["path_test"] = serde_json::json!({"trials": p.trials, "both_targets": p.both, "rode_then_flew": p.rode_then_flew});
         }
         println!("{}", serde_json::to_string(&v)?);
         return Ok(());
     }
-    if let Some((both, rode, trials)) = path_test {
+    if let Some(p) = path_test {
         println!(
-            "Fig. 12 path test: both targets reached in {both}/{trials} trials; the UAV rode ≥ 2 m docked before its first flight in {rode}/{trials}"
+            "Fig. 12 path test: both targets reached in {}/{} trials; the UAV rode ≥ 2 m docked before its first flight in {}/{}",
+            p.both, p.trials, p.rode_then_flew, p.trials
         );
     }
     print!("{}", lab::eval_text(s, &lname));

@@ -123,27 +123,47 @@ pub fn path_test_trials(
     )
 }
 
-/// Recorded episodes of `rep` whose UAV first rode ≥ 2 m docked on its UGV and later flew
-/// (the pattern of the paper's Fig. 12: carried towards the targets, then launched).
-pub fn rode_then_flew(rep: &rl::EvalReport) -> usize {
-    rep.episodes
-        .iter()
-        .filter(|e| {
-            let pts = e.trajectory.as_deref().unwrap_or_default();
-            // Point layout: UGV x, y, z, UAV x, y, z, docked.
-            pts.iter()
-                .position(|p| p[6] < 0.5)
-                .is_some_and(|first_air| {
-                    let (a, b) = (pts[0], pts[first_air]);
-                    (b[0] - a[0]).hypot(b[1] - a[1]) >= 2.0
-                })
-        })
-        .count()
+/// What a path test's trials show of the paper's Fig. 12 pattern.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PathTestCounts {
+    /// Trials run.
+    pub trials: usize,
+    /// Trials that reached both targets.
+    pub both: usize,
+    /// Trials whose UAV first rode ≥ 2 m docked on its UGV and later flew (carried towards
+    /// the targets, then launched).
+    pub rode_then_flew: usize,
 }
 
-/// The Fig. 12 path plot of [`path_test_trials`], and their summary.
-pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, EpisodeSummary)> {
+impl PathTestCounts {
+    /// The counts of the recorded episodes of `rep`.
+    pub fn of(rep: &rl::EvalReport) -> Self {
+        let rode_then_flew = rep
+            .episodes
+            .iter()
+            .filter(|e| {
+                let pts = e.trajectory.as_deref().unwrap_or_default();
+                // Point layout: UGV x, y, z, UAV x, y, z, docked.
+                pts.iter()
+                    .position(|p| p[6] < 0.5)
+                    .is_some_and(|first_air| {
+                        let (a, b) = (pts[0], pts[first_air]);
+                        (b[0] - a[0]).hypot(b[1] - a[1]) >= 2.0
+                    })
+            })
+            .count();
+        Self {
+            trials: rep.episodes.len(),
+            both: rep.episodes.iter().filter(|e| e.success).count(),
+            rode_then_flew,
+        }
+    }
+}
+
+/// The Fig. 12 path plot of [`path_test_trials`], and what its trials show.
+pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, PathTestCounts)> {
     let (rep, _) = path_test_trials(policy, None)?;
+    let counts = PathTestCounts::of(&rep);
     let trials: Vec<plot::PathTrial> = rep
         .episodes
         .iter()
@@ -153,12 +173,12 @@ pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, Epis
             success: e.success,
         })
         .collect();
-    let ok = trials.iter().filter(|t| t.success).count();
-    Ok((
-        plot::path_plot(
-            &format!("{title}: {ok}/5 trials reached both targets"),
-            &trials,
+    let svg = plot::path_plot(
+        &format!(
+            "{title}: {}/{} trials reached both targets",
+            counts.both, counts.trials
         ),
-        rep.summary,
-    ))
+        &trials,
+    );
+    Ok((svg, counts))
 }

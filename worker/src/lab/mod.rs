@@ -15,7 +15,7 @@ mod train;
 
 pub use demos::{DATASET_FILE, record_dir, render_file, summary_table};
 pub use eval::{
-    eval_policy, eval_text, path_test_svg, path_test_trials, paths_svg, rode_then_flew,
+    PathTestCounts, eval_policy, eval_text, path_test_svg, path_test_trials, paths_svg,
 };
 pub use figures::plot_dir;
 pub use metrics_file::{Metrics, read_metrics, smooth};

@@ -7,7 +7,7 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use crate::lab::{METRICS, Metrics, POLICY, path_test_trials, read_metrics, rode_then_flew};
+use crate::lab::{METRICS, Metrics, POLICY, read_metrics};
 use crate::rl::{EpisodeSummary, ExperimentConfig};
 
 use super::EVAL_SEED;
@@ -119,10 +119,4 @@ fn run_job(exe: &Path, job: &Job) -> anyhow::Result<Outcome> {
         },
         seconds,
     })
-}
-
-/// Trials of the path test whose UAV first rides ≥ 2 m docked and later flies; trials.
-pub(super) fn ride_then_fly(policy: &Path) -> anyhow::Result<(usize, usize)> {
-    let (rep, _) = path_test_trials(policy, None)?;
-    Ok((rode_then_flew(&rep), rep.episodes.len()))
 }

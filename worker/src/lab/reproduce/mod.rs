@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use crate::rl::{self, ExperimentConfig};
 
 use super::{POLICY, path_test_svg};
-use jobs::{Job, Outcome, ride_then_fly, run_jobs};
+use jobs::{Job, Outcome, run_jobs};
 use plots::write_plots;
 use report::{ablation_report, report, task_report};
 
@@ -266,7 +266,7 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
             .join("runs")
             .join(format!("task_{}", alg.name()))
             .join(POLICY);
-        let (svg, _) = path_test_svg(
+        let (svg, counts) = path_test_svg(
             &policy,
             &format!("Fig. 12 task, trained on it: {}", alg.name().to_uppercase()),
         )?;
@@ -279,7 +279,7 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         task.push(TaskResult {
             alg,
             run,
-            path_pattern: ride_then_fly(&policy)?,
+            path_pattern: (counts.rode_then_flew, counts.trials),
         });
     }
     // The Fig. 12 path test with each IADRL policy of the comparison (trained on random targets,
@@ -291,7 +291,7 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
             .join("runs")
             .join(format!("iadrl_seed{}", r.seed))
             .join(POLICY);
-        let (svg, summary) = path_test_svg(
+        let (svg, counts) = path_test_svg(
             &policy,
             &format!(
                 "Fig. 12, IADRL trained on the paper's setting, seed {}",
@@ -306,8 +306,8 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         )?;
         paths.push(PathResult {
             seed: r.seed,
-            both: (summary.completion_rate * summary.episodes as f64).round() as usize,
-            ride_then_fly: ride_then_fly(&policy)?,
+            both: counts.both,
+            ride_then_fly: (counts.rode_then_flew, counts.trials),
         });
     }
     write_plots(&a.out, &runs, &task)?;
