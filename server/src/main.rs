@@ -15,27 +15,19 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-/// Process-wide settings for training, made before any thread exists.
+/// Process-wide settings for training, made before any thread exists: those of
+/// [`coalition_worker::threads::tune_for_training`], and `RAYON_NUM_THREADS`.
 ///
 /// Parallelism is `--threads` (data-parallel, `worker::threads`), never inside a matmul. gemm's
 /// threading threshold keeps each product on one thread, but candle still asks for the thread
 /// count on every matmul, and with RAYON_NUM_THREADS unset that query reads the CPU topology
 /// each time: a paper-setting run took 36 s instead of 24 s. So the binary pins it to 1 (our
-/// own pools are sized explicitly and ignore it).
-///
-/// glibc's malloc maps every allocation over its (adaptive) threshold afresh and unmaps it on
-/// free; a training step frees and reallocates megabytes of tensors, so each step paid page
-/// faults and, with compute threads, a TLB shootdown per unmap (a 2-thread PPO update at the
-/// paper's sizes took 16.6 ms; with the heap kept, 13.6 ms). mimalloc was slower still here.
+/// own pools are sized explicitly and ignore it; `.cargo/config.toml` does the same for test
+/// processes).
 #[allow(unsafe_code)]
 fn process_setup() {
-    coalition_worker::threads::single_threaded_matmuls();
+    coalition_worker::threads::tune_for_training();
     // SAFETY: the first statement of `main`'s work, before any thread exists, so nothing can
     // read the environment concurrently.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    // SAFETY: plain libc calls with constant arguments, before any allocation-heavy work.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
 }

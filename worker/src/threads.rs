@@ -29,18 +29,40 @@ pub fn machine_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Keeps candle's matmuls single-threaded whatever `RAYON_NUM_THREADS` says: gemm splits a
-/// product across threads only above its threading threshold, and this sets it out of reach.
-/// Results do not change: the split is over output blocks, never over the summed dimension.
-pub fn single_threaded_matmuls() {
+/// Process-wide settings for training, made once by the first [`Threads`] (every trainer has
+/// one) and by the binary at start:
+///
+/// - candle's matmuls stay single-threaded whatever `RAYON_NUM_THREADS` says: gemm splits a
+///   product across threads only above its threading threshold, and this sets it out of
+///   reach. Results do not change: the split is over output blocks, never the summed dimension.
+/// - glibc's malloc keeps freed memory instead of mapping every allocation over its (adaptive)
+///   threshold afresh and unmapping it on free. A training step frees and reallocates
+///   megabytes of tensors, so each step paid page faults and, in a process with several
+///   threads, a TLB shootdown per unmap: a 2-thread PPO update at the paper's sizes took
+///   16.6 ms, with the heap kept 13.6 ms (mimalloc was slower still). Test processes, which
+///   run several trainers on threads, gain the most.
+pub fn tune_for_training() {
     static ONCE: Once = Once::new();
-    ONCE.call_once(|| gemm::set_threading_threshold(usize::MAX));
+    ONCE.call_once(|| {
+        gemm::set_threading_threshold(usize::MAX);
+        keep_heap();
+    });
+}
+
+#[allow(unsafe_code)]
+fn keep_heap() {
+    // SAFETY: plain libc calls with constant arguments; glibc serialises mallopt with the
+    // allocator's own locks, so other threads may be allocating meanwhile.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
 }
 
 impl Threads {
     /// One thread: no pool.
     pub fn single() -> Self {
-        single_threaded_matmuls();
+        tune_for_training();
         Self { pool: None }
     }
 
@@ -49,7 +71,7 @@ impl Threads {
         if n <= 1 {
             return Ok(Self::single());
         }
-        single_threaded_matmuls();
+        tune_for_training();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .thread_name(|i| format!("coalition-compute-{i}"))

@@ -61,9 +61,15 @@ const CACHED_FIELDS: usize = 64;
 /// Clearance of every floor cell of one warehouse, and the latest cost fields made over it.
 #[derive(Debug)]
 pub struct NavGrid {
+    /// Each cell's distance to the nearest box footprint or outer edge, m (kept for the
+    /// tests' reference Dijkstra; the fields need only `step_cost`).
+    #[cfg_attr(not(test), allow(dead_code))]
     clearance: Vec<f32>,
-    /// Cost of crossing each cell per cell length.
-    cell_cost: Vec<f32>,
+    /// Per cell, the cost of the step to each of its 8 neighbours (in [`STEPS`] order):
+    /// infinite where the neighbour is off the floor or not free. Made once per grid so that
+    /// a Dijkstra does one add per neighbour; the values are the ones it computed per step
+    /// before, bit for bit.
+    step_cost: Vec<[f32; 8]>,
     /// The latest fields, by goal cell (a field depends on its goal's cell only).
     fields: Mutex<VecDeque<(usize, Arc<[f32]>)>>,
 }
@@ -94,23 +100,30 @@ fn cell_of(p: [f32; 2]) -> (usize, usize) {
     (c(p[0]), c(p[1]))
 }
 
+/// The 8 steps from a cell, `(di, dj, length in cells)`.
+const STEPS: [(i32, i32, f32); 8] = [
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 1, std::f32::consts::SQRT_2),
+    (1, -1, std::f32::consts::SQRT_2),
+    (-1, 1, std::f32::consts::SQRT_2),
+    (-1, -1, std::f32::consts::SQRT_2),
+];
+
 /// The 8 neighbours of a cell with their step lengths (in cells).
 fn neighbours(i: usize, j: usize) -> impl Iterator<Item = (usize, usize, f32)> {
-    const STEPS: [(i32, i32, f32); 8] = [
-        (1, 0, 1.0),
-        (-1, 0, 1.0),
-        (0, 1, 1.0),
-        (0, -1, 1.0),
-        (1, 1, std::f32::consts::SQRT_2),
-        (1, -1, std::f32::consts::SQRT_2),
-        (-1, 1, std::f32::consts::SQRT_2),
-        (-1, -1, std::f32::consts::SQRT_2),
-    ];
     STEPS.into_iter().filter_map(move |(di, dj, l)| {
         let (a, b) = (i as i32 + di, j as i32 + dj);
         (a >= 0 && b >= 0 && (a as usize) < N && (b as usize) < N)
             .then_some((a as usize, b as usize, l))
     })
+}
+
+/// Index offset of each of [`STEPS`] in the row-major grid.
+fn step_offset(s: usize) -> isize {
+    STEPS[s].1 as isize * N as isize + STEPS[s].0 as isize
 }
 
 /// A heap entry: cost so far and cell index (u32 keeps the heap's entries at 8 bytes).
@@ -147,13 +160,30 @@ impl NavGrid {
                 clearance[index(i, j)] = boxes.fold(edge, f32::min);
             }
         }
-        let cell_cost = clearance
+        // The cost of crossing each cell per cell length.
+        let cell_cost: Vec<f32> = clearance
             .iter()
             .map(|&c| 1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0))
             .collect();
+        let mut step_cost = vec![[f32::INFINITY; 8]; N * N];
+        for j in 0..N {
+            for i in 0..N {
+                let k = index(i, j);
+                for (s, (di, dj, l)) in STEPS.into_iter().enumerate() {
+                    let (a, b) = (i as i32 + di, j as i32 + dj);
+                    if a < 0 || b < 0 || a as usize >= N || b as usize >= N {
+                        continue;
+                    }
+                    let m = index(a as usize, b as usize);
+                    if clearance[m] >= MIN_CLEARANCE {
+                        step_cost[k][s] = l * 0.5 * (cell_cost[k] + cell_cost[m]);
+                    }
+                }
+            }
+        }
         Self {
             clearance,
-            cell_cost,
+            step_cost,
             fields: Mutex::new(VecDeque::with_capacity(CACHED_FIELDS)),
         }
     }
@@ -175,18 +205,27 @@ impl NavGrid {
     pub fn field(&self, goal: [f32; 2]) -> CostField {
         let (gi, gj) = cell_of(goal);
         let g = index(gi, gj);
-        // Held through a Dijkstra: a second caller wanting the same goal waits for it instead
-        // of making it again.
-        let mut fields = self.fields.lock().unwrap_or_else(|e| e.into_inner());
-        let cost = match fields.iter().find(|(k, _)| *k == g) {
-            Some((_, cost)) => cost.clone(),
+        let cached = |fields: &VecDeque<(usize, Arc<[f32]>)>| {
+            fields.iter().find(|(k, _)| *k == g).map(|(_, c)| c.clone())
+        };
+        let lock = || self.fields.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(cost) = cached(&lock()) {
+            return CostField { goal, cost };
+        }
+        // Made outside the lock: every world of the process shares this grid, and a lock held
+        // through a Dijkstra made the trainers of one process (the learning tests' seeds,
+        // `--threads` worlds) wait for each other's goals. Two callers wanting the same new
+        // goal at once may both make it; the first one stored is kept.
+        let made: Arc<[f32]> = self.dijkstra(g).into();
+        let mut fields = lock();
+        let cost = match cached(&fields) {
+            Some(c) => c,
             None => {
-                let cost: Arc<[f32]> = self.dijkstra(g).into();
                 if fields.len() == CACHED_FIELDS {
                     fields.pop_front();
                 }
-                fields.push_back((g, cost.clone()));
-                cost
+                fields.push_back((g, made.clone()));
+                made
             }
         };
         CostField { goal, cost }
@@ -204,13 +243,12 @@ impl NavGrid {
             if c > cost[k] {
                 continue;
             }
-            let (i, j) = (k % N, k / N);
-            for (a, b, l) in neighbours(i, j) {
-                let m = index(a, b);
-                if self.clearance[m] < MIN_CLEARANCE {
-                    continue;
+            for (s, &w) in self.step_cost[k].iter().enumerate() {
+                if w == f32::INFINITY {
+                    continue; // off the floor, or not free
                 }
-                let nc = c + l * 0.5 * (self.cell_cost[k] + self.cell_cost[m]);
+                let nc = c + w;
+                let m = k.wrapping_add_signed(step_offset(s));
                 if nc < cost[m] {
                     cost[m] = nc;
                     open.push(Open(nc, m as u32));
@@ -284,6 +322,56 @@ impl NavGrid {
 mod tests {
     use super::*;
     use crate::sim::config::Layout;
+
+    /// The Dijkstra as first written, one neighbour's step cost computed as it is visited:
+    /// the oracle of the precomputed step costs.
+    fn reference_dijkstra(grid: &NavGrid, g: usize) -> Vec<f32> {
+        let cell_cost = |k: usize| {
+            let c = grid.clearance[k];
+            1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0)
+        };
+        let mut cost = vec![f32::INFINITY; N * N];
+        let mut open = BinaryHeap::new();
+        cost[g] = 0.0;
+        open.push(Open(0.0, g as u32));
+        while let Some(Open(c, k)) = open.pop() {
+            let k = k as usize;
+            if c > cost[k] {
+                continue;
+            }
+            for (a, b, l) in neighbours(k % N, k / N) {
+                let m = index(a, b);
+                if grid.clearance[m] < MIN_CLEARANCE {
+                    continue;
+                }
+                let nc = c + l * 0.5 * (cell_cost(k) + cell_cost(m));
+                if nc < cost[m] {
+                    cost[m] = nc;
+                    open.push(Open(nc, m as u32));
+                }
+            }
+        }
+        cost
+    }
+
+    #[test]
+    fn fields_equal_the_reference_dijkstra_bit_for_bit() {
+        for layout in [Layout::Simple, Layout::Complex] {
+            let grid = NavGrid::new(&Warehouse::new(layout));
+            // Corners, edges, a cell inside a box's margin, and a spread of others.
+            let goals = [0, N - 1, N * N - 1, N * (N - 1), index(N / 2, N / 2)]
+                .into_iter()
+                .chain((0..N * N).step_by(N * N / 23 + 7));
+            for g in goals {
+                let (got, want) = (grid.dijkstra(g), reference_dijkstra(&grid, g));
+                let same = got
+                    .iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{layout:?}, goal cell {g}");
+            }
+        }
+    }
 
     /// Follows the field from `p` with 0.25 m steps; the points passed.
     fn follow(grid: &NavGrid, f: &CostField, mut p: [f32; 2]) -> Vec<[f32; 2]> {
