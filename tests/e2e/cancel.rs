@@ -1,5 +1,6 @@
 //! Cancel: queued ⇒ cancelled at once; running ⇒ the worker stops within an iteration and the
-//! last checkpoint is kept; an ended experiment refuses.
+//! last checkpoint is kept, and within a few heartbeats while it is still building the
+//! trainer; an ended experiment refuses.
 
 use coalition_proto::v1 as pb;
 
@@ -64,4 +65,36 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
         .await
         .unwrap();
     wait_for(&c, &next.id, 60, is_state(pb::ExperimentState::Succeeded)).await;
+}
+
+/// A cancel while the worker is still building the trainer — here initialising two 8 × 2048
+/// networks, tens of seconds of Gram–Schmidt — is honoured within a few heartbeats, not after
+/// the build and a first iteration (`worker::interrupt`).
+#[tokio::test]
+async fn a_cancel_during_the_trainers_initialisation_is_honoured_within_heartbeats() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        lease_ttl_ms: 2_000,
+        ..Default::default()
+    })
+    .await;
+    let c = s.client(&s.tenant("erin", 1, 10)).await;
+    let wide = Some(pb::MlpSpec {
+        layers: Some(8),
+        units: Some(2048),
+    });
+    let spec = pb::ExperimentSpec {
+        networks: Some(pb::NetworkSpec {
+            policy: wide,
+            critic: wide,
+            discriminator: wide,
+        }),
+        ..tiny_spec("wide", 2, 64, 0)
+    };
+    let e = c.create(create_req("wide", spec)).await.unwrap();
+    wait_for(&c, &e.id, 60, is_state(pb::ExperimentState::Running)).await;
+    c.cancel(&e.id).await.unwrap();
+    // Heartbeats every 0.5 s; the init checks the flags every 64 of a layer's 2048 vectors.
+    let done = wait_for(&c, &e.id, 10, is_state(pb::ExperimentState::Cancelled)).await;
+    assert_eq!(done.env_steps, 0, "stopped before its first iteration");
 }

@@ -5,6 +5,7 @@
 //! service; only `job` speaks gRPC, so everything else can be tested and benchmarked alone.
 
 pub mod demo;
+pub mod interrupt;
 pub mod job;
 pub mod lab;
 pub mod rl;

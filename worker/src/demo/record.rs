@@ -46,6 +46,9 @@ pub enum RecordError {
     /// `sim.coalitions` must be 1 (the demonstrator drives one coalition, as in the paper).
     #[error("demonstrations are recorded with one coalition (sim.coalitions = {0})")]
     Coalitions(usize),
+    /// Stopped on [`crate::interrupt::requested`].
+    #[error("{}", crate::interrupt::MESSAGE)]
+    Interrupted,
 }
 
 /// One demonstrator episode with its (o, a) rows.
@@ -126,6 +129,9 @@ pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
         let (mut attempts, mut ok, mut steps, mut ret) = (0u32, 0u32, 0u64, 0.0f32);
         let max_attempts = rc.episodes_per_scenario * rc.max_attempts_factor.max(1);
         while (ok as usize) < rc.episodes_per_scenario && (attempts as usize) < max_attempts {
+            if crate::interrupt::requested() {
+                return Err(RecordError::Interrupted);
+            }
             let seed = episode_seed(rc.seed, si, attempts as usize);
             attempts += 1;
             let ep = run_episode(&cfg, seed)?;

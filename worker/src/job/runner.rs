@@ -10,6 +10,7 @@ use coalition_proto::v1 as pb;
 use tokio::sync::mpsc;
 
 use super::Control;
+use crate::interrupt;
 use crate::rl::drive::{self, Ended, Flow, RunHooks};
 use crate::rl::plot::{PathTrial, path_plot};
 use crate::rl::{ExperimentConfig, IterationSummary, MetricSink, TrainError, Trainer};
@@ -67,8 +68,15 @@ pub fn spawn(
     tx: mpsc::Sender<Event>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
-        let ev = match train(cfg, resume.as_deref(), &dir, threads, &control, &tx) {
+        // Long work inside one call (τ_E, network init, the BC warm start) polls the same
+        // flags as the loop between iterations, so a cancel is honoured within a heartbeat.
+        let flags = control.clone();
+        let probe: interrupt::Probe = Arc::new(move || flags.stop());
+        let run = || train(cfg, resume.as_deref(), &dir, threads, &control, &tx);
+        let ev = match interrupt::scoped(Some(probe), run) {
             Ok(ev) => ev,
+            // Whatever broke off the work once a stop was asked, the run stopped on it.
+            Err(_) if control.stop() => Event::Stopped,
             Err(e) => Event::Failed {
                 retryable: matches!(e, TrainError::Io { .. }),
                 error: e.to_string(),

@@ -122,6 +122,9 @@ pub(crate) fn pretrain(
     let mut opt = AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0);
     let mut mse = 0.0;
     for _ in 0..cfg.pretrain_updates {
+        if crate::interrupt::requested() {
+            return Err(TrainError::Interrupted);
+        }
         let (xo, xa, _) = batch(&rows, rng, b)?;
         let loss = (policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
         mse = check_finite(keys::BC_PRETRAIN_MSE, loss.to_scalar::<f32>()? as f64, 0)?;

@@ -35,6 +35,10 @@ pub enum TrainError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// The job was cancelled or its lease lost during long work inside one call
+    /// ([`crate::interrupt`]).
+    #[error("interrupted: the job was cancelled or its lease lost")]
+    Interrupted,
     /// A tensor operation failed (shape mismatch, etc.): a bug, reported rather than panicking.
     #[error("tensor: {0}")]
     Tensor(#[from] candle_core::Error),

@@ -4,6 +4,7 @@
 mod checkpoint;
 mod config;
 mod golden;
+mod interrupt;
 mod learning_sim;
 mod learning_toy;
 mod threads;

@@ -1,11 +1,18 @@
 //! Orthogonal weight initialisation.
 
+use crate::interrupt;
 use crate::rl::rng::Rng;
 
 /// Orthogonal matrix `[rows, cols]` scaled by `gain` (Saxe et al. 2014; PyTorch's
 /// `nn.init.orthogonal_`): Gram–Schmidt on a Gaussian matrix; rows (or columns, whichever
 /// are fewer) are orthonormal.
-pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32> {
+/// Gives up with an error when [`interrupt::requested`] (a large layer takes seconds).
+pub fn orthogonal(
+    rows: usize,
+    cols: usize,
+    gain: f64,
+    rng: &mut Rng,
+) -> candle_core::Result<Vec<f32>> {
     let (n, len) = if rows <= cols {
         (rows, cols)
     } else {
@@ -14,6 +21,9 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32
     // n vectors of length `len`, orthonormalised in turn (modified Gram–Schmidt).
     let mut q: Vec<Vec<f64>> = Vec::with_capacity(n);
     while q.len() < n {
+        if q.len().is_multiple_of(64) && interrupt::requested() {
+            return Err(candle_core::Error::Msg(interrupt::MESSAGE.into()));
+        }
         let mut v: Vec<f64> = (0..len).map(|_| rng.normal() as f64).collect();
         for u in &q {
             let d: f64 = v.iter().zip(u).map(|(a, b)| a * b).sum();
@@ -32,7 +42,7 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Rng) -> Vec<f32
             out[r * cols + c] = (gain * x) as f32;
         }
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -43,7 +53,7 @@ mod tests {
     fn orthogonal_rows_are_orthonormal() {
         let mut rng = Rng::new(1);
         let (r, c) = (4, 9);
-        let w = orthogonal(r, c, 1.0, &mut rng);
+        let w = orthogonal(r, c, 1.0, &mut rng).unwrap();
         for i in 0..r {
             for j in 0..r {
                 let d: f32 = (0..c).map(|k| w[i * c + k] * w[j * c + k]).sum();

@@ -51,7 +51,7 @@ impl Mlp {
             .chain(std::iter::once((out_dim, out_gain)))
             .collect();
         for (n, gain) in sizes {
-            let w = orthogonal(prev, n, gain, rng);
+            let w = orthogonal(prev, n, gain, rng)?;
             layers.push(Linear {
                 w: Var::from_tensor(&Tensor::from_vec(w, (prev, n), &Device::Cpu)?)?,
                 b: Var::zeros(n, DType::F32, &Device::Cpu)?,
