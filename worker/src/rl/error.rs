@@ -37,7 +37,7 @@ pub enum TrainError {
     },
     /// The job was cancelled or its lease lost during long work inside one call
     /// ([`crate::interrupt`]).
-    #[error("interrupted: the job was cancelled or its lease lost")]
+    #[error("{}", crate::interrupt::MESSAGE)]
     Interrupted,
     /// A tensor operation failed (shape mismatch, etc.): a bug, reported rather than panicking.
     #[error("tensor: {0}")]
