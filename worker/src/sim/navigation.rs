@@ -121,6 +121,11 @@ fn neighbours(i: usize, j: usize) -> impl Iterator<Item = (usize, usize, f32)> {
     })
 }
 
+/// The cost of crossing a cell with clearance `c` (m), per cell length.
+fn crossing_cost(c: f32) -> f32 {
+    1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0)
+}
+
 /// Index offset of each of [`STEPS`] in the row-major grid.
 fn step_offset(s: usize) -> isize {
     STEPS[s].1 as isize * N as isize + STEPS[s].0 as isize
@@ -160,11 +165,7 @@ impl NavGrid {
                 clearance[index(i, j)] = boxes.fold(edge, f32::min);
             }
         }
-        // The cost of crossing each cell per cell length.
-        let cell_cost: Vec<f32> = clearance
-            .iter()
-            .map(|&c| 1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0))
-            .collect();
+        let cell_cost: Vec<f32> = clearance.iter().map(|&c| crossing_cost(c)).collect();
         let mut step_cost = vec![[f32::INFINITY; 8]; N * N];
         for j in 0..N {
             for i in 0..N {
@@ -326,10 +327,7 @@ mod tests {
     /// The Dijkstra as first written, one neighbour's step cost computed as it is visited:
     /// the oracle of the precomputed step costs.
     fn reference_dijkstra(grid: &NavGrid, g: usize) -> Vec<f32> {
-        let cell_cost = |k: usize| {
-            let c = grid.clearance[k];
-            1.0 + WALL_COST * ((COMFORT_CLEARANCE - c) / COMFORT_CLEARANCE).max(0.0)
-        };
+        let cell_cost = |k: usize| crossing_cost(grid.clearance[k]);
         let mut cost = vec![f32::INFINITY; N * N];
         let mut open = BinaryHeap::new();
         cost[g] = 0.0;
