@@ -17,6 +17,7 @@ use crate::queue::{Queue, QueueConfig};
 use crate::state::{AppState, Limits};
 use crate::store::{Store, SystemClock, random_hex};
 use crate::supervisor::{SupervisorConfig, stopped, supervise};
+use crate::tls::{ServerTls, TlsFiles, TlsListener};
 
 /// How to run the service.
 #[derive(Debug, Clone)]
@@ -35,6 +36,8 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// The token workers must present.
     pub worker_token: String,
+    /// TLS for both listeners (None: cleartext).
+    pub tls: Option<crate::tls::TlsFiles>,
 }
 
 /// A bound, not yet serving, service.
@@ -43,12 +46,15 @@ pub struct Application {
     state: Arc<AppState>,
     grpc: TcpListener,
     http: TcpListener,
+    tls: Option<ServerTls>,
     rescue_interval: Duration,
 }
 
 impl Application {
     /// Opens the store and binds both listeners.
     pub async fn build(cfg: ServerConfig) -> anyhow::Result<Self> {
+        // Certificate trouble fails here, before anything is opened or bound.
+        let tls = cfg.tls.as_ref().map(ServerTls::load).transpose()?;
         let store = Store::open(&cfg.data_dir, Arc::new(SystemClock))
             .await
             .with_context(|| format!("opening the store in {}", cfg.data_dir.display()))?;
@@ -64,6 +70,7 @@ impl Application {
             state,
             grpc,
             http,
+            tls,
             rescue_interval: cfg.rescue_interval,
         })
     }
@@ -104,14 +111,25 @@ impl Application {
         let grpc = tokio::spawn(crate::grpc::serve(
             self.state.clone(),
             self.grpc,
+            self.tls.as_ref().map(|t| t.grpc.clone()),
             wait(stop_rx.clone()),
         ));
         let router = crate::rest::router(self.state.clone());
-        let http = tokio::spawn(async move {
-            axum::serve(self.http, router)
-                .with_graceful_shutdown(wait(stop_rx))
-                .await
-        });
+        let http = match self.tls {
+            Some(tls) => {
+                let listener = TlsListener::new(self.http, tls.http)?;
+                tokio::spawn(async move {
+                    axum::serve(listener, router)
+                        .with_graceful_shutdown(wait(stop_rx))
+                        .await
+                })
+            }
+            None => tokio::spawn(async move {
+                axum::serve(self.http, router)
+                    .with_graceful_shutdown(wait(stop_rx))
+                    .await
+            }),
+        };
         shutdown.await;
         let _ = stop_tx.send(true);
         let _ = rescuer.await;
@@ -205,6 +223,21 @@ pub struct ServiceOpts {
     /// Dataset uploads one tenant may have in flight at once.
     #[arg(long, default_value_t = Limits::default().max_uploads_per_tenant)]
     pub max_uploads_per_tenant: usize,
+    /// Checkpoints kept per experiment, the newest (older ones are deleted as new ones
+    /// arrive; a resume needs only the latest). At least 1.
+    #[arg(long, default_value_t = Limits::default().keep_checkpoints)]
+    pub keep_checkpoints: usize,
+    /// TLS for both listeners: the certificate chain (PEM, leaf first). Clients then dial
+    /// `https://` and verify it (`--tls-ca` when it is self-signed or from a private CA).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `--tls-cert` (PEM).
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// The name the local workers check the certificate for (it must be one of the names it
+    /// carries); they dial the loopback address.
+    #[arg(long, default_value = "localhost", requires = "tls_cert")]
+    pub tls_domain: String,
 }
 
 impl ServiceOpts {
@@ -230,10 +263,20 @@ impl ServiceOpts {
                 max_watch_streams: o.max_watch_streams,
                 max_tenant_dataset_bytes: o.max_tenant_dataset_bytes,
                 max_uploads_per_tenant: o.max_uploads_per_tenant,
+                keep_checkpoints: o.keep_checkpoints.max(1),
                 ..Limits::default()
             },
             worker_token,
+            tls: self.tls_files(),
         }
+    }
+
+    /// The TLS files, when both were given.
+    pub fn tls_files(&self) -> Option<TlsFiles> {
+        Some(TlsFiles {
+            cert: self.tls_cert.clone()?,
+            key: self.tls_key.clone()?,
+        })
     }
 }
 
@@ -294,7 +337,19 @@ pub async fn start(
     let sup = SupervisorConfig {
         workers: o.workers,
         exe: std::env::current_exe().context("locating the coalition executable")?,
-        server_url: format!("http://{grpc}"),
+        server_url: format!(
+            "{}://{grpc}",
+            if o.tls_files().is_some() {
+                "https"
+            } else {
+                "http"
+            }
+        ),
+        // The local workers trust exactly the server's own certificate.
+        tls: coalition_worker::job::TlsClient {
+            ca: o.tls_cert.clone(),
+            domain: o.tls_cert.as_ref().map(|_| o.tls_domain.clone()),
+        },
         token: token.clone(),
         work_dir: o.data.join("work"),
         log_filter: worker_log.map(str::to_string),

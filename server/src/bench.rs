@@ -138,6 +138,7 @@ async fn server_figures(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
         rescue_interval: Duration::from_secs(1),
         limits: Limits::default(),
         worker_token: token.clone(),
+        tls: None,
     };
     let app = Application::build(cfg).await?;
     let (grpc, http) = (

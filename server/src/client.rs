@@ -7,11 +7,12 @@ use std::time::Duration;
 
 use coalition_proto::v1 as pb;
 use coalition_proto::v1::experiments_client::ExperimentsClient;
+use coalition_worker::job::{TlsClient, endpoint};
 use sha2::Digest;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 
 /// What a client call can fail with.
 #[derive(Debug, thiserror::Error)]
@@ -106,9 +107,18 @@ impl Client {
     /// Connects to `addr` (`http://host:port`, or `host:port`) with API key `key` (None: no
     /// credentials).
     pub async fn connect(addr: &str, key: Option<&str>) -> Result<Self, ClientError> {
+        Self::connect_tls(addr, key, &TlsClient::default()).await
+    }
+
+    /// [`Client::connect`] to an `https://` address, verifying its certificate as `tls` says.
+    pub async fn connect_tls(
+        addr: &str,
+        key: Option<&str>,
+        tls: &TlsClient,
+    ) -> Result<Self, ClientError> {
         let addr = &with_scheme(addr);
-        let ep = Endpoint::from_shared(addr.to_string())
-            .map_err(|_| ClientError::Config(format!("bad server address `{addr}`")))?
+        let ep = endpoint(addr, tls)
+            .map_err(ClientError::Config)?
             .connect_timeout(Duration::from_secs(5))
             .tcp_nodelay(true);
         let channel = ep.connect().await.map_err(|source| ClientError::Connect {

@@ -207,6 +207,7 @@ fn start_in_process(root: &std::path::Path) -> anyhow::Result<InProcess> {
                 rescue_interval: Duration::from_secs(1),
                 limits: Limits::default(),
                 worker_token: format!("wtok_{}", random_hex(8)),
+                tls: None,
             };
             let app = Application::build(cfg).await?;
             let state = app.state().clone();

@@ -29,6 +29,8 @@ pub struct Limits {
     pub max_tenant_dataset_bytes: u64,
     /// Dataset uploads one tenant may have in flight at once. Default 2.
     pub max_uploads_per_tenant: usize,
+    /// Checkpoints kept per experiment, the newest (policy and plots are all kept). Default 3.
+    pub keep_checkpoints: usize,
 }
 
 impl Default for Limits {
@@ -40,6 +42,7 @@ impl Default for Limits {
             max_watch_streams: 128,
             max_tenant_dataset_bytes: 8 << 30,
             max_uploads_per_tenant: 2,
+            keep_checkpoints: 3,
         }
     }
 }

@@ -17,6 +17,8 @@ pub struct SupervisorConfig {
     pub exe: PathBuf,
     /// gRPC address the workers dial, e.g. `http://127.0.0.1:50051`.
     pub server_url: String,
+    /// How the workers verify the server's certificate (`https://` only).
+    pub tls: coalition_worker::job::TlsClient,
     /// The worker token (passed in the environment, not on the command line).
     pub token: String,
     /// Parent of the workers' scratch directories.
@@ -51,8 +53,14 @@ async fn slot(cfg: SupervisorConfig, i: usize, mut stop: watch::Receiver<bool>) 
         {
             cmd.env("RUST_LOG", f);
         }
+        cmd.arg("worker");
+        if let Some(ca) = &cfg.tls.ca {
+            cmd.arg("--tls-ca").arg(ca);
+        }
+        if let Some(d) = &cfg.tls.domain {
+            cmd.arg("--tls-domain").arg(d);
+        }
         let child = cmd
-            .arg("worker")
             .arg("--threads")
             .arg(cfg.threads_per_worker.to_string())
             .arg("--server")

@@ -122,9 +122,10 @@ fn start(dir: &Path, opts: &ServeOpts, run: usize) -> (Child, String, String) {
             dir.display()
         )
     });
+    let scheme = if v["tls"] == true { "https" } else { "http" };
     (
         child,
-        format!("http://{}", v["grpc"].as_str().unwrap()),
+        format!("{scheme}://{}", v["grpc"].as_str().unwrap()),
         v["http"].as_str().unwrap().to_string(),
     )
 }
@@ -162,6 +163,7 @@ pub async fn spawn_app() -> TestServer {
         rescue_interval: Duration::from_millis(100),
         limits: Default::default(),
         worker_token: WORKER_TOKEN.into(),
+        tls: None,
     };
     // On its own runtime and thread: a test blocking its own (current-thread) runtime — a
     // `tenant create` child process, a sleep — must not stall the service mid-transaction.

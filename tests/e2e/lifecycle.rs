@@ -486,3 +486,47 @@ async fn infinite_metric_values_are_the_same_over_rest_and_grpc() {
         serde_json::json!(["Infinity", "-Infinity", 1.5])
     );
 }
+
+/// `--keep-checkpoints 2`: of a run checkpointing every iteration, the two newest stay —
+/// rows and files — and the policy is kept.
+#[tokio::test]
+async fn only_the_newest_checkpoints_are_kept() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        extra: vec!["--keep-checkpoints".into(), "2".into()],
+        ..Default::default()
+    })
+    .await;
+    let key = s.tenant("keep", 1, 10);
+    let c = s.client(&key).await;
+    let e = c
+        .create(create_req("keep", tiny_spec("keep", 8, 64, 1)))
+        .await
+        .unwrap();
+    let e = wait_succeeded(&c, &e.id, 120).await;
+    let listed = c
+        .raw
+        .clone()
+        .list_checkpoints(pb::ListCheckpointsRequest { id: e.id.clone() })
+        .await
+        .unwrap()
+        .into_inner()
+        .checkpoints;
+    let steps: Vec<u64> = listed
+        .iter()
+        .filter(|c| c.kind == pb::ArtifactKind::Checkpoint as i32)
+        .map(|c| c.step)
+        .collect();
+    assert_eq!(steps, vec![448, 512], "{listed:?}");
+    assert!(
+        listed
+            .iter()
+            .any(|c| c.kind == pb::ArtifactKind::Policy as i32)
+    );
+    let files: Vec<String> = std::fs::read_dir(s.data().join("artifacts").join(&e.id))
+        .unwrap()
+        .map(|f| f.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("checkpoint-"))
+        .collect();
+    assert_eq!(files.len(), 2, "{files:?}");
+}

@@ -10,4 +10,5 @@ mod lifecycle;
 mod openapi;
 mod resilience;
 mod tenancy;
+mod tls;
 mod validation;

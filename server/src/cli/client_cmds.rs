@@ -13,6 +13,7 @@ use crate::client::{Client, ClientError};
 use crate::console::{finish_line, list_json, list_line, load_spec, state_name, watch_progress};
 use crate::quickstart::{QUIET_LOG, quickstart};
 use crate::store::random_hex;
+use coalition_worker::job::TlsClient;
 
 /// Client subcommands.
 #[derive(Subcommand, Debug)]
@@ -53,11 +54,19 @@ pub struct ClientOpts {
         value_name = "KEY or $COALITION_KEY"
     )]
     pub key: String,
+    /// CA certificate (PEM) that signed the server's TLS certificate, for an `https://`
+    /// server whose certificate the system does not trust (or set COALITION_TLS_CA).
+    #[arg(long, env = "COALITION_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
 }
 
 impl ClientOpts {
     async fn connect(&self) -> anyhow::Result<Client> {
-        Ok(Client::connect(&self.server, Some(&self.key)).await?)
+        let tls = TlsClient {
+            ca: self.tls_ca.clone(),
+            domain: None,
+        };
+        Ok(Client::connect_tls(&self.server, Some(&self.key), &tls).await?)
     }
 }
 

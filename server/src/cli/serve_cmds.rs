@@ -39,6 +39,13 @@ pub struct WorkerArgs {
         default_value = "http://127.0.0.1:50051"
     )]
     pub server: String,
+    /// CA certificate (PEM) that signed the server's TLS certificate, for an `https://`
+    /// server whose certificate the system does not trust (self-signed, private CA).
+    #[arg(long, env = "COALITION_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+    /// The name the server's certificate must carry, when it is not the address's host.
+    #[arg(long)]
+    pub tls_domain: Option<String>,
     /// The worker token the server printed at start.
     #[arg(long, env = "COALITION_WORKER_TOKEN", hide_env_values = true)]
     pub token: String,
@@ -145,15 +152,20 @@ async fn serve(o: ServiceOpts) -> anyhow::Result<()> {
     // One JSON line on stdout for scripts (and the end-to-end tests) to read the bound ports.
     println!(
         "{}",
-        serde_json::json!({"event": "listening", "grpc": running.grpc.to_string(), "http": running.http.to_string(), "workers": o.workers})
+        serde_json::json!({"event": "listening", "grpc": running.grpc.to_string(), "http": running.http.to_string(), "workers": o.workers, "tls": o.tls_files().is_some()})
     );
+    let scheme = if o.tls_files().is_some() {
+        "https"
+    } else {
+        "http"
+    };
     eprintln!(
-        "coalition: gRPC on http://{}, dashboard on http://{}, {} local worker(s)",
+        "coalition: gRPC on {scheme}://{}, dashboard on {scheme}://{}, {} local worker(s)",
         running.grpc, running.http, o.workers
     );
     if generated {
         eprintln!(
-            "coalition: remote workers join with: coalition worker --server http://{} --token {token}",
+            "coalition: remote workers join with: coalition worker --server {scheme}://{} --token {token}",
             running.grpc
         );
     }
@@ -169,6 +181,10 @@ async fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| "worker".into());
     let cfg = coalition_worker::job::WorkerConfig {
         server: a.server,
+        tls: coalition_worker::job::TlsClient {
+            ca: a.tls_ca,
+            domain: a.tls_domain,
+        },
         token: a.token,
         worker_id: a.id.unwrap_or_else(|| format!("{host}-{pid}")),
         work_dir: a

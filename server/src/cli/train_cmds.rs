@@ -90,6 +90,10 @@ pub struct ReproduceArgs {
     /// the machine's cores).
     #[arg(long, default_value_t = machine_threads())]
     pub threads: usize,
+    /// Go on from an interrupted reproduction into the same --out: runs it finished with the
+    /// same spec are read back, not trained again.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 /// `coalition bench train`
@@ -122,6 +126,7 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
                 out: a.out,
                 processes: a.threads,
                 exe: std::env::current_exe()?,
+                resume: a.resume,
             })?;
             println!("{}", report.display());
             Ok(())

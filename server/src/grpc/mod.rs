@@ -116,10 +116,11 @@ fn oversize_is_exhausted(
 /// Largest gRPC message accepted (metric batches; file chunks are 1 MiB).
 const MAX_MESSAGE: usize = 16 << 20;
 
-/// Serves every gRPC service on `listener` until `shutdown` resolves.
+/// Serves every gRPC service on `listener` (over TLS with `tls`) until `shutdown` resolves.
 pub async fn serve(
     state: Arc<AppState>,
     listener: TcpListener,
+    tls: Option<tonic::transport::ServerTlsConfig>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
     let (health, health_service) = tonic_health::server::health_reporter();
@@ -151,7 +152,11 @@ pub async fn serve(
         .max_decoding_message_size(MAX_MESSAGE);
     let workers = WorkersServer::new(workers::WorkersService::new(state.clone()))
         .max_decoding_message_size(MAX_MESSAGE);
-    let mut router = Server::builder()
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls)?;
+    }
+    let mut router = builder
         .tcp_nodelay(true)
         .layer(RpcTimingLayer(state))
         .layer(tower::util::MapResponseLayer::new(oversize_is_exhausted))

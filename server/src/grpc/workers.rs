@@ -114,7 +114,14 @@ impl WorkersService {
         let c = self
             .state
             .store
-            .store_checkpoint(&h.experiment_id, &token, kind, h.step, file)
+            .store_checkpoint(
+                &h.experiment_id,
+                &token,
+                kind,
+                h.step,
+                file,
+                self.state.limits.keep_checkpoints,
+            )
             .await?;
         tracing::info!(experiment_id = %h.experiment_id, kind = %kind, step = h.step, "artifact stored");
         self.state.changed(&h.experiment_id);

@@ -241,12 +241,39 @@ pub fn check_svg(path: &Path) -> Result<()> {
     }
 }
 
+/// Deletes the rows of all but the newest `keep` (at least one) checkpoints of the experiment
+/// and returns their files' paths, to remove once the transaction has committed.
+async fn prune_checkpoints(
+    tx: &mut sqlx::SqliteConnection,
+    experiment_id: &str,
+    keep: usize,
+) -> Result<Vec<String>> {
+    let old: Vec<(String, String)> = sqlx::query_as(
+        "SELECT id, path FROM checkpoints WHERE experiment_id = ? AND kind = 'checkpoint'
+         ORDER BY step DESC LIMIT -1 OFFSET ?",
+    )
+    .bind(experiment_id)
+    .bind(keep.max(1) as i64)
+    .fetch_all(&mut *tx)
+    .await?;
+    for (id, _) in &old {
+        sqlx::query("DELETE FROM checkpoints WHERE id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    Ok(old.into_iter().map(|(_, path)| path).collect())
+}
+
 const CHECKPOINT_COLUMNS: &str =
     "id, experiment_id, kind, step, path, size_bytes, sha256, created_at";
 
 impl Store {
     /// Moves a verified upload into place as the experiment's `kind` artifact at `step` and
     /// records it, fenced by the lease; an artifact of the same kind and step is replaced.
+    /// Of kind `checkpoint`, only the newest `keep_checkpoints` (at least one) are kept: the
+    /// older ones' rows and files go in the same transaction, so that a long run's storage is
+    /// bounded (a resume needs only the latest).
     pub async fn store_checkpoint(
         &self,
         experiment_id: &str,
@@ -254,6 +281,7 @@ impl Store {
         kind: ArtifactKind,
         step: u64,
         file: Verified,
+        keep_checkpoints: usize,
     ) -> Result<Checkpoint> {
         let id = new_id("ckpt");
         let ext = match kind {
@@ -297,15 +325,25 @@ impl Store {
         .bind(now)
         .execute(&mut *tx)
         .await;
-        let committed = match res {
-            Ok(_) => tx.commit().await.map_err(Error::from),
+        let pruned = match res {
+            Ok(_) if kind == ArtifactKind::Checkpoint => {
+                prune_checkpoints(&mut tx, experiment_id, keep_checkpoints).await
+            }
+            Ok(_) => Ok(Vec::new()),
             Err(e) => Err(e.into()),
         };
-        if let Err(e) = committed {
-            let _ = std::fs::remove_file(&abs);
-            return Err(e);
-        }
-        if let Some(old) = old {
+        let committed = match pruned {
+            Ok(paths) => tx.commit().await.map(|_| paths).map_err(Error::from),
+            Err(e) => Err(e),
+        };
+        let pruned = match committed {
+            Ok(paths) => paths,
+            Err(e) => {
+                let _ = std::fs::remove_file(&abs);
+                return Err(e);
+            }
+        };
+        for old in old.into_iter().chain(pruned) {
             let _ = std::fs::remove_file(self.data_dir().join(old));
         }
         Ok(Checkpoint {

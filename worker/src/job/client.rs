@@ -9,10 +9,11 @@ use coalition_proto::v1::workers_client::WorkersClient;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 
 use super::JobError;
 use super::transfer;
+use super::transport::{TlsClient, endpoint};
 
 /// Adds `authorization: Bearer <worker token>`.
 #[derive(Debug, Clone)]
@@ -56,9 +57,9 @@ pub struct WorkerClient {
 
 impl WorkerClient {
     /// A client for `server` (connects on first use, reconnects after failures).
-    pub fn connect(server: &str, token: &str) -> Result<Self, JobError> {
-        let ep = Endpoint::from_shared(server.to_string())
-            .map_err(|_| JobError::Address(server.to_string()))?
+    pub fn connect(server: &str, token: &str, tls: &TlsClient) -> Result<Self, JobError> {
+        let ep = endpoint(server, tls)
+            .map_err(JobError::Address)?
             .connect_timeout(Duration::from_secs(3))
             .tcp_nodelay(true);
         let value = format!("Bearer {token}")

@@ -10,6 +10,7 @@ mod client;
 mod memory;
 mod runner;
 mod transfer;
+mod transport;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -21,12 +22,13 @@ use tokio::sync::mpsc;
 
 pub use client::{Held, WorkerClient};
 use runner::Event;
+pub use transport::{TlsClient, endpoint};
 
 /// What can stop the worker or one job.
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {
-    /// The server address is malformed.
-    #[error("bad server address `{0}`")]
+    /// The server address or its TLS options are wrong (the message says which).
+    #[error("{0}")]
     Address(String),
     /// A gRPC call failed.
     #[error("{call}: {status}")]
@@ -63,8 +65,10 @@ impl JobError {
 /// How a worker runs.
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
-    /// The server's gRPC address, e.g. `http://127.0.0.1:50051`.
+    /// The server's gRPC address, e.g. `http://127.0.0.1:50051` (`https://` for TLS).
     pub server: String,
+    /// How to verify the server's certificate (`https://` only).
+    pub tls: TlsClient,
     /// The worker token.
     pub token: String,
     /// This worker's name (default `host-pid`).
@@ -87,7 +91,7 @@ pub struct WorkerConfig {
 /// Runs jobs until `max_jobs` are done (or forever).
 pub async fn run(cfg: WorkerConfig) -> Result<(), JobError> {
     std::fs::create_dir_all(&cfg.work_dir)?;
-    let client = WorkerClient::connect(&cfg.server, &cfg.token)?;
+    let client = WorkerClient::connect(&cfg.server, &cfg.token, &cfg.tls)?;
     if cfg.exit_with_parent {
         watch_parent();
     }

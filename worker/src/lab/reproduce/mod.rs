@@ -17,7 +17,7 @@ use crate::rl::{self, ExperimentConfig};
 use super::{POLICY, path_test_svg};
 use jobs::{Job, Outcome, run_jobs};
 use plots::write_plots;
-use report::{ablation_report, report, task_report};
+use report::{Timing, ablation_report, report, task_report};
 
 pub use report::departures;
 
@@ -29,10 +29,10 @@ pub fn comparison_config(quick: bool) -> ExperimentConfig {
     let mut c =
         ExperimentConfig::from_toml_str(include_str!("../../../../specs/paper-dagger.toml"))
             .expect("specs/paper-dagger.toml is validated by the tests");
-    c.checkpoint_interval = 0;
     if quick {
         c.budget_env_steps = 250_000;
         c.eval_interval = 0;
+        c.checkpoint_interval = 0;
     }
     c
 }
@@ -83,7 +83,8 @@ fn ablations(base: &ExperimentConfig) -> Vec<(&'static str, &'static str, Experi
     spec.budget_env_steps = base.budget_env_steps;
     spec.seed = base.seed;
     spec.eval_interval = base.eval_interval;
-    spec.checkpoint_interval = 0;
+    // Checkpoints at the comparison's interval, so that `--resume` goes on from them.
+    spec.checkpoint_interval = base.checkpoint_interval;
     spec.name = format!("{}-paper", base.name);
     vec![
         (
@@ -188,6 +189,8 @@ pub struct Options {
     pub processes: usize,
     /// The `coalition` executable the runs are started with (`train`, `eval`).
     pub exe: PathBuf,
+    /// Take over the runs an earlier, interrupted reproduction into `out` finished.
+    pub resume: bool,
 }
 
 /// Runs the comparison, the ablations and the Fig. 12 task, and writes `REPRODUCTION.md`
@@ -246,7 +249,14 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         });
     }
     let processes = a.processes.max(1);
-    let mut outcomes = run_jobs(&a.exe, &jobs, processes)?.into_iter();
+    let outcomes = run_jobs(&a.exe, &jobs, processes, a.resume)?;
+    let timing = Timing {
+        wall_secs: started.elapsed().as_secs_f64(),
+        runs: outcomes.len(),
+        reused: outcomes.iter().filter(|o| o.reused).count(),
+        run_secs: outcomes.iter().map(|o| o.seconds).sum(),
+    };
+    let mut outcomes = outcomes.into_iter();
     let mut ablated = Vec::new();
     for (name, what, _) in &ablations {
         ablated.push((*name, *what, outcomes.next().expect("one per job")));
@@ -311,14 +321,7 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         });
     }
     write_plots(&a.out, &runs, &task)?;
-    let mut md = report(
-        &base,
-        a.quick,
-        &runs,
-        &paths,
-        started.elapsed().as_secs_f64(),
-        processes,
-    );
+    let mut md = report(&base, a.quick, &runs, &paths, &timing, processes);
     md.push_str(&ablation_report(&base, &runs, &ablated));
     md.push_str(&task_report(a.quick, &task));
     let path = a.out.join("REPRODUCTION.md");
