@@ -227,6 +227,11 @@ pub struct ServiceOpts {
     /// arrive; a resume needs only the latest). At least 1.
     #[arg(long, default_value_t = Limits::default().keep_checkpoints)]
     pub keep_checkpoints: usize,
+    /// Bytes of checkpoints, policies and plots one tenant's experiments may store (e.g.
+    /// 64GiB); at or over it CreateExperiment answers RESOURCE_EXHAUSTED until the tenant
+    /// deletes ended experiments (`coalition delete`).
+    #[arg(long, default_value = "64GiB", value_parser = crate::resources::parse_size)]
+    pub max_tenant_artifact_bytes: u64,
     /// TLS for both listeners: the certificate chain (PEM, leaf first). Clients then dial
     /// `https://` and verify it (`--tls-ca` when it is self-signed or from a private CA).
     #[arg(long, requires = "tls_key")]
@@ -264,6 +269,7 @@ impl ServiceOpts {
                 max_tenant_dataset_bytes: o.max_tenant_dataset_bytes,
                 max_uploads_per_tenant: o.max_uploads_per_tenant,
                 keep_checkpoints: o.keep_checkpoints.max(1),
+                max_tenant_artifact_bytes: o.max_tenant_artifact_bytes,
                 ..Limits::default()
             },
             worker_token,

@@ -158,6 +158,18 @@ impl Client {
         Ok(self.raw.clone().cancel_experiment(r).await?.into_inner())
     }
 
+    /// Deletes an ended experiment; the bytes of artifacts freed.
+    pub async fn delete(&self, id: &str) -> Result<u64, ClientError> {
+        let r = pb::DeleteExperimentRequest { id: id.into() };
+        Ok(self
+            .raw
+            .clone()
+            .delete_experiment(r)
+            .await?
+            .into_inner()
+            .freed_bytes)
+    }
+
     /// The caller's datasets.
     pub async fn datasets(&self) -> Result<Vec<pb::Dataset>, ClientError> {
         let r = pb::ListDatasetsRequest {};

@@ -20,7 +20,8 @@
 //! | running   | lease expired (rescuer), cancel asked        | cancelled | |
 //! | running   | lease expired, `attempt < max_attempts`       | queued    | with backoff; the next lease resumes from the latest checkpoint |
 //! | running   | lease expired, attempts used up              | failed    | `error` says the lease expired on the last attempt |
-//! | succeeded, failed, cancelled | anything              | —         | FAILED_PRECONDITION (no transition leaves a terminal state) |
+//! | succeeded, failed, cancelled | `DeleteExperiment`    | (gone)    | the row, its metric points and artifacts deleted (`Store::delete_experiment`) |
+//! | succeeded, failed, cancelled | anything else         | —         | FAILED_PRECONDITION (no transition leaves a terminal state) |
 //!
 //! **Fair share**: the claim picks, among tenants below their running quota that have a ready
 //! job, the tenant with the fewest running jobs, then the job with the highest priority, then

@@ -31,6 +31,9 @@ pub struct Limits {
     pub max_uploads_per_tenant: usize,
     /// Checkpoints kept per experiment, the newest (policy and plots are all kept). Default 3.
     pub keep_checkpoints: usize,
+    /// Bytes of artifacts (checkpoints, policies, plots) one tenant's experiments may store
+    /// before CreateExperiment refuses new ones. Default 64 GiB.
+    pub max_tenant_artifact_bytes: u64,
 }
 
 impl Default for Limits {
@@ -43,6 +46,7 @@ impl Default for Limits {
             max_tenant_dataset_bytes: 8 << 30,
             max_uploads_per_tenant: 2,
             keep_checkpoints: 3,
+            max_tenant_artifact_bytes: 64 << 30,
         }
     }
 }

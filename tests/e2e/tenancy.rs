@@ -452,3 +452,58 @@ async fn dashboard_pages_forbid_framing_and_scripts() {
         );
     }
 }
+
+/// `--max-tenant-artifact-bytes`: once a tenant's stored artifacts reach it, new experiments
+/// are refused (repeats still answer) until `DeleteExperiment` frees room; a delete removes
+/// the experiment's rows and files, is refused while it runs and for another tenant.
+#[tokio::test]
+async fn the_artifact_quota_refuses_new_experiments_until_ended_ones_are_deleted() {
+    let s = spawn_server(ServeOpts {
+        workers: 1,
+        extra: vec!["--max-tenant-artifact-bytes".into(), "1".into()],
+        ..Default::default()
+    })
+    .await;
+    let c = s.client(&s.tenant("full", 1, 10)).await;
+    let other = s.client(&s.tenant("other", 1, 10)).await;
+    let first = c
+        .create(create_req("1", tiny_spec("1", 2, 32, 1)))
+        .await
+        .unwrap();
+    // Running (or queued): not deletable yet.
+    let st = client_code(c.delete(&first.id).await);
+    assert_eq!(st.code(), tonic::Code::FailedPrecondition, "{st:?}");
+    wait_succeeded(&c, &first.id, 120).await;
+    let dir = s.data().join("artifacts").join(&first.id);
+    assert!(dir.exists());
+    let st = client_code(c.create(create_req("2", tiny_spec("2", 2, 32, 1))).await);
+    assert_eq!(st.code(), tonic::Code::ResourceExhausted);
+    assert!(
+        st.message().contains("coalition delete"),
+        "{}",
+        st.message()
+    );
+    // The first create's repeat still answers with its experiment.
+    let again = c
+        .create(create_req("1", tiny_spec("1", 2, 32, 1)))
+        .await
+        .unwrap();
+    assert_eq!(again.id, first.id);
+    // Another tenant cannot delete it; its own tenant can, once.
+    let st = client_code(other.delete(&first.id).await);
+    assert_eq!(st.code(), tonic::Code::NotFound);
+    let freed = c.delete(&first.id).await.unwrap();
+    assert!(freed > 0);
+    assert!(!dir.exists(), "the artifact files are removed");
+    assert_eq!(
+        client_code(c.get(&first.id).await).code(),
+        tonic::Code::NotFound
+    );
+    assert_eq!(
+        client_code(c.delete(&first.id).await).code(),
+        tonic::Code::NotFound
+    );
+    c.create(create_req("2", tiny_spec("2", 2, 32, 1)))
+        .await
+        .unwrap();
+}

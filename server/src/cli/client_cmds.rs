@@ -26,6 +26,9 @@ pub enum ClientCommand {
     Watch(IdArgs),
     /// Cancel an experiment.
     Cancel(IdArgs),
+    /// Delete an ended experiment with its metrics, checkpoints and policy (frees the tenant's
+    /// artifact quota).
+    Delete(IdArgs),
     /// Download an experiment's trained policy (safetensors).
     Download(DownloadArgs),
     /// Upload or list demonstration datasets.
@@ -192,6 +195,11 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
                 } else {
                     println!("{} {}", e.id, state_name(e.state));
                 }
+                Ok(())
+            }
+            ClientCommand::Delete(a) => {
+                let freed = a.client.connect().await?.delete(&a.id).await?;
+                println!("{} deleted ({freed} bytes of artifacts freed)", a.id);
                 Ok(())
             }
             ClientCommand::Download(a) => {

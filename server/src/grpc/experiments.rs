@@ -80,6 +80,20 @@ impl ExperimentsService {
                 ));
             }
         }
+        // Admission, not a hard cap: runs already admitted keep uploading their checkpoints.
+        let quota = self.state.limits.max_tenant_artifact_bytes;
+        let stored = self.state.store.artifact_bytes(&tenant.id).await?;
+        if stored >= quota
+            && !self
+                .state
+                .store
+                .has_request(&tenant.id, &r.request_id)
+                .await?
+        {
+            return Err(Error::ResourceExhausted(format!(
+                "quota: the tenant's experiments store {stored} bytes of checkpoints, policies and plots, at or over its quota of {quota} bytes; delete ended experiments (`coalition delete ID`) to make room"
+            )));
+        }
         let cfg = &parsed.config;
         let new = NewExperiment {
             request_id: r.request_id,
@@ -347,6 +361,22 @@ impl Experiments for ExperimentsService {
             tracing::info!(state = %e.state(), "cancel");
             self.state.changed(&e.id);
             convert::experiment(&self.state.store, &e).await
+        }
+        .await;
+        Ok(Response::new(out?))
+    }
+
+    #[tracing::instrument(skip_all, fields(experiment_id = %req.get_ref().id))]
+    async fn delete_experiment(
+        &self,
+        req: Request<pb::DeleteExperimentRequest>,
+    ) -> std::result::Result<Response<pb::DeleteExperimentResponse>, Status> {
+        let out: Result<_> = async {
+            let tenant = auth::tenant(&self.state, req.metadata()).await?;
+            let id = &req.get_ref().id;
+            let freed_bytes = self.state.store.delete_experiment(&tenant.id, id).await?;
+            tracing::info!(freed_bytes, "experiment deleted");
+            Ok(pb::DeleteExperimentResponse { freed_bytes })
         }
         .await;
         Ok(Response::new(out?))

@@ -257,6 +257,65 @@ impl Store {
         self.experiment(tenant_id, &id).await
     }
 
+    /// Whether the tenant already created an experiment with `request_id` (a repeat of that
+    /// create returns it, whatever the quotas say now).
+    pub async fn has_request(&self, tenant_id: &TenantId, request_id: &str) -> Result<bool> {
+        Ok(self
+            .experiment_by_request(tenant_id, request_id)
+            .await?
+            .is_some())
+    }
+
+    /// Bytes of the artifacts (checkpoints, policies, plots) of all the tenant's experiments.
+    pub async fn artifact_bytes(&self, tenant_id: &TenantId) -> Result<u64> {
+        let n: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(c.size_bytes), 0) FROM checkpoints c
+             JOIN experiments e ON e.id = c.experiment_id WHERE e.tenant_id = ?",
+        )
+        .bind(tenant_id)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(n.max(0) as u64)
+    }
+
+    /// Deletes one of the tenant's ended experiments with everything stored for it (its
+    /// metric points and artifact rows cascade; the files go once the delete has committed);
+    /// the bytes its artifacts held. `FailedPrecondition` while it is queued or running.
+    pub async fn delete_experiment(&self, tenant_id: &TenantId, id: &str) -> Result<u64> {
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let state: Option<String> =
+            sqlx::query_scalar("SELECT state FROM experiments WHERE id = ? AND tenant_id = ?")
+                .bind(id)
+                .bind(tenant_id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        let state = state.ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
+        if state == "queued" || state == "running" {
+            return Err(Error::FailedPrecondition(format!(
+                "experiment `{id}` is {state}; cancel it and let it end before deleting it"
+            )));
+        }
+        let freed: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(size_bytes), 0) FROM checkpoints WHERE experiment_id = ?",
+        )
+        .bind(id)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query("DELETE FROM experiments WHERE id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        // The id came from the row just deleted, so it names this experiment's directory.
+        let dir = self.data_dir().join("artifacts").join(id);
+        if let Err(e) = std::fs::remove_dir_all(&dir)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(experiment_id = %id, error = %e, "artifact files left behind");
+        }
+        Ok(freed.max(0) as u64)
+    }
+
     async fn experiment_by_request(
         &self,
         tenant_id: &TenantId,
