@@ -158,6 +158,18 @@ impl Client {
         Ok(self.raw.clone().cancel_experiment(r).await?.into_inner())
     }
 
+    /// An experiment's checkpoints, policy and plots, ascending step.
+    pub async fn checkpoints(&self, id: &str) -> Result<Vec<pb::Checkpoint>, ClientError> {
+        let r = pb::ListCheckpointsRequest { id: id.into() };
+        Ok(self
+            .raw
+            .clone()
+            .list_checkpoints(r)
+            .await?
+            .into_inner()
+            .checkpoints)
+    }
+
     /// Deletes an ended experiment; the bytes of artifacts freed.
     pub async fn delete(&self, id: &str) -> Result<u64, ClientError> {
         let r = pb::DeleteExperimentRequest { id: id.into() };

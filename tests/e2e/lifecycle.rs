@@ -152,14 +152,7 @@ async fn the_policy_downloads_over_grpc_and_rest_agree_and_resume_from_an_offset
     let auth = auth.as_str();
     // The policy: gRPC download, REST download and the checkpoint list agree on the SHA-256,
     // and the file is safetensors.
-    let listed = c
-        .raw
-        .clone()
-        .list_checkpoints(pb::ListCheckpointsRequest { id: e.id.clone() })
-        .await
-        .unwrap()
-        .into_inner()
-        .checkpoints;
+    let listed = c.checkpoints(&e.id).await.unwrap();
     let policy = listed
         .iter()
         .find(|c| c.kind == pb::ArtifactKind::Policy as i32)
@@ -504,14 +497,7 @@ async fn only_the_newest_checkpoints_are_kept() {
         .await
         .unwrap();
     let e = wait_succeeded(&c, &e.id, 120).await;
-    let listed = c
-        .raw
-        .clone()
-        .list_checkpoints(pb::ListCheckpointsRequest { id: e.id.clone() })
-        .await
-        .unwrap()
-        .into_inner()
-        .checkpoints;
+    let listed = c.checkpoints(&e.id).await.unwrap();
     let steps: Vec<u64> = listed
         .iter()
         .filter(|c| c.kind == pb::ArtifactKind::Checkpoint as i32)
