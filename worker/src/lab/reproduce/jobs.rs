@@ -30,9 +30,9 @@ pub(super) struct Outcome {
     pub(super) eval: EpisodeSummary,
     pub(super) complex: Option<EpisodeSummary>,
     pub(super) seconds: f64,
-    /// Finished by an earlier `coalition reproduce` and taken over by `--resume` (`seconds`
-    /// is then that invocation's figure; a run resumed from its checkpoint counts only the
-    /// training time after the resume).
+    /// Finished, or begun and checkpointed, by an earlier `coalition reproduce` and taken
+    /// over by `--resume` (`seconds` is then the earlier invocation's figure, or for a run
+    /// continued from its checkpoint only the training time after the resume).
     pub(super) reused: bool,
 }
 
@@ -135,11 +135,12 @@ fn run_job(exe: &Path, job: &Job, resume: bool) -> anyhow::Result<Outcome> {
     fs::create_dir_all(&job.dir)?;
     let spec = job.dir.join(SPEC);
     fs::write(&spec, job.cfg.to_toml_string())?;
+    let continued = go_on && job.dir.join(CHECKPOINT).exists();
     eprintln!(
         "== {} ({} env steps{})",
         job.label,
         job.cfg.budget_env_steps,
-        if go_on && job.dir.join(CHECKPOINT).exists() {
+        if continued {
             ", resumed from its checkpoint"
         } else {
             ""
@@ -200,7 +201,7 @@ fn run_job(exe: &Path, job: &Job, resume: bool) -> anyhow::Result<Outcome> {
         eval: done.eval,
         complex: done.complex,
         seconds,
-        reused: false,
+        reused: continued,
     })
 }
 

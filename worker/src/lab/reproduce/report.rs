@@ -13,7 +13,7 @@ use super::{
 pub(super) struct Timing {
     /// Wall time of the invocation that wrote the report.
     pub(super) wall_secs: f64,
-    /// Runs in all, and those finished by an earlier invocation (`--resume`).
+    /// Runs in all, and those finished or begun by an earlier invocation (`--resume`).
     pub(super) runs: usize,
     pub(super) reused: usize,
     /// Training time of every run, summed (each run on one thread).
@@ -30,7 +30,7 @@ impl Timing {
             format!("{:.0} s ({runs})", self.wall_secs)
         } else {
             format!(
-                "{:.0} s of a resumed invocation: {} of {} runs were finished by an earlier one (`--resume`), so no single wall time covers the whole; {runs}",
+                "{:.0} s of a resumed invocation: {} of {} runs were finished, or begun and checkpointed, by an earlier one (`--resume`), so no single wall time covers the whole; {runs}",
                 self.wall_secs, self.reused, self.runs
             )
         }
