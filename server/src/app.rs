@@ -115,20 +115,28 @@ impl Application {
             wait(stop_rx.clone()),
         ));
         let router = crate::rest::router(self.state.clone());
-        let http = match self.tls {
-            Some(tls) => {
-                let listener = TlsListener::new(self.http, tls.http)?;
-                tokio::spawn(async move {
-                    axum::serve(listener, router)
-                        .with_graceful_shutdown(wait(stop_rx))
-                        .await
-                })
-            }
-            None => tokio::spawn(async move {
-                axum::serve(self.http, router)
-                    .with_graceful_shutdown(wait(stop_rx))
+        // One serve for either listener type.
+        fn serve_http<L: axum::serve::Listener>(
+            listener: L,
+            router: axum::Router,
+            stop: impl Future<Output = ()> + Send + 'static,
+        ) -> tokio::task::JoinHandle<std::io::Result<()>>
+        where
+            L::Addr: std::fmt::Debug,
+        {
+            tokio::spawn(async move {
+                axum::serve(listener, router)
+                    .with_graceful_shutdown(stop)
                     .await
-            }),
+            })
+        }
+        let http = match self.tls {
+            Some(tls) => serve_http(
+                TlsListener::new(self.http, tls.http)?,
+                router,
+                wait(stop_rx),
+            ),
+            None => serve_http(self.http, router, wait(stop_rx)),
         };
         shutdown.await;
         let _ = stop_tx.send(true);
@@ -277,6 +285,15 @@ impl ServiceOpts {
         }
     }
 
+    /// `https` when the listeners speak TLS, else `http`.
+    pub fn scheme(&self) -> &'static str {
+        if self.tls_files().is_some() {
+            "https"
+        } else {
+            "http"
+        }
+    }
+
     /// The TLS files, when both were given.
     pub fn tls_files(&self) -> Option<TlsFiles> {
         Some(TlsFiles {
@@ -343,14 +360,7 @@ pub async fn start(
     let sup = SupervisorConfig {
         workers: o.workers,
         exe: std::env::current_exe().context("locating the coalition executable")?,
-        server_url: format!(
-            "{}://{grpc}",
-            if o.tls_files().is_some() {
-                "https"
-            } else {
-                "http"
-            }
-        ),
+        server_url: format!("{}://{grpc}", o.scheme()),
         // The local workers trust exactly the server's own certificate.
         tls: coalition_worker::job::TlsClient {
             ca: o.tls_cert.clone(),

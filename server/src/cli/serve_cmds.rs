@@ -154,11 +154,7 @@ async fn serve(o: ServiceOpts) -> anyhow::Result<()> {
         "{}",
         serde_json::json!({"event": "listening", "grpc": running.grpc.to_string(), "http": running.http.to_string(), "workers": o.workers, "tls": o.tls_files().is_some()})
     );
-    let scheme = if o.tls_files().is_some() {
-        "https"
-    } else {
-        "http"
-    };
+    let scheme = o.scheme();
     eprintln!(
         "coalition: gRPC on {scheme}://{}, dashboard on {scheme}://{}, {} local worker(s)",
         running.grpc, running.http, o.workers

@@ -248,21 +248,16 @@ async fn prune_checkpoints(
     experiment_id: &str,
     keep: usize,
 ) -> Result<Vec<String>> {
-    let old: Vec<(String, String)> = sqlx::query_as(
-        "SELECT id, path FROM checkpoints WHERE experiment_id = ? AND kind = 'checkpoint'
-         ORDER BY step DESC LIMIT -1 OFFSET ?",
+    Ok(sqlx::query_scalar(
+        "DELETE FROM checkpoints WHERE id IN (
+             SELECT id FROM checkpoints WHERE experiment_id = ? AND kind = 'checkpoint'
+             ORDER BY step DESC LIMIT -1 OFFSET ?)
+         RETURNING path",
     )
     .bind(experiment_id)
     .bind(keep.max(1) as i64)
     .fetch_all(&mut *tx)
-    .await?;
-    for (id, _) in &old {
-        sqlx::query("DELETE FROM checkpoints WHERE id = ?")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-    }
-    Ok(old.into_iter().map(|(_, path)| path).collect())
+    .await?)
 }
 
 const CHECKPOINT_COLUMNS: &str =
@@ -325,24 +320,20 @@ impl Store {
         .bind(now)
         .execute(&mut *tx)
         .await;
-        let pruned = match res {
-            Ok(_) if kind == ArtifactKind::Checkpoint => {
-                prune_checkpoints(&mut tx, experiment_id, keep_checkpoints).await
-            }
-            Ok(_) => Ok(Vec::new()),
-            Err(e) => Err(e.into()),
-        };
-        let committed = match pruned {
-            Ok(paths) => tx.commit().await.map(|_| paths).map_err(Error::from),
-            Err(e) => Err(e),
-        };
-        let pruned = match committed {
-            Ok(paths) => paths,
-            Err(e) => {
-                let _ = std::fs::remove_file(&abs);
-                return Err(e);
-            }
-        };
+        let committed: Result<Vec<String>> = async {
+            res?;
+            let pruned = if kind == ArtifactKind::Checkpoint {
+                prune_checkpoints(&mut tx, experiment_id, keep_checkpoints).await?
+            } else {
+                Vec::new()
+            };
+            tx.commit().await?;
+            Ok(pruned)
+        }
+        .await;
+        let pruned = committed.inspect_err(|_| {
+            let _ = std::fs::remove_file(&abs);
+        })?;
         for old in old.into_iter().chain(pruned) {
             let _ = std::fs::remove_file(self.data_dir().join(old));
         }
