@@ -220,9 +220,19 @@ impl Client {
         Ok(self.raw.clone().get_metrics(r).await?.into_inner().series)
     }
 
-    /// Downloads the policy to `out`, resuming from a `.part` file left by an earlier try;
-    /// returns its SHA-256 once it matches the server's.
+    /// Downloads the policy (safetensors) to `out`, resuming from a `.part` file left by an
+    /// earlier try; returns its SHA-256 once it matches the server's.
     pub async fn download_policy(&self, id: &str, out: &Path) -> Result<String, ClientError> {
+        self.download_policy_as(id, out, "safetensors").await
+    }
+
+    /// [`Client::download_policy`] in `format`: `safetensors` or `onnx`.
+    pub async fn download_policy_as(
+        &self,
+        id: &str,
+        out: &Path,
+        format: &str,
+    ) -> Result<String, ClientError> {
         use pb::download_chunk::Chunk;
         let part = out.with_extension("part");
         let offset = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
@@ -232,6 +242,7 @@ impl Client {
             .download_policy(pb::DownloadPolicyRequest {
                 id: id.into(),
                 offset,
+                format: format.into(),
             })
             .await?
             .into_inner();

@@ -14,6 +14,7 @@ pub mod datasets;
 pub mod error;
 pub mod grpc;
 pub mod load;
+pub mod policy_files;
 pub mod queue;
 pub mod quickstart;
 pub mod resources;

@@ -229,6 +229,7 @@ async fn the_policy_downloads_over_grpc_and_rest_agree_and_resume_from_an_offset
         .download_policy(pb::DownloadPolicyRequest {
             id: e.id.clone(),
             offset: 100,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -240,6 +241,48 @@ async fn the_policy_downloads_over_grpc_and_rest_agree_and_resume_from_an_offset
         }
     }
     assert_eq!(got, bytes[100..].to_vec());
+}
+
+/// The policy as ONNX (issue 10): made from the stored policy on the first request, the same
+/// file over gRPC and REST, a bad format refused naming the field.
+#[tokio::test]
+async fn the_policy_downloads_as_onnx_over_grpc_and_rest() {
+    let (s, key, c, e) = finished_experiment().await;
+    let auth = format!("Bearer {key}");
+    let out = s.dir.path().join("policy.onnx");
+    let sha = c.download_policy_as(&e.id, &out, "onnx").await.unwrap();
+    let onnx = std::fs::read(&out).unwrap();
+    assert_eq!(sha256_hex(&onnx), sha);
+    // ModelProto field 1 (ir_version, varint) = 8, then the producer name.
+    assert_eq!(&onnx[..2], &[0x08, 0x08]);
+    assert!(onnx.windows(9).any(|w| w == b"coalition"));
+    let rest = s
+        .get(
+            &format!("/api/v1/experiments/{}/policy?format=onnx", e.id),
+            &[("Authorization", auth.as_str())],
+        )
+        .await;
+    assert_eq!(rest.status, 200);
+    assert_eq!(rest.body, onnx);
+    assert_eq!(rest.header("x-sha256"), Some(sha.as_str()));
+    assert!(
+        rest.header("content-disposition")
+            .unwrap()
+            .ends_with("-policy.onnx\"")
+    );
+    let bad = s
+        .get(
+            &format!("/api/v1/experiments/{}/policy?format=pt", e.id),
+            &[("Authorization", auth.as_str())],
+        )
+        .await;
+    assert_eq!(bad.status, 400);
+    assert!(String::from_utf8_lossy(&bad.body).contains("format"));
+    let err = c
+        .download_policy_as(&e.id, &s.dir.path().join("x"), "pt")
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("format"), "{err}");
 }
 
 /// The dashboard's login, pages and their escaping.

@@ -237,6 +237,18 @@ async fn every_route_answers_what_openapi_json_documents() {
             &h,
             404,
         ),
+        (
+            "/api/v1/experiments/{id}/policy",
+            format!("/api/v1/experiments/{id}/policy?format=onnx"),
+            &h,
+            200,
+        ),
+        (
+            "/api/v1/experiments/{id}/policy",
+            format!("/api/v1/experiments/{id}/policy?format=pt"),
+            &h,
+            400,
+        ),
         ("/api/v1/datasets", "/api/v1/datasets".into(), &h, 200),
         ("/api/v1/datasets", "/api/v1/datasets".into(), &[], 401),
         ("/healthz", "/healthz".into(), &[], 200),

@@ -41,7 +41,8 @@ async fn another_tenant_sees_nothing_and_a_missing_or_bad_key_is_unauthenticated
         code(
             raw.download_policy(pb::DownloadPolicyRequest {
                 id: id.clone(),
-                offset: 0
+                offset: 0,
+                ..Default::default()
             })
             .await
         ),

@@ -29,7 +29,7 @@ pub enum ClientCommand {
     /// Delete an ended experiment with its metrics, checkpoints and policy (frees the tenant's
     /// artifact quota).
     Delete(IdArgs),
-    /// Download an experiment's trained policy (safetensors).
+    /// Download an experiment's trained policy (safetensors, or `--format onnx`).
     Download(DownloadArgs),
     /// Upload or list demonstration datasets.
     #[command(subcommand)]
@@ -126,9 +126,12 @@ pub struct DownloadArgs {
     pub client: ClientOpts,
     /// The experiment's id.
     pub id: String,
-    /// Output file.
-    #[arg(short, long, default_value = "policy.safetensors")]
-    pub out: PathBuf,
+    /// Output file (default `policy.safetensors`, or `policy.onnx` with `--format onnx`).
+    #[arg(short, long)]
+    pub out: Option<PathBuf>,
+    /// `safetensors` or `onnx` (the deterministic policy, normaliser included).
+    #[arg(long, default_value = "safetensors")]
+    pub format: String,
 }
 
 /// `coalition datasets ...`
@@ -204,8 +207,11 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
             }
             ClientCommand::Download(a) => {
                 let c = a.client.connect().await?;
-                let sha = c.download_policy(&a.id, &a.out).await?;
-                println!("{} sha256={sha}", a.out.display());
+                let out = a
+                    .out
+                    .unwrap_or_else(|| PathBuf::from(format!("policy.{}", a.format)));
+                let sha = c.download_policy_as(&a.id, &out, &a.format).await?;
+                println!("{} sha256={sha}", out.display());
                 Ok(())
             }
             ClientCommand::Datasets(DatasetsCommand::Upload(a)) => {

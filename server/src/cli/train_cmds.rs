@@ -24,6 +24,23 @@ pub enum TrainCommand {
     Plot(PlotArgs),
     /// Run IADRL, PPO, GAIL and BC on one budget and write REPRODUCTION.md with plots.
     Reproduce(ReproduceArgs),
+    /// Convert a policy file: `--onnx` writes the deterministic policy, normaliser included,
+    /// as an ONNX model (input `obs` [N, obs_dim], output `action` [N, act_dim]).
+    Export(ExportArgs),
+}
+
+/// `coalition export`
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// Policy file written by `train` or downloaded (`policy.safetensors`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Write ONNX (the one conversion there is; required so that the command says what it does).
+    #[arg(long, required = true)]
+    pub onnx: bool,
+    /// Output file.
+    #[arg(short = 'o', long)]
+    pub out: PathBuf,
 }
 
 /// `coalition train`
@@ -118,6 +135,13 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
             for path in lab::plot_dir(&a.dir)? {
                 println!("{}", path.display());
             }
+            Ok(())
+        }
+        TrainCommand::Export(a) => {
+            let file = coalition_worker::rl::policy::load(&a.policy)?;
+            let bytes = coalition_worker::rl::onnx::policy_to_onnx(&file)?;
+            fs::write(&a.out, &bytes).with_context(|| format!("writing {}", a.out.display()))?;
+            println!("{} ({} bytes)", a.out.display(), bytes.len());
             Ok(())
         }
         TrainCommand::Reproduce(a) => {

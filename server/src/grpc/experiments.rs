@@ -11,6 +11,7 @@ use tonic::{Request, Response, Status, Streaming};
 use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
 use crate::error::{Error, Result, check_chars};
+use crate::policy_files::{PolicyFormat, served_file};
 use crate::state::{AppState, WatchTicket};
 use crate::store::TenantId;
 use crate::store::artifacts::Upload;
@@ -454,6 +455,7 @@ impl Experiments for ExperimentsService {
         let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
+            let format = PolicyFormat::parse(&r.format)?;
             let e = self.state.store.experiment(&tenant.id, &r.id).await?;
             let p = self
                 .state
@@ -461,13 +463,8 @@ impl Experiments for ExperimentsService {
                 .latest_checkpoint(&e.id, ArtifactKind::Policy)
                 .await?
                 .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
-            transfer::download(
-                self.state.store.artifact_path(&p.path),
-                p.size_bytes as u64,
-                p.sha256,
-                p.step as u64,
-                r.offset,
-            )
+            let file = served_file(&p, self.state.store.artifact_path(&p.path), format).await?;
+            transfer::download(file.path, file.size, file.sha256, p.step as u64, r.offset)
         }
         .await;
         Ok(Response::new(out?))

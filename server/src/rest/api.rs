@@ -15,6 +15,7 @@ use tokio::io::{AsyncReadExt, AsyncSeekExt};
 use super::auth;
 use super::error::{ApiError, ApiResult};
 use crate::error::Error;
+use crate::policy_files::{PolicyFormat, served_file};
 use crate::state::AppState;
 use crate::store::{self, ArtifactKind, ExperimentState};
 
@@ -393,20 +394,24 @@ pub fn parse_range(v: &str, size: u64) -> Option<(u64, u64)> {
     (start <= end && start < size).then_some((start, end))
 }
 
-/// `GET /api/v1/experiments/{id}/policy`: the policy file; honours a single `Range`.
+/// `GET /api/v1/experiments/{id}/policy[?format=onnx]`: the policy file (safetensors, or its
+/// ONNX model); honours a single `Range`.
 pub async fn policy(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
+    q: Params,
 ) -> ApiResult<Response> {
+    let format = PolicyFormat::parse(q.text("format").unwrap_or(""))?;
     let e = own_experiment(&s, &headers, &id).await?;
     let p = s
         .store
         .latest_checkpoint(&e.id, ArtifactKind::Policy)
         .await?
         .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
-    let size = p.size_bytes as u64;
-    let etag = format!("\"{}\"", p.sha256);
+    let file = served_file(&p, s.store.artifact_path(&p.path), format).await?;
+    let size = file.size;
+    let etag = format!("\"{}\"", file.sha256);
     if if_none_match(&headers, &etag) {
         let mut resp = StatusCode::NOT_MODIFIED.into_response();
         if let Ok(v) = HeaderValue::from_str(&etag) {
@@ -438,7 +443,7 @@ pub async fn policy(
         },
     };
     let len = if size == 0 { 0 } else { end - start + 1 };
-    let mut f = tokio::fs::File::open(s.store.artifact_path(&p.path))
+    let mut f = tokio::fs::File::open(&file.path)
         .await
         .map_err(Error::from)?;
     f.seek(std::io::SeekFrom::Start(start))
@@ -460,13 +465,13 @@ pub async fn policy(
     set(
         h,
         header::CONTENT_DISPOSITION,
-        format!("attachment; filename=\"{}-policy.safetensors\"", e.id),
+        format!(
+            "attachment; filename=\"{}-policy.{}\"",
+            e.id,
+            format.extension()
+        ),
     );
-    set(
-        h,
-        header::HeaderName::from_static("x-sha256"),
-        p.sha256.clone(),
-    );
+    set(h, header::HeaderName::from_static("x-sha256"), file.sha256);
     if status == StatusCode::PARTIAL_CONTENT {
         set(
             h,

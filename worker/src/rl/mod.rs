@@ -25,6 +25,7 @@ pub mod iadrl;
 pub mod metrics;
 pub mod nn;
 pub mod normalizer;
+pub mod onnx;
 pub mod optim;
 pub mod plot;
 pub mod policy;
