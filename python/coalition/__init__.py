@@ -1,10 +1,12 @@
 """Coalition from Python: the UGV–UAV warehouse simulator as Gymnasium environments
-(`make`, `VecEnv`) and trained policies in numpy (`Policy`)."""
+(`make`, `VecEnv`), trained policies in numpy (`Policy`), and the training service
+(`Client`)."""
 
+from .client import Client, ServiceError, pb, state_name
 from .env import CoalitionEnv, VecEnv, make
 from .policy import Policy
 
-__all__ = ["CoalitionEnv", "Policy", "VecEnv", "make"]
+__all__ = ["Client", "CoalitionEnv", "Policy", "ServiceError", "VecEnv", "make", "pb", "state_name"]
 
 import gymnasium as _gym
 

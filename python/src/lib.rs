@@ -1,5 +1,6 @@
-//! `coalition._native`: the simulator and the deterministic policy of `coalition-worker`,
-//! exposed to Python for the `coalition` package (`python/coalition/`).
+//! `coalition._native`: the simulator and the deterministic policy of `coalition-worker`, and
+//! the service's protobuf schema, exposed to Python for the `coalition` package
+//! (`python/coalition/`).
 //!
 //! The Python side owns every array: it allocates numpy buffers once and passes them to
 //! [`Sim::reset`] and [`Sim::step`], which fill them through the buffer protocol, so a step
@@ -284,6 +285,13 @@ fn reference_policy_actions(py: Python<'_>, path: &str, obs: PyBuffer<f32>) -> P
         .map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
+/// The service's protobuf schema (`proto/`, compiled into this module at build time): the
+/// encoded `FileDescriptorSet` that `coalition.Client` builds its message classes from.
+#[pyfunction]
+fn proto_descriptor_set() -> &'static [u8] {
+    coalition_proto::FILE_DESCRIPTOR_SET
+}
+
 /// The module.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -292,6 +300,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(spec_coalitions, m)?)?;
     m.add_function(wrap_pyfunction!(spec_num_worlds, m)?)?;
     m.add_function(wrap_pyfunction!(reference_rollout, m)?)?;
+    m.add_function(wrap_pyfunction!(proto_descriptor_set, m)?)?;
     m.add_function(wrap_pyfunction!(reference_policy_actions, m)?)?;
     Ok(())
 }

@@ -183,6 +183,7 @@ async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Resu
             spec: Some(pb::ExperimentSpec::default()),
             priority: 0,
             tags: vec![],
+            spec_toml: String::new(),
         })
         .await?;
     let job = w

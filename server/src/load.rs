@@ -168,6 +168,7 @@ fn create_req(request_id: String, name: &str) -> pb::CreateExperimentRequest {
         spec: Some(tiny_spec(name)),
         priority: 0,
         tags: vec![],
+        spec_toml: String::new(),
     }
 }
 

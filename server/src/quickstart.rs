@@ -58,6 +58,7 @@ pub async fn quickstart(
                 spec: Some(quick_spec()?),
                 priority: 0,
                 tags: vec!["quickstart".into()],
+                spec_toml: String::new(),
             })
             .await?;
         eprintln!("submitted {} ({}); training…", e.id, e.name);

@@ -455,8 +455,7 @@ pub fn create_req(request_id: &str, spec: pb::ExperimentSpec) -> pb::CreateExper
     pb::CreateExperimentRequest {
         request_id: request_id.into(),
         spec: Some(spec),
-        priority: 0,
-        tags: vec![],
+        ..Default::default()
     }
 }
 

@@ -443,3 +443,62 @@ async fn a_spec_over_a_workers_memory_fails_its_attempts_naming_both_figures() {
     );
     assert!(done.error.contains("needs an estimated"), "{}", done.error);
 }
+
+/// `spec_toml` (issue 10): the TOML a Python user has is the same experiment as its protobuf
+/// spec; its errors name the TOML field.
+#[tokio::test]
+async fn a_toml_spec_is_the_same_experiment_as_its_protobuf_spec() {
+    let s = spawn_app().await;
+    let c = s.client(&s.tenant("toml", 1, 100)).await;
+    let from_pb = c
+        .create(create_req("pb", tiny_spec("same", 1, 32, 0)))
+        .await
+        .unwrap();
+    let from_toml = c
+        .create(pb::CreateExperimentRequest {
+            request_id: "toml".into(),
+            spec_toml: from_pb.spec_toml.clone(),
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+    assert_ne!(from_toml.id, from_pb.id);
+    assert_eq!(from_toml.spec, from_pb.spec);
+    assert_eq!(from_toml.spec_toml, from_pb.spec_toml);
+    let bad = |request_id: &str, toml: &str, spec: Option<pb::ExperimentSpec>| {
+        pb::CreateExperimentRequest {
+            request_id: request_id.into(),
+            spec_toml: toml.into(),
+            spec,
+            ..Default::default()
+        }
+    };
+    for (field, req) in [
+        (
+            "spec_toml",
+            bad("both", "seed = 1", Some(tiny_spec("x", 1, 32, 0))),
+        ),
+        (
+            "env.coalitions",
+            bad("range", "[env]\ncoalitions = 0", None),
+        ),
+        (
+            "env.colations",
+            bad("unknown", "[env]\ncolations = 2", None),
+        ),
+        (
+            "dataset.path",
+            bad("path", "[dataset]\npath = \"/home/me/demos\"", None),
+        ),
+        ("spec_toml", bad("big", &"#".repeat(70_000), None)),
+    ] {
+        let st = client_code(c.create(req).await);
+        assert_eq!(
+            st.code(),
+            tonic::Code::InvalidArgument,
+            "{field}: {}",
+            st.message()
+        );
+        assert!(st.message().contains(field), "{field}: {}", st.message());
+    }
+}

@@ -248,6 +248,7 @@ async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
             spec: Some(spec),
             priority: a.priority,
             tags: a.tags,
+            spec_toml: String::new(),
         })
         .await?;
     if a.json {

@@ -51,7 +51,17 @@ impl ExperimentsService {
         for (i, t) in r.tags.iter().enumerate() {
             check_chars(format!("tags[{i}]"), t, 64)?;
         }
-        let parsed = spec::config_from_spec(&r.spec.unwrap_or_default())?;
+        let spec = match (r.spec, r.spec_toml.is_empty()) {
+            (Some(_), false) => {
+                return Err(Error::invalid(
+                    "spec_toml",
+                    "set either `spec` or `spec_toml`, not both",
+                ));
+            }
+            (None, false) => spec::spec_from_toml(&r.spec_toml)?,
+            (spec, true) => spec.unwrap_or_default(),
+        };
+        let parsed = spec::config_from_spec(&spec)?;
         // Within every documented range is not enough: refuse what no worker of this server
         // could hold or finish an iteration of, before it is queued.
         crate::resources::check(

@@ -52,6 +52,29 @@ pub struct ParsedSpec {
     pub dataset_id: Option<String>,
 }
 
+/// Largest `spec_toml` accepted, bytes (the paper's spec is ≈ 2 KB).
+const MAX_SPEC_TOML: usize = 64 << 10;
+
+/// The spec of `CreateExperimentRequest.spec_toml`: the TOML parsed and validated as
+/// `coalition train` does, then the same protobuf spec `coalition submit` would send.
+pub fn spec_from_toml(text: &str) -> Result<pb::ExperimentSpec> {
+    if text.len() > MAX_SPEC_TOML {
+        return Err(Error::invalid(
+            "spec_toml",
+            format!("at most {MAX_SPEC_TOML} bytes (got {})", text.len()),
+        ));
+    }
+    let c = ExperimentConfig::from_toml_str(text)
+        .map_err(|e| Error::invalid(e.field(), e.message()))?;
+    if c.dataset.path.is_some() {
+        return Err(Error::invalid(
+            "dataset.path",
+            "names a file on the submitting machine; upload it (UploadDataset) and set `spec.dataset.dataset_id`",
+        ));
+    }
+    Ok(spec_from_config(&c, None))
+}
+
 /// Builds and validates the config a spec describes.
 pub fn config_from_spec(spec: &pb::ExperimentSpec) -> Result<ParsedSpec> {
     let mut c = ExperimentConfig::default();
