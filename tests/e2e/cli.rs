@@ -197,3 +197,65 @@ async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
         assert_eq!(from_file[k], from_service[k], "{k}");
     }
 }
+
+/// `coalition export --checkpoint` (issue 11) gives the policy file the run itself exported at
+/// that step, byte for byte — IADRL, so τ_E's statistics in the normaliser are rebuilt too —
+/// and `--onnx` writes the model beside it.
+#[test]
+fn a_checkpoint_exports_the_policy_the_run_exported() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("ck.toml");
+    std::fs::write(
+        &spec,
+        "name = \"ck\"\nalgorithm = \"iadrl\"\nseed = 3\nbudget_env_steps = 256\neval_interval = 0\n\
+         eval_episodes = 1\ncheckpoint_interval = 2\n[env]\nmax_steps = 40\n\
+         [networks]\npolicy = { layers = 1, units = 16 }\ncritic = { layers = 1, units = 16 }\n\
+         discriminator = { layers = 1, units = 16 }\n[dataset]\nepisodes_per_scenario = 1\n\
+         [ppo]\nrollout_steps = 64\nnum_minibatches = 2\nupdate_epochs = 1\n",
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    ok(&Command::new(BIN)
+        .args(["train", "--quiet", "--threads", "1", "--config"])
+        .arg(&spec)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap());
+    let exported = dir.path().join("from-checkpoint.safetensors");
+    ok(&Command::new(BIN)
+        .arg("export")
+        .arg("--checkpoint")
+        .arg(run.join("checkpoint.safetensors"))
+        .arg("-o")
+        .arg(&exported)
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read(&exported).unwrap(),
+        std::fs::read(run.join("policy.safetensors")).unwrap()
+    );
+    let onnx = dir.path().join("model.onnx");
+    ok(&Command::new(BIN)
+        .arg("export")
+        .arg("--onnx")
+        .arg("--checkpoint")
+        .arg(run.join("checkpoint.safetensors"))
+        .arg("-o")
+        .arg(&onnx)
+        .output()
+        .unwrap());
+    assert!(std::fs::metadata(&onnx).unwrap().len() > 0);
+    assert!(dir.path().join("model.safetensors").exists());
+    // A policy file needs --onnx; nothing at all is refused by the argument parser.
+    let refused = Command::new(BIN)
+        .arg("export")
+        .arg("--policy")
+        .arg(&exported)
+        .arg("-o")
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--onnx"));
+}

@@ -1,5 +1,5 @@
-//! Local training commands (no server): `train`, `eval`, `plot`, `reproduce`, and `bench train`
-//! — arguments and output; the work is `coalition_worker::lab`'s.
+//! Local training commands (no server): `train`, `eval`, `plot`, `export`, `reproduce`, and
+//! `bench train` — arguments and output; the work is `coalition_worker::lab`'s.
 
 use std::fs;
 use std::path::PathBuf;
@@ -24,19 +24,28 @@ pub enum TrainCommand {
     Plot(PlotArgs),
     /// Run IADRL, PPO, GAIL and BC on one budget and write REPRODUCTION.md with plots.
     Reproduce(ReproduceArgs),
-    /// Convert a policy file: `--onnx` writes the deterministic policy, normaliser included,
-    /// as an ONNX model (input `obs` [N, obs_dim], output `action` [N, act_dim]).
+    /// A policy file from a checkpoint (`--checkpoint`, of any run, a cancelled one's too),
+    /// and/or the deterministic policy as an ONNX model (`--onnx`: input `obs` [N, obs_dim],
+    /// output `action` [N, act_dim], the normaliser in the graph).
     Export(ExportArgs),
 }
 
 /// `coalition export`
 #[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("from").required(true).args(["policy", "checkpoint"])))]
 pub struct ExportArgs {
     /// Policy file written by `train` or downloaded (`policy.safetensors`).
     #[arg(long)]
-    pub policy: PathBuf,
-    /// Write ONNX (the one conversion there is; required so that the command says what it does).
-    #[arg(long, required = true)]
+    pub policy: Option<PathBuf>,
+    /// Checkpoint file (`checkpoint.safetensors`, or one downloaded from the service).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// With --checkpoint: τ_E's file, when the run trained on a dataset file rather than on
+    /// demonstrations it recorded.
+    #[arg(long, requires = "checkpoint")]
+    pub dataset: Option<PathBuf>,
+    /// Write ONNX instead of safetensors.
+    #[arg(long)]
     pub onnx: bool,
     /// Output file.
     #[arg(short = 'o', long)]
@@ -137,13 +146,7 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        TrainCommand::Export(a) => {
-            let file = coalition_worker::rl::policy::load(&a.policy)?;
-            let bytes = coalition_worker::rl::onnx::policy_to_onnx(&file)?;
-            fs::write(&a.out, &bytes).with_context(|| format!("writing {}", a.out.display()))?;
-            println!("{} ({} bytes)", a.out.display(), bytes.len());
-            Ok(())
-        }
+        TrainCommand::Export(a) => export(&a),
         TrainCommand::Reproduce(a) => {
             let report = lab::reproduce::reproduce(&lab::reproduce::Options {
                 quick: a.quick,
@@ -156,6 +159,32 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+fn export(a: &ExportArgs) -> anyhow::Result<()> {
+    let policy = match (&a.policy, &a.checkpoint) {
+        (Some(_), _) if !a.onnx => anyhow::bail!(
+            "--policy is already a policy file: add --onnx to convert it, or export a --checkpoint"
+        ),
+        (Some(p), _) => p.clone(),
+        (None, Some(ck)) => {
+            // With --onnx the policy file goes beside the model.
+            let policy = if a.onnx {
+                a.out.with_extension("safetensors")
+            } else {
+                a.out.clone()
+            };
+            lab::policy_from_checkpoint(ck, a.dataset.as_deref(), &policy)?;
+            println!("{}", policy.display());
+            policy
+        }
+        (None, None) => anyhow::bail!("give --policy or --checkpoint"),
+    };
+    if a.onnx {
+        let size = lab::onnx_from_policy(&policy, &a.out)?;
+        println!("{} ({size} bytes)", a.out.display());
+    }
+    Ok(())
 }
 
 fn train(a: &TrainArgs) -> anyhow::Result<()> {

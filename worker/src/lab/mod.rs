@@ -1,6 +1,7 @@
-//! Local experiments, no server: train a spec into a directory, evaluate and plot what it
-//! produced, reproduce the paper's comparison, benchmark the trainer. The `coalition` CLI's
-//! `train`, `eval`, `plot`, `reproduce` and `bench train` are thin calls into this module.
+//! Local experiments, no server: train a spec into a directory, evaluate, plot and export
+//! what it produced, reproduce the paper's comparison, benchmark the trainer. The `coalition`
+//! CLI's `train`, `eval`, `plot`, `export`, `reproduce` and `bench train` are thin calls into
+//! this module.
 //!
 //! A training directory holds [`SPEC`], [`METRICS`], [`CHECKPOINT`], [`POLICY`] and, after a
 //! final evaluation, [`EVAL_JSON`].
@@ -8,6 +9,7 @@
 pub mod bench;
 mod demos;
 mod eval;
+mod export;
 mod figures;
 mod metrics_file;
 pub mod reproduce;
@@ -17,6 +19,7 @@ pub use demos::{DATASET_FILE, record_dir, render_file, summary_table};
 pub use eval::{
     PathTestCounts, eval_policy, eval_text, path_test_svg, path_test_trials, paths_svg,
 };
+pub use export::{onnx_from_policy, policy_from_checkpoint};
 pub use figures::plot_dir;
 pub use metrics_file::{Metrics, read_metrics, smooth};
 pub use train::{TrainOutcome, TrainProgress, train_dir};

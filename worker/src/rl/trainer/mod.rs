@@ -32,7 +32,7 @@ use crate::threads::Threads;
 mod build;
 mod report;
 mod resume;
-pub use resume::CHECKPOINT_FORMAT;
+pub use resume::{CHECKPOINT_FORMAT, checkpoint_config};
 
 /// What one iteration did.
 #[derive(Debug, Clone, Default)]

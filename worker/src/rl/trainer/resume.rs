@@ -41,6 +41,27 @@ struct CheckpointHeader {
     gradient_shards: Option<usize>,
 }
 
+/// The experiment config a checkpoint was written for (to rebuild its trainer).
+pub fn checkpoint_config(path: &Path) -> Result<ExperimentConfig, TrainError> {
+    let (_, meta) = checkpoint::read(path)?;
+    Ok(header(path, &meta)?.config)
+}
+
+/// The checkpoint's JSON header, its format checked.
+fn header(path: &Path, meta: &HashMap<String, String>) -> Result<CheckpointHeader, TrainError> {
+    let header: CheckpointHeader = meta
+        .get("state")
+        .and_then(|s| serde_json::from_str(s).ok())
+        .ok_or_else(|| TrainError::Checkpoint(format!("{}: no `state` header", path.display())))?;
+    if header.format != CHECKPOINT_FORMAT {
+        return Err(TrainError::Checkpoint(format!(
+            "format `{}`, expected `{CHECKPOINT_FORMAT}`",
+            header.format
+        )));
+    }
+    Ok(header)
+}
+
 impl Trainer {
     /// Saves the complete training state (weights, AdamW moments, normalisers, RNG, counters)
     /// to one safetensors file whose metadata `state` is the JSON header.
@@ -116,18 +137,7 @@ impl Trainer {
     /// other difference is refused. Environments are re-seeded on the next iteration.
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), TrainError> {
         let (tensors, meta) = checkpoint::read(path)?;
-        let header: CheckpointHeader = meta
-            .get("state")
-            .and_then(|s| serde_json::from_str(s).ok())
-            .ok_or_else(|| {
-                TrainError::Checkpoint(format!("{}: no `state` header", path.display()))
-            })?;
-        if header.format != CHECKPOINT_FORMAT {
-            return Err(TrainError::Checkpoint(format!(
-                "format `{}`, expected `{CHECKPOINT_FORMAT}`",
-                header.format
-            )));
-        }
+        let header = header(path, &meta)?;
         let comparable = |c: &ExperimentConfig| {
             let mut c = c.clone();
             c.budget_env_steps = 0;
@@ -135,6 +145,8 @@ impl Trainer {
             c.eval_episodes = 1;
             c.checkpoint_interval = 0;
             c.name = String::new();
+            // Where τ_E's file lies (a worker's download directory) is not what it holds.
+            c.dataset.path = None;
             c
         };
         if comparable(&header.config) != comparable(&self.cfg) {
