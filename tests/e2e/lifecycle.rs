@@ -315,6 +315,7 @@ async fn the_dashboard_logs_in_with_an_http_only_cookie_and_escapes_names() {
         html.contains("download policy"),
         "a finished run's policy link"
     );
+    assert!(html.contains("/policy?format=onnx"), "and its ONNX link");
     let plot = s
         .get(
             &format!("/experiments/{}/eval.svg", e.id),

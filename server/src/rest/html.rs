@@ -225,8 +225,9 @@ pub async fn experiment(
     // cancelled run may have none yet; the link would lead to a JSON 404).
     let policy = match s.store.latest_checkpoint(&e.id, ArtifactKind::Policy).await {
         Ok(Some(_)) => format!(
-            "<a href=\"/api/v1/experiments/{}/policy\">download policy</a> · ",
-            esc(&e.id)
+            "<a href=\"/api/v1/experiments/{id}/policy\">download policy</a> \
+             (<a href=\"/api/v1/experiments/{id}/policy?format=onnx\">ONNX</a>) · ",
+            id = esc(&e.id)
         ),
         _ => String::new(),
     };
