@@ -71,7 +71,10 @@ class Client:
         if not key:
             raise ValueError("key: give the tenant's API key or set COALITION_KEY")
         if server.startswith("https://"):
-            root = open(ca, "rb").read() if ca else None
+            root = None
+            if ca:
+                with open(ca, "rb") as f:
+                    root = f.read()
             self._channel = grpc.secure_channel(server[8:], grpc.ssl_channel_credentials(root))
         else:
             self._channel = grpc.insecure_channel(server.removeprefix("http://"))

@@ -142,6 +142,8 @@ class VecEnv(VectorEnv):
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if np.shape(actions) != self._buf.actions.shape:
+            raise ValueError(f"actions: shape {np.shape(actions)}, expected {self._buf.actions.shape}")
         finished = self._buf.step(self._sim, actions)
         infos: dict[str, Any] = {}
         for record in finished:

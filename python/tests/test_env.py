@@ -61,6 +61,10 @@ def test_bad_specs_are_refused_naming_the_field():
         coalition.make(bad)
     with pytest.raises(ValueError, match="num_envs"):
         coalition.VecEnv(REPO / "specs" / "paper.toml", num_envs=7)
+    venv = coalition.VecEnv(REPO / "specs" / "quick.toml", num_envs=2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="actions: shape"):
+        venv.step(np.zeros(5, np.float32))
 
 
 def test_the_vector_env_is_the_rust_vecsim_byte_for_byte():
