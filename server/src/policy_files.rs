@@ -75,16 +75,18 @@ pub async fn served_file(
 fn onnx_beside(stored: &Path) -> Result<ServedFile> {
     let path = stored.with_extension("onnx");
     if !path.exists() {
-        let file = coalition_worker::rl::policy::load(stored)
-            .map_err(|e| Error::Internal(format!("reading the policy for ONNX: {e}")))?;
-        let bytes = coalition_worker::rl::onnx::policy_to_onnx(&file)
-            .map_err(|e| Error::Internal(format!("converting the policy to ONNX: {e}")))?;
         // Unique per process and request, in the same directory so the rename is atomic.
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos());
         let tmp = path.with_extension(format!("onnx.tmp-{}-{nanos}", std::process::id()));
-        std::fs::write(&tmp, &bytes)?;
+        // The conversion `coalition export --onnx` runs.
+        if let Err(e) = coalition_worker::lab::onnx_from_policy(stored, &tmp) {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(Error::Internal(format!(
+                "converting the policy to ONNX: {e:#}"
+            )));
+        }
         if let Err(e) = std::fs::rename(&tmp, &path) {
             let _ = std::fs::remove_file(&tmp);
             return Err(e.into());
