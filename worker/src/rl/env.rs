@@ -64,6 +64,11 @@ pub trait VecEnv: Send {
         terminated: &mut [bool],
         truncated: &mut [bool],
     ) -> Result<Vec<EpisodeStats>, String>;
+    /// The agents split into at most `parts` groups of whole worlds, contiguous and in agent
+    /// order, each stepped on its own: a rollout runs every group on its own thread for all
+    /// its steps. An environment that cannot be split is one group (`vec![Box::new(self)]`).
+    fn groups(&mut self, parts: usize) -> Vec<Box<dyn EnvGroup + '_>>;
+
     /// Turns trajectory recording on or off for subsequent episodes.
     fn set_record_trajectories(&mut self, _on: bool) {}
 
@@ -77,5 +82,49 @@ pub trait VecEnv: Send {
     /// Returns `false` (and writes nothing) when there is none.
     fn expert_actions(&mut self, _actions: &mut [f32]) -> Result<bool, String> {
         Ok(false)
+    }
+}
+
+/// Some of a [`VecEnv`]'s agents ([`VecEnv::groups`]): the part of its interface a rollout
+/// steps, over the group's rows of the buffers. Episode agent indices stay the whole batch's.
+pub trait EnvGroup: Send {
+    /// Number of agents in the group.
+    fn num_agents(&self) -> usize;
+    /// [`VecEnv::step`] of the group's agents.
+    fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) -> Result<Vec<EpisodeStats>, String>;
+    /// [`VecEnv::expert_actions`] of the group's agents.
+    fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String>;
+}
+
+/// A whole environment is one group of itself.
+impl<E: VecEnv + ?Sized> EnvGroup for &mut E {
+    fn num_agents(&self) -> usize {
+        E::num_agents(self)
+    }
+
+    fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) -> Result<Vec<EpisodeStats>, String> {
+        E::step(
+            self, actions, obs, final_obs, rewards, terminated, truncated,
+        )
+    }
+
+    fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
+        E::expert_actions(self, actions)
     }
 }

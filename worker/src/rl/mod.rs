@@ -39,7 +39,7 @@ pub use config::{
     BcConfig, ConfigError, DatasetConfig, DemoSource, DiscriminatorConfig, ExperimentConfig,
     MlpConfig, NetworkConfig, PpoConfig,
 };
-pub use env::{EpisodeStats, VecEnv};
+pub use env::{EnvGroup, EpisodeStats, VecEnv};
 pub use error::TrainError;
 pub use eval::EvalReport;
 pub use gail::RewardForm;

@@ -122,13 +122,37 @@ impl ObsNormalizer {
 
     /// Normalises rows in place with the effective statistics.
     pub fn normalize(&self, data: &mut [f32]) {
+        self.frozen().apply(data);
+    }
+
+    /// The normalisation of the current statistics, kept fixed while they move on (a rollout
+    /// normalises all its steps with the statistics it started with).
+    pub fn frozen(&self) -> FrozenNorm {
         let (mean, var) = self.effective();
-        let dim = mean.len();
-        let scale: Vec<f64> = var.iter().map(|v| 1.0 / (v + NORM_EPS).sqrt()).collect();
+        let scale = var.iter().map(|v| 1.0 / (v + NORM_EPS).sqrt()).collect();
+        FrozenNorm {
+            mean,
+            scale,
+            clip: self.clip,
+        }
+    }
+}
+
+/// One fixed normalisation `clip((o − mean) · scale)` ([`ObsNormalizer::frozen`]).
+#[derive(Debug, Clone)]
+pub struct FrozenNorm {
+    mean: Vec<f64>,
+    scale: Vec<f64>,
+    clip: f64,
+}
+
+impl FrozenNorm {
+    /// Normalises rows in place.
+    pub fn apply(&self, data: &mut [f32]) {
+        let dim = self.mean.len();
         for row in data.chunks_exact_mut(dim) {
-            for i in 0..dim {
-                let z = (row[i] as f64 - mean[i]) * scale[i];
-                row[i] = z.clamp(-self.clip, self.clip) as f32;
+            for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.scale) {
+                *x = ((*x as f64 - m) * s).clamp(-self.clip, self.clip) as f32;
             }
         }
     }

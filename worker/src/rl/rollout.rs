@@ -5,12 +5,12 @@
 use candle_core::{Device, Tensor};
 
 use super::dagger::Relabelled;
-use super::env::{EpisodeStats, VecEnv};
+use super::env::{EnvGroup, EpisodeStats, VecEnv};
 use super::error::TrainError;
 use super::gaussian;
 use super::metrics::keys;
 use super::nn::Mlp;
-use super::normalizer::ObsNormalizer;
+use super::normalizer::{FrozenNorm, ObsNormalizer};
 use super::policy::Policy;
 use super::rng::Rng;
 use crate::threads::Threads;
@@ -45,8 +45,8 @@ pub(crate) struct Rollout {
 }
 
 /// What a rollout reads and advances: the environment and its current observations, the
-/// networks, the normaliser (updated per step unless `freeze_norm`), the noise stream and
-/// DAgger's rows (labelled per step when present).
+/// networks, the normaliser (its statistics updated with the rollout's observations unless
+/// `freeze_norm`), the noise stream and DAgger's rows (labelled per step when present).
 pub(crate) struct Sampler<'a> {
     pub env: &'a mut dyn VecEnv,
     pub obs: &'a mut [f32],
@@ -57,10 +57,130 @@ pub(crate) struct Sampler<'a> {
     pub rng: &'a mut Rng,
     pub dagger: Option<&'a mut Relabelled>,
     pub threads: &'a Threads,
+    /// Groups of worlds the rollout is split into (the run's shards; results depend on this
+    /// number, not on the thread count).
+    pub groups: usize,
 }
 
 fn vecs_of(t: &Tensor) -> candle_core::Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
+}
+
+/// What every group of a rollout acts with: the policy, the normalisation frozen at the
+/// rollout's start, σ (zero when not sampling) and whether DAgger labels the states.
+struct Acting<'a> {
+    policy: &'a Policy,
+    norm: FrozenNorm,
+    log_std: Vec<f32>,
+    std: Vec<f32>,
+    label: bool,
+    dims: (usize, usize),
+}
+
+/// One group's rollout, rows `[t][group agent]`.
+#[derive(Default)]
+struct GroupRollout {
+    /// Observations as the environment gave them (the normaliser's statistics, DAgger).
+    raw: Vec<f32>,
+    obs: Vec<f32>,
+    act_raw: Vec<f32>,
+    act_env: Vec<f32>,
+    logp: Vec<f32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    /// (group row, normalised last observation) of every truncated episode.
+    finals: Vec<(usize, Vec<f32>)>,
+    /// (step, episode) of every episode that ended.
+    episodes: Vec<(usize, EpisodeStats)>,
+    labels: Vec<f32>,
+    label_se: f64,
+}
+
+/// `steps` steps of one group from its observations `obs` (advanced in place), its noise from
+/// `rng`. Runs on one thread: no hand-off per step.
+fn collect_group(
+    env: &mut dyn EnvGroup,
+    obs: &mut [f32],
+    rng: &mut Rng,
+    steps: usize,
+    ctx: &Acting<'_>,
+) -> Result<GroupRollout, TrainError> {
+    let n = env.num_agents();
+    let (d, a) = ctx.dims;
+    let rows = steps * n;
+    let mut ro = GroupRollout {
+        raw: Vec::with_capacity(rows * d),
+        obs: Vec::with_capacity(rows * d),
+        act_raw: vec![0.0; rows * a],
+        act_env: vec![0.0; rows * a],
+        logp: vec![0.0; rows],
+        rewards: vec![0.0; rows],
+        terminated: vec![false; rows],
+        truncated: vec![false; rows],
+        labels: vec![0.0; if ctx.label { rows * a } else { 0 }],
+        ..GroupRollout::default()
+    };
+    let mut fin = vec![0f32; n * d];
+    for t in 0..steps {
+        let (r0, r1) = (t * n, (t + 1) * n);
+        if ctx.label {
+            let labels = &mut ro.labels[r0 * a..r1 * a];
+            if !env.expert_actions(labels).map_err(TrainError::Env)? {
+                return Err(TrainError::Env(
+                    "bc.dagger_rows needs an environment with the scripted demonstrator".into(),
+                ));
+            }
+        }
+        ro.raw.extend_from_slice(obs);
+        ro.obs.extend_from_slice(obs);
+        let o = &mut ro.obs[r0 * d..r1 * d];
+        ctx.norm.apply(o);
+        let x = Tensor::from_slice(o, (n, d), &Device::Cpu)?;
+        let mean = vecs_of(&ctx.policy.net.forward(&x)?)?;
+        if ctx.label {
+            ro.label_se += mean
+                .iter()
+                .zip(&ro.labels[r0 * a..r1 * a])
+                .map(|(&m, &l)| ((gaussian::bound(m) - l) as f64).powi(2))
+                .sum::<f64>();
+        }
+        for i in 0..n {
+            let row = r0 + i;
+            for j in 0..a {
+                let u = mean[i * a + j] + ctx.std[j] * rng.normal();
+                ro.act_raw[row * a + j] = u;
+                ro.act_env[row * a + j] = gaussian::bound(u);
+            }
+            ro.logp[row] = gaussian::log_prob_scalar(
+                &mean[i * a..(i + 1) * a],
+                &ctx.log_std,
+                &ro.act_raw[row * a..(row + 1) * a],
+            ) as f32;
+        }
+        let eps = env
+            .step(
+                &ro.act_env[r0 * a..r1 * a],
+                obs,
+                &mut fin,
+                &mut ro.rewards[r0..r1],
+                &mut ro.terminated[r0..r1],
+                &mut ro.truncated[r0..r1],
+            )
+            .map_err(TrainError::Env)?;
+        ro.episodes.extend(eps.into_iter().map(|e| (t, e)));
+        for i in 0..n {
+            let row = r0 + i;
+            if ro.terminated[row] {
+                ro.truncated[row] = false;
+            } else if ro.truncated[row] {
+                let mut f = fin[i * d..(i + 1) * d].to_vec();
+                ctx.norm.apply(&mut f);
+                ro.finals.push((row, f));
+            }
+        }
+    }
+    Ok(ro)
 }
 
 impl Sampler<'_> {
@@ -68,114 +188,168 @@ impl Sampler<'_> {
     /// learner acts with the mean action it is evaluated and deployed with: sampling noise
     /// keeps a policy moving through states where its mean action would stall, so those states
     /// were never labelled); the noise is drawn either way, so the stream does not depend on it.
+    ///
+    /// The worlds are split into `groups`, each stepped with its own noise stream on its own
+    /// thread for all `steps` (the policy is fixed during a rollout, so nothing needs to cross
+    /// threads per step). So every step is normalised with the statistics of the rollout's
+    /// start, as ML-Agents does; they take in the rollout's observations at its end, step by
+    /// step in the order one thread would have seen them.
     pub fn collect(&mut self, steps: usize, sample: bool) -> Result<Rollout, TrainError> {
         let n = self.env.num_agents();
         let (d, a) = (self.env.obs_dim(), self.env.act_dim());
-        let rows = steps * n;
-        let mut ro = Rollout {
-            obs: vec![0.0; rows * d],
-            act_raw: vec![0.0; rows * a],
-            act_env: vec![0.0; rows * a],
-            logp: vec![0.0; rows],
-            rewards: vec![0.0; rows],
-            terminated: vec![false; rows],
-            truncated: vec![false; rows],
-            final_values: vec![0.0; rows],
-            ..Rollout::default()
-        };
         let log_std = vecs_of(self.policy.log_std.as_tensor())?;
         let noise = if sample { 1.0 } else { 0.0 };
-        let std: Vec<f32> = log_std.iter().map(|l| noise * l.exp()).collect();
-        let (mut next, mut fin) = (vec![0f32; n * d], vec![0f32; n * d]);
-        let mut rew = vec![0f32; n];
-        let (mut term, mut trunc) = (vec![false; n], vec![false; n]);
-        let (mut final_rows, mut final_obs) = (Vec::new(), Vec::new());
-        let mut labels = vec![0f32; if self.dagger.is_some() { n * a } else { 0 }];
-        let mut label_se = 0.0;
-        for t in 0..steps {
-            if let Some(dagger) = self.dagger.as_deref_mut() {
-                if !self
-                    .env
-                    .expert_actions(&mut labels)
-                    .map_err(TrainError::Env)?
-                {
-                    return Err(TrainError::Env(
-                        "bc.dagger_rows needs an environment with the scripted demonstrator".into(),
-                    ));
-                }
-                dagger.push(self.obs, &labels);
+        let ctx = Acting {
+            policy: self.policy,
+            norm: self.obs_norm.frozen(),
+            std: log_std.iter().map(|l| noise * l.exp()).collect(),
+            log_std,
+            label: self.dagger.is_some(),
+            dims: (d, a),
+        };
+        let base = self.rng.next_u64();
+        let Merged {
+            mut ro,
+            raw,
+            labels,
+            finals,
+        } = run_groups(
+            self.env,
+            self.obs,
+            &ctx,
+            steps,
+            (self.groups, base),
+            self.threads,
+        )?;
+        if !self.freeze_norm {
+            for step in raw.chunks_exact(n * d) {
+                self.obs_norm.stats.update(step);
             }
-            if !self.freeze_norm {
-                self.obs_norm.stats.update(self.obs);
+        }
+        if let Some(dagger) = self.dagger.as_deref_mut() {
+            for (o, l) in raw.chunks_exact(n * d).zip(labels.chunks_exact(n * a)) {
+                dagger.push(o, l);
             }
-            let o = &mut ro.obs[t * n * d..(t + 1) * n * d];
-            o.copy_from_slice(self.obs);
-            self.obs_norm.normalize(o);
-            let x = Tensor::from_slice(o, (n, d), &Device::Cpu)?;
-            let mean = vecs_of(&self.policy.net.forward(&x)?)?;
-            if self.dagger.is_some() {
-                label_se += mean
-                    .iter()
-                    .zip(&labels)
-                    .map(|(&m, &l)| ((gaussian::bound(m) - l) as f64).powi(2))
-                    .sum::<f64>();
-            }
-            for i in 0..n {
-                let row = t * n + i;
-                for j in 0..a {
-                    let u = mean[i * a + j] + std[j] * self.rng.normal();
-                    ro.act_raw[row * a + j] = u;
-                    ro.act_env[row * a + j] = gaussian::bound(u);
-                }
-                ro.logp[row] = gaussian::log_prob_scalar(
-                    &mean[i * a..(i + 1) * a],
-                    &log_std,
-                    &ro.act_raw[row * a..(row + 1) * a],
-                ) as f32;
-            }
-            let eps = self
-                .env
-                .step(
-                    &ro.act_env[t * n * a..(t + 1) * n * a],
-                    &mut next,
-                    &mut fin,
-                    &mut rew,
-                    &mut term,
-                    &mut trunc,
-                )
-                .map_err(TrainError::Env)?;
-            ro.episodes.extend(eps);
-            for i in 0..n {
-                let row = t * n + i;
-                ro.rewards[row] = rew[i];
-                ro.terminated[row] = term[i];
-                ro.truncated[row] = trunc[i] && !term[i];
-                if ro.truncated[row] {
-                    let mut f = fin[i * d..(i + 1) * d].to_vec();
-                    self.obs_norm.normalize(&mut f);
-                    final_rows.push(row);
-                    final_obs.extend(f);
-                }
-            }
-            self.obs.copy_from_slice(&next);
         }
         // The critic does not change during the rollout, so its values are taken afterwards
         // in a few large batches instead of one small forward per step.
         ro.values = values_of(self.critic, &ro.obs, d, self.threads)?;
         let mut last = self.obs.to_vec();
-        self.obs_norm.normalize(&mut last);
+        ctx.norm.apply(&mut last);
         ro.last_values = values_of(self.critic, &last, d, self.threads)?;
-        for (row, v) in
-            final_rows
-                .into_iter()
-                .zip(values_of(self.critic, &final_obs, d, self.threads)?)
+        let final_obs: Vec<f32> = finals.iter().flat_map(|(_, f)| f.iter().copied()).collect();
+        for ((row, _), v) in finals
+            .iter()
+            .zip(values_of(self.critic, &final_obs, d, self.threads)?)
         {
-            ro.final_values[row] = v;
-        }
-        if self.dagger.is_some() {
-            ro.label_mse = Some(label_se / (rows * a) as f64);
+            ro.final_values[*row] = v;
         }
         Ok(ro)
+    }
+}
+
+/// A whole rollout with what only the sampler needs after it.
+struct Merged {
+    ro: Rollout,
+    /// Raw observations, rows `[t][agent]`.
+    raw: Vec<f32>,
+    /// DAgger's labels of `raw` (empty without DAgger).
+    labels: Vec<f32>,
+    /// (row, normalised last observation) of every truncated episode, in row order.
+    finals: Vec<(usize, Vec<f32>)>,
+}
+
+/// `steps` steps of `env` from `obs` (advanced in place), split into `groups` groups of
+/// worlds, group `g`'s noise from stream `g` of `base`, each group on its own thread.
+fn run_groups(
+    env: &mut dyn VecEnv,
+    obs: &mut [f32],
+    ctx: &Acting<'_>,
+    steps: usize,
+    (groups, base): (usize, u64),
+    threads: &Threads,
+) -> Result<Merged, TrainError> {
+    let n = env.num_agents();
+    let d = ctx.dims.0;
+    let mut obs_left = obs;
+    let jobs: Vec<_> = env
+        .groups(groups)
+        .into_iter()
+        .enumerate()
+        .map(|(g, env)| {
+            let (o, rest) = std::mem::take(&mut obs_left).split_at_mut(env.num_agents() * d);
+            obs_left = rest;
+            (env, o, Rng::derive(base, g as u64))
+        })
+        .collect();
+    let parts = threads.map(jobs, |(mut env, o, mut rng)| {
+        collect_group(env.as_mut(), o, &mut rng, steps, ctx)
+    });
+    let parts = parts.into_iter().collect::<Result<Vec<_>, _>>()?;
+    Ok(merge(parts, steps, n, ctx.dims))
+}
+
+/// The groups' rollouts as one buffer, rows `[t][agent]`, with its raw observations, DAgger
+/// labels and truncated rows' last observations (in row order), as one thread would have
+/// written them.
+fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize)) -> Merged {
+    let rows = steps * n;
+    let label = parts.iter().any(|p| !p.labels.is_empty());
+    let mut ro = Rollout {
+        obs: vec![0.0; rows * d],
+        act_raw: vec![0.0; rows * a],
+        act_env: vec![0.0; rows * a],
+        logp: vec![0.0; rows],
+        rewards: vec![0.0; rows],
+        terminated: vec![false; rows],
+        truncated: vec![false; rows],
+        final_values: vec![0.0; rows],
+        ..Rollout::default()
+    };
+    let mut raw = vec![0.0; rows * d];
+    let mut labels = vec![0.0; if label { rows * a } else { 0 }];
+    let mut finals = Vec::new();
+    let mut episodes = Vec::new();
+    let mut label_se = 0.0;
+    let mut first = 0;
+    for p in parts {
+        let m = p.logp.len() / steps.max(1);
+        // Group row `t·m + i` is row `t·n + first + i` of the whole rollout.
+        let at = |r: usize| (r / m) * n + first + r % m;
+        for t in 0..steps {
+            let (src, dst) = (t * m..(t + 1) * m, at(t * m)..at(t * m) + m);
+            let span = |w: usize| (src.start * w..src.end * w, dst.start * w..dst.end * w);
+            let (s, o) = span(d);
+            ro.obs[o.clone()].copy_from_slice(&p.obs[s.clone()]);
+            raw[o].copy_from_slice(&p.raw[s]);
+            let (s, o) = span(a);
+            ro.act_raw[o.clone()].copy_from_slice(&p.act_raw[s.clone()]);
+            ro.act_env[o.clone()].copy_from_slice(&p.act_env[s.clone()]);
+            if label {
+                labels[o].copy_from_slice(&p.labels[s]);
+            }
+            ro.logp[dst.clone()].copy_from_slice(&p.logp[src.clone()]);
+            ro.rewards[dst.clone()].copy_from_slice(&p.rewards[src.clone()]);
+            ro.terminated[dst.clone()].copy_from_slice(&p.terminated[src.clone()]);
+            ro.truncated[dst].copy_from_slice(&p.truncated[src]);
+        }
+        finals.extend(p.finals.into_iter().map(|(r, f)| (at(r), f)));
+        episodes.extend(p.episodes);
+        label_se += p.label_se;
+        first += m;
+    }
+    finals.sort_by_key(|(r, _)| *r);
+    // Stable: within a step, the groups' episodes stay in world order.
+    episodes.sort_by_key(|(t, _)| *t);
+    ro.episodes = episodes.into_iter().map(|(_, e)| e).collect();
+    if label {
+        ro.label_mse = Some(label_se / (rows * a) as f64);
+    }
+    Merged {
+        ro,
+        raw,
+        labels,
+        finals,
     }
 }
 
@@ -201,31 +375,32 @@ fn values_of(
 }
 
 /// DAgger for IADRL and GAIL: `steps` steps of the deterministic policy on `env` from `obs`,
-/// every state labelled by the demonstrator into `dagger`. Their PPO rollouts must sample,
-/// and a mean action can stall where sampling noise moves on, so without this the states the
-/// deployed policy reaches would never be labelled. Returns the metric of the steps taken
-/// (not counted in `env_steps`).
+/// every state labelled by the demonstrator into `dagger`, in `groups` groups of worlds side
+/// by side. Their PPO rollouts must sample, and a mean action can stall where sampling noise
+/// moves on, so without this the states the deployed policy reaches would never be labelled.
+/// Returns the metric of the steps taken (not counted in `env_steps`).
 pub(crate) fn dagger_probe(
     env: &mut dyn VecEnv,
     obs: &mut [f32],
-    policy: &Policy,
-    obs_norm: &ObsNormalizer,
+    (policy, obs_norm): (&Policy, &ObsNormalizer),
     dagger: &mut Relabelled,
-    steps: usize,
+    (steps, groups): (usize, usize),
+    threads: &Threads,
 ) -> Result<(String, f64), TrainError> {
     let n = env.num_agents();
     let (d, a) = (env.obs_dim(), env.act_dim());
-    let (mut fin, mut rew) = (vec![0f32; n * d], vec![0f32; n]);
-    let (mut term, mut trunc) = (vec![false; n], vec![false; n]);
-    let mut labels = vec![0f32; n * a];
-    for _ in 0..steps {
-        env.expert_actions(&mut labels).map_err(TrainError::Env)?;
-        dagger.push(obs, &labels);
-        let mut x = obs.to_vec();
-        obs_norm.normalize(&mut x);
-        let act = policy.act_deterministic(&x, n)?;
-        env.step(&act, obs, &mut fin, &mut rew, &mut term, &mut trunc)
-            .map_err(TrainError::Env)?;
+    let ctx = Acting {
+        policy,
+        norm: obs_norm.frozen(),
+        log_std: vec![0.0; a],
+        // σ = 0: the action is the bounded mean, what `Policy::act_deterministic` gives.
+        std: vec![0.0; a],
+        label: true,
+        dims: (d, a),
+    };
+    let m = run_groups(env, obs, &ctx, steps, (groups, 0), threads)?;
+    for (o, l) in m.raw.chunks_exact(n * d).zip(m.labels.chunks_exact(n * a)) {
+        dagger.push(o, l);
     }
     Ok((keys::DAGGER_PROBE_STEPS.into(), (steps * n) as f64))
 }

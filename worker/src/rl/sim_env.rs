@@ -1,9 +1,9 @@
 //! The adapter from the simulator's batched [`VecSim`] to the trainer's [`VecEnv`] — the only
 //! place in `rl` that touches `sim`'s stepping types.
 
-use super::env::{EpisodeStats, VecEnv};
+use super::env::{EnvGroup, EpisodeStats, VecEnv};
 use crate::demo::Demonstrator;
-use crate::sim::{EpisodeInfo, SimConfig, VecSim};
+use crate::sim::{EpisodeInfo, SimConfig, VecSim, WorldGroup};
 use crate::threads::Threads;
 
 /// A [`VecSim`] seen as a [`VecEnv`].
@@ -118,14 +118,31 @@ impl VecEnv for SimEnv {
         truncated: &mut [bool],
     ) -> Result<Vec<EpisodeStats>, String> {
         self.sim.step(actions, obs, rewards, terminated, truncated);
-        let d = self.sim.obs_dim();
-        let fin = self.sim.final_obs();
-        for i in 0..self.sim.num_agents() {
-            if terminated[i] || truncated[i] {
-                final_obs[i * d..(i + 1) * d].copy_from_slice(&fin[i * d..(i + 1) * d]);
-            }
-        }
+        copy_final_obs(self.sim.final_obs(), final_obs, terminated, truncated);
         Ok(self.sim.finished().iter().map(episode_stats).collect())
+    }
+
+    fn groups(&mut self, parts: usize) -> Vec<Box<dyn EnvGroup + '_>> {
+        let (n, a) = (self.sim.num_agents(), self.sim.act_dim());
+        if self.shadows.len() != n {
+            self.shadows = vec![Demonstrator::new(); n];
+        }
+        let (act_dim, k) = (a, self.cfg.coalitions);
+        let mut shadows: &mut [Demonstrator] = &mut self.shadows;
+        self.sim
+            .groups(parts)
+            .into_iter()
+            .map(|sim| {
+                let (mine, rest) = std::mem::take(&mut shadows).split_at_mut(sim.num_agents());
+                shadows = rest;
+                Box::new(SimGroup {
+                    sim,
+                    shadows: mine,
+                    act_dim,
+                    coalitions: k,
+                }) as Box<dyn EnvGroup + '_>
+            })
+            .collect()
     }
 
     fn set_record_trajectories(&mut self, on: bool) {
@@ -164,6 +181,57 @@ impl VecEnv for SimEnv {
         self.threads.map(jobs, |(i, (shadow, out))| {
             out.copy_from_slice(&shadow.act(sim.world(i / k), i % k));
         });
+        Ok(true)
+    }
+}
+
+/// Copies the last observations of the agents whose episode ended this step.
+fn copy_final_obs(fin: &[f32], final_obs: &mut [f32], terminated: &[bool], truncated: &[bool]) {
+    let d = fin.len() / terminated.len().max(1);
+    for (i, (te, tr)) in terminated.iter().zip(truncated).enumerate() {
+        if *te || *tr {
+            final_obs[i * d..(i + 1) * d].copy_from_slice(&fin[i * d..(i + 1) * d]);
+        }
+    }
+}
+
+/// Some worlds of a [`SimEnv`] with their agents' demonstrators: one group of a rollout.
+struct SimGroup<'a> {
+    sim: WorldGroup<'a>,
+    shadows: &'a mut [Demonstrator],
+    act_dim: usize,
+    coalitions: usize,
+}
+
+impl EnvGroup for SimGroup<'_> {
+    fn num_agents(&self) -> usize {
+        self.sim.num_agents()
+    }
+
+    fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) -> Result<Vec<EpisodeStats>, String> {
+        self.sim.step(actions, obs, rewards, terminated, truncated);
+        copy_final_obs(self.sim.final_obs(), final_obs, terminated, truncated);
+        Ok(self.sim.finished().iter().map(episode_stats).collect())
+    }
+
+    fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
+        let k = self.coalitions;
+        for (i, (shadow, out)) in self
+            .shadows
+            .iter_mut()
+            .zip(actions.chunks_exact_mut(self.act_dim))
+            .enumerate()
+        {
+            out.copy_from_slice(&shadow.act(self.sim.world(i / k), i % k));
+        }
         Ok(true)
     }
 }

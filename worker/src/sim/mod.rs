@@ -51,6 +51,6 @@ pub use obs::{ACT_DIM, ObsLayout};
 pub use reward::RewardEvent;
 pub use rng::Rng;
 pub use sensors::RayCaster;
-pub use vec_sim::{SimError, VecSim};
+pub use vec_sim::{SimError, VecSim, WorldGroup};
 pub use warehouse::Warehouse;
 pub use world::{CoalitionState, World};

@@ -11,7 +11,7 @@ use super::obs::{ACT_DIM, ObsLayout};
 use super::rng::Rng;
 use super::warehouse::Warehouse;
 use super::world::{StepOut, World};
-use crate::threads::Threads;
+use crate::threads::{Threads, split_ranges};
 use std::sync::Arc;
 
 /// Errors building a [`VecSim`].
@@ -139,46 +139,45 @@ impl VecSim {
         terminated: &mut [bool],
         truncated: &mut [bool],
     ) {
-        let n = self.num_agents();
-        let d = self.obs_dim();
-        let k = self.cfg.coalitions;
-        assert_eq!(actions.len(), n * ACT_DIM, "actions buffer size");
-        assert_eq!(obs.len(), n * d, "obs buffer size");
-        assert_eq!(rewards.len(), n, "rewards buffer size");
-        assert_eq!(terminated.len(), n, "terminated buffer size");
-        assert_eq!(truncated.len(), n, "truncated buffer size");
-        let (per_obs, per_act) = (k * d, k * ACT_DIM);
-        let jobs: Vec<_> = self
-            .worlds
-            .iter_mut()
-            .zip(actions.chunks_exact(per_act))
-            .zip(obs.chunks_exact_mut(per_obs))
-            .zip(self.final_obs.chunks_exact_mut(per_obs))
-            .zip(rewards.chunks_exact_mut(k))
-            .zip(terminated.chunks_exact_mut(k))
-            .zip(truncated.chunks_exact_mut(k))
-            .enumerate()
-            .collect();
-        let finished = self
-            .threads
-            .map(jobs, |(w, ((((((world, a), o), f), r), te), tr))| {
-                let mut finished = Vec::new();
-                world.step(
-                    a,
-                    StepOut {
-                        obs: o,
-                        final_obs: f,
-                        rewards: r,
-                        terminated: te,
-                        truncated: tr,
-                        finished: &mut finished,
-                    },
-                    w,
-                );
-                finished
-            });
-        // In world order, as one thread would have listed them.
-        self.finished = finished.into_iter().flatten().collect();
+        let out = StepBuffers {
+            actions,
+            obs,
+            rewards,
+            terminated,
+            truncated,
+        };
+        let (k, d) = (self.cfg.coalitions, self.obs_dim());
+        self.finished = step_worlds(
+            &mut self.worlds,
+            0,
+            (k, d),
+            &mut self.final_obs,
+            out,
+            &self.threads,
+        );
+    }
+
+    /// The worlds split into at most `parts` groups of contiguous worlds, in order, each
+    /// stepped on its own (a rollout runs each group on its own thread for all its steps).
+    pub fn groups(&mut self, parts: usize) -> Vec<WorldGroup<'_>> {
+        let (k, d) = (self.cfg.coalitions, self.obs_dim());
+        let mut worlds: &mut [World] = &mut self.worlds;
+        let mut final_obs: &mut [f32] = &mut self.final_obs;
+        split_ranges(worlds.len(), parts)
+            .into_iter()
+            .map(|r| {
+                let (w, rest) = std::mem::take(&mut worlds).split_at_mut(r.len());
+                let (f, rest_f) = std::mem::take(&mut final_obs).split_at_mut(r.len() * k * d);
+                (worlds, final_obs) = (rest, rest_f);
+                WorldGroup {
+                    first_world: r.start,
+                    worlds: w,
+                    shape: (k, d),
+                    final_obs: f,
+                    finished: Vec::new(),
+                }
+            })
+            .collect()
     }
 
     /// Episodes that ended in the last step.
@@ -191,6 +190,126 @@ impl VecSim {
     pub fn final_obs(&self) -> &[f32] {
         &self.final_obs
     }
+}
+
+/// Some contiguous worlds of a [`VecSim`] ([`VecSim::groups`]), stepped on their own, on the
+/// calling thread. Agent `i` of the group is agent `first_agent() + i` of the whole batch.
+pub struct WorldGroup<'a> {
+    first_world: usize,
+    worlds: &'a mut [World],
+    /// (coalitions per world, obs floats per agent).
+    shape: (usize, usize),
+    final_obs: &'a mut [f32],
+    finished: Vec<EpisodeInfo>,
+}
+
+impl WorldGroup<'_> {
+    /// Coalitions in the group's worlds.
+    pub fn num_agents(&self) -> usize {
+        self.worlds.len() * self.shape.0
+    }
+
+    /// Index of the group's first agent in the whole batch.
+    pub fn first_agent(&self) -> usize {
+        self.first_world * self.shape.0
+    }
+
+    /// Group world `w` (the batch's world `first_world + w`).
+    pub fn world(&self, w: usize) -> &World {
+        &self.worlds[w]
+    }
+
+    /// [`VecSim::step`] of the group's worlds; buffers are the group's rows.
+    pub fn step(
+        &mut self,
+        actions: &[f32],
+        obs: &mut [f32],
+        rewards: &mut [f32],
+        terminated: &mut [bool],
+        truncated: &mut [bool],
+    ) {
+        let out = StepBuffers {
+            actions,
+            obs,
+            rewards,
+            terminated,
+            truncated,
+        };
+        self.finished = step_worlds(
+            self.worlds,
+            self.first_world,
+            self.shape,
+            self.final_obs,
+            out,
+            &Threads::single(),
+        );
+    }
+
+    /// Episodes that ended in the group's last step (agent indices of the whole batch).
+    pub fn finished(&self) -> &[EpisodeInfo] {
+        &self.finished
+    }
+
+    /// Last observations of the episodes that ended in the group's last step.
+    pub fn final_obs(&self) -> &[f32] {
+        self.final_obs
+    }
+}
+
+/// The per-step buffers of some worlds' agents.
+struct StepBuffers<'a> {
+    actions: &'a [f32],
+    obs: &'a mut [f32],
+    rewards: &'a mut [f32],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+}
+
+/// Steps `worlds` (the first is world `first_world` of the batch; `shape` = coalitions per
+/// world, obs floats per agent) side by side on `threads`; returns the finished episodes in
+/// world order, as one thread would list them. Panics if a buffer has the wrong size.
+fn step_worlds(
+    worlds: &mut [World],
+    first_world: usize,
+    (k, d): (usize, usize),
+    final_obs: &mut [f32],
+    b: StepBuffers<'_>,
+    threads: &Threads,
+) -> Vec<EpisodeInfo> {
+    let n = worlds.len() * k;
+    assert_eq!(b.actions.len(), n * ACT_DIM, "actions buffer size");
+    assert_eq!(b.obs.len(), n * d, "obs buffer size");
+    assert_eq!(b.rewards.len(), n, "rewards buffer size");
+    assert_eq!(b.terminated.len(), n, "terminated buffer size");
+    assert_eq!(b.truncated.len(), n, "truncated buffer size");
+    let (per_obs, per_act) = (k * d, k * ACT_DIM);
+    let jobs: Vec<_> = worlds
+        .iter_mut()
+        .zip(b.actions.chunks_exact(per_act))
+        .zip(b.obs.chunks_exact_mut(per_obs))
+        .zip(final_obs.chunks_exact_mut(per_obs))
+        .zip(b.rewards.chunks_exact_mut(k))
+        .zip(b.terminated.chunks_exact_mut(k))
+        .zip(b.truncated.chunks_exact_mut(k))
+        .enumerate()
+        .collect();
+    let finished = threads.map(jobs, |(w, ((((((world, a), o), f), r), te), tr))| {
+        let mut finished = Vec::new();
+        world.step(
+            a,
+            StepOut {
+                obs: o,
+                final_obs: f,
+                rewards: r,
+                terminated: te,
+                truncated: tr,
+                finished: &mut finished,
+            },
+            first_world + w,
+        );
+        finished
+    });
+    finished.into_iter().flatten().collect()
 }
 
 /// The seed of world `w` under batch seed `seed`.

@@ -1,5 +1,5 @@
-//! `--threads`: worlds stepped side by side give one thread's results bit for bit, and a run's
-//! results depend on its gradient shards, never on how many threads run them.
+//! `--threads`: a run's results depend on its shards (groups of worlds per rollout, gradient
+//! shards per minibatch), never on how many threads run them.
 
 use coalition_worker::rl::{Algorithm, Trainer, VecSink, keys};
 use coalition_worker::sim::TargetSelection;
@@ -22,7 +22,7 @@ fn run(threads: usize, shards: usize) -> (Vec<(u64, String, u64)>, Vec<u8>) {
     cfg.budget_env_steps = 96 * 6 * 4;
     let mut t = Trainer::for_sim(cfg, Some(expert().clone())).unwrap();
     t.set_threads(Threads::new(threads).unwrap());
-    t.set_gradient_shards(shards);
+    t.set_shards(shards);
     let mut sink = VecSink::default();
     while !t.is_done() {
         t.run_iteration(&mut sink).unwrap();
@@ -34,18 +34,23 @@ fn run(threads: usize, shards: usize) -> (Vec<(u64, String, u64)>, Vec<u8>) {
 }
 
 #[test]
-fn worlds_stepped_side_by_side_give_one_threads_run() {
+fn one_shard_gives_one_threads_run_on_three_threads() {
     let one = run(1, 1);
     assert!(one.0.iter().any(|r| r.1 == keys::COMPLETION_RATE));
-    assert_eq!(run(3, 1), one, "3 threads, 1 gradient shard");
+    assert_eq!(run(3, 1), one, "3 threads, 1 shard");
 }
 
 #[test]
-fn gradient_shards_not_threads_decide_the_result() {
+fn shards_not_threads_decide_the_result() {
     let two_shards = run(1, 2);
     assert_eq!(run(2, 2), two_shards, "2 shards on 1 and on 2 threads");
-    // Two shards sum the gradient in another order: a different run, or the shards were
-    // never cut.
+    assert_eq!(
+        run(3, 3),
+        run(1, 3),
+        "3 shards (a group per world) on 3 and on 1 thread"
+    );
+    // Two shards draw their noise from two streams and sum the gradient in another order: a
+    // different run, or the shards were never cut.
     assert_ne!(two_shards, run(1, 1));
 }
 

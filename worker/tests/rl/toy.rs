@@ -1,7 +1,7 @@
 //! A tiny environment for trainer tests: point masses that must reach a target in the unit
 //! square, plus a scripted expert for it.
 
-use coalition_worker::rl::{EpisodeStats, ExpertData, VecEnv, rng::Rng};
+use coalition_worker::rl::{EnvGroup, EpisodeStats, ExpertData, VecEnv, rng::Rng};
 
 /// Observation: `[x, y, target x − x, target y − y]`; action: velocity `(v_x, v_y)` × 0.1.
 /// Reward: progress `5·(d_prev − d)` towards the target, `−0.01` per step and `+5` on reaching
@@ -106,6 +106,10 @@ impl VecEnv for Reach {
             self.observe(i, &mut obs[i * 4..(i + 1) * 4]);
         }
         Ok(out)
+    }
+
+    fn groups(&mut self, _parts: usize) -> Vec<Box<dyn EnvGroup + '_>> {
+        vec![Box::new(self)]
     }
 
     fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {

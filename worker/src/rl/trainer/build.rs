@@ -127,7 +127,7 @@ impl Trainer {
                 .then(|| Relabelled::new(cfg.bc.dagger_rows, obs_dim, act_dim)),
             probe_obs: None,
             threads: Threads::single(),
-            gradient_shards: None,
+            shards: None,
             cfg,
         })
     }

@@ -80,11 +80,12 @@ pub struct Trainer {
     dagger: Option<Relabelled>,
     /// The observation of DAgger's deterministic probe on `eval_env` (None: reset it first).
     probe_obs: Option<Vec<f32>>,
-    /// Compute threads: worlds and gradient shards side by side.
+    /// Compute threads: groups of worlds and gradient shards side by side.
     threads: Threads,
-    /// Shards per PPO and D minibatch: the thread count when the run started, then kept (the
-    /// checkpoint stores it), so that a run resumed on other threads continues the same curve.
-    gradient_shards: Option<usize>,
+    /// Shards per PPO and D minibatch and groups of worlds per rollout: the thread count when
+    /// the run started, then kept (the checkpoint stores it), so that a run resumed on other
+    /// threads continues the same curve.
+    shards: Option<usize>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -119,24 +120,26 @@ fn bc_rows<'a>(
 }
 
 impl Trainer {
-    /// Runs on `threads` from now on: the worlds of both environments stepped side by side
-    /// (same results as one thread) and, from the first iteration of a fresh run, minibatches
-    /// cut into one gradient shard per thread (results depend on the shard count only).
+    /// Runs on `threads` from now on: from the first iteration of a fresh run, rollouts split
+    /// into one group of worlds per thread and minibatches into one gradient shard per thread
+    /// (results depend on the shard count only); evaluation steps its worlds side by side
+    /// (same results as one thread).
     pub fn set_threads(&mut self, threads: Threads) {
         self.env.set_threads(&threads);
         self.eval_env.set_threads(&threads);
         self.threads = threads;
     }
 
-    /// Fixes the gradient shards per minibatch instead of taking the thread count (tests:
-    /// runs on different thread counts with equal shards give equal results).
-    pub fn set_gradient_shards(&mut self, shards: usize) {
-        self.gradient_shards = Some(shards.max(1));
+    /// Fixes the run's shards instead of taking the thread count (tests: runs on different
+    /// thread counts with equal shards give equal results).
+    pub fn set_shards(&mut self, shards: usize) {
+        self.shards = Some(shards.max(1));
     }
 
-    /// The run's gradient shards per minibatch: fixed at the first update.
-    fn gradient_shards(&mut self) -> usize {
-        *self.gradient_shards.get_or_insert(self.threads.count())
+    /// The run's shards, fixed at its first iteration: the gradient shards of every minibatch
+    /// and the groups of worlds of every rollout and DAgger probe.
+    fn shards(&mut self) -> usize {
+        *self.shards.get_or_insert(self.threads.count())
     }
 
     /// The config.
@@ -236,6 +239,7 @@ impl Trainer {
 
         // Algorithm 1 line 3: sample with π.
         let sample = alg.trains_on_reward() || self.dagger.is_none();
+        let groups = self.shards();
         let mut ro = rollout::Sampler {
             env: self.env.as_mut(),
             obs: &mut self.obs,
@@ -246,6 +250,7 @@ impl Trainer {
             rng: &mut self.rng,
             dagger: self.dagger.as_mut(),
             threads: &self.threads,
+            groups,
         }
         .collect(self.cfg.ppo.rollout_steps, sample)?;
         self.env_steps += (self.cfg.ppo.rollout_steps * self.agents) as u64;
@@ -341,7 +346,7 @@ impl Trainer {
         metrics: &mut Vec<(String, f64)>,
     ) -> Result<(), TrainError> {
         let it = self.iteration;
-        let shards = self.gradient_shards();
+        let shards = self.shards();
         if let Some(dagger) = &mut self.dagger {
             let mut obs = match self.probe_obs.take() {
                 Some(o) => o,
@@ -357,10 +362,10 @@ impl Trainer {
             metrics.push(rollout::dagger_probe(
                 env,
                 &mut obs,
-                &self.policy,
-                &self.obs_norm,
+                (&self.policy, &self.obs_norm),
                 dagger,
-                steps,
+                (steps, shards),
+                &self.threads,
             )?);
             self.probe_obs = Some(obs);
         }

@@ -36,7 +36,8 @@ struct CheckpointHeader {
     /// Ring position of DAgger's rows (`bc.dagger_rows` > 0); its rows are tensors.
     #[serde(default)]
     dagger_next: Option<usize>,
-    /// Gradient shards per minibatch (absent before there were any: one).
+    /// The run's shards: gradient shards per minibatch and groups of worlds per rollout
+    /// (absent before there were any: one).
     #[serde(default)]
     gradient_shards: Option<usize>,
 }
@@ -121,7 +122,7 @@ impl Trainer {
             obs_count: self.obs_norm.stats.count,
             reward_count: rs.stats.count,
             dagger_next: self.dagger.as_ref().map(Relabelled::next),
-            gradient_shards: self.gradient_shards,
+            gradient_shards: self.shards,
         };
         let mut meta = HashMap::new();
         meta.insert(
@@ -195,8 +196,8 @@ impl Trainer {
         self.reward_scaler.stats.var = f64v("reward.var")?;
         self.reward_scaler.stats.count = header.reward_count;
         self.reward_scaler.returns = f64v("reward.returns")?;
-        // A checkpoint from before gradient shards existed was made with one.
-        self.gradient_shards = Some(header.gradient_shards.unwrap_or(1));
+        // A checkpoint from before shards existed was made with one.
+        self.shards = Some(header.gradient_shards.unwrap_or(1));
         if let (Some(dagger), Some(next)) = (&mut self.dagger, header.dagger_next)
             && tensors.contains_key("dagger.obs")
         {
