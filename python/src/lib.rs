@@ -31,6 +31,13 @@ fn spec_toml_from_json(spec_json: &str) -> PyResult<String> {
 }
 
 /// `env.coalitions` of a TOML spec (validated).
+/// A spec with every default filled in, as JSON (the trainer's `ExperimentConfig`): what a
+/// baseline outside Coalition reads its hyper-parameters from.
+#[pyfunction]
+fn resolved_spec_json(spec_toml: &str) -> PyResult<String> {
+    serde_json::to_string(&parse_spec(spec_toml)?).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
 #[pyfunction]
 fn spec_coalitions(spec_toml: &str) -> PyResult<usize> {
     Ok(parse_spec(spec_toml)?.env.coalitions)
@@ -285,6 +292,40 @@ fn reference_policy_actions(py: Python<'_>, path: &str, obs: PyBuffer<f32>) -> P
         .map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
+/// τ_E of a spec exactly as the trainer gets it (`rl::data::load_expert`: the spec's
+/// `dataset.path`, else recorded in-process with the scripted demonstrator): observations and
+/// actions as little-endian float32 bytes (rows of `obs_dim` and 5), and each episode's
+/// (first row, length, success).
+#[pyfunction]
+fn demonstrations(py: Python<'_>, spec_toml: &str) -> PyResult<Demonstrations> {
+    use coalition_worker::demo::Dataset;
+    use coalition_worker::rl::data;
+    use coalition_worker::sim::ObsLayout;
+    let cfg = parse_spec(spec_toml)?;
+    let err = |e: String| PyValueError::new_err(e);
+    let ds = py.detach(|| match &cfg.dataset.path {
+        Some(p) => Dataset::load(p, &ObsLayout::from_config(&cfg.env))
+            .map_err(|e| format!("dataset.path {}: {e}", p.display())),
+        None => data::record_for(&cfg).map_err(|e| e.to_string()),
+    });
+    let ds = ds.map_err(err)?;
+    let bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let episodes = ds
+        .episodes()
+        .iter()
+        .map(|e| (e.start, e.len, e.success))
+        .collect();
+    Ok((
+        bytes(ds.observations()),
+        bytes(ds.actions()),
+        ds.obs_dim(),
+        episodes,
+    ))
+}
+
+/// What [`demonstrations`] returns.
+type Demonstrations = (Vec<u8>, Vec<u8>, usize, Vec<(u64, u64, bool)>);
+
 /// The service's protobuf schema (`proto/`, compiled into this module at build time): the
 /// encoded `FileDescriptorSet` that `coalition.Client` builds its message classes from.
 #[pyfunction]
@@ -302,5 +343,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reference_rollout, m)?)?;
     m.add_function(wrap_pyfunction!(proto_descriptor_set, m)?)?;
     m.add_function(wrap_pyfunction!(reference_policy_actions, m)?)?;
+    m.add_function(wrap_pyfunction!(demonstrations, m)?)?;
+    m.add_function(wrap_pyfunction!(resolved_spec_json, m)?)?;
     Ok(())
 }
