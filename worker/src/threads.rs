@@ -1,6 +1,6 @@
 //! The compute threads of one training process (`--threads`): a rayon pool for data-parallel
-//! work — worlds stepped side by side, gradient shards of a minibatch — while every matmul
-//! runs on the thread that calls it.
+//! work — groups of worlds through whole rollouts, worlds stepped side by side in evaluation,
+//! gradient shards of a minibatch — while every matmul runs on the thread that calls it.
 //!
 //! Why not rayon inside each matmul (candle's default, sized by `RAYON_NUM_THREADS`): at
 //! these layer sizes splitting one matmul costs more than it gains (BENCHMARKS.md: a PPO
