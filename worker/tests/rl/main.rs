@@ -7,5 +7,6 @@ mod golden;
 mod interrupt;
 mod learning_sim;
 mod learning_toy;
+mod onnx;
 mod threads;
 mod toy;
