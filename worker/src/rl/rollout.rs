@@ -44,6 +44,24 @@ pub(crate) struct Rollout {
     pub label_mse: Option<f64>,
 }
 
+impl Rollout {
+    /// `rows` rows of zeros (`d` observation and `a` action floats each) with nothing else
+    /// filled in.
+    fn zeroed(rows: usize, (d, a): (usize, usize)) -> Self {
+        Self {
+            obs: vec![0.0; rows * d],
+            act_raw: vec![0.0; rows * a],
+            act_env: vec![0.0; rows * a],
+            logp: vec![0.0; rows],
+            rewards: vec![0.0; rows],
+            terminated: vec![false; rows],
+            truncated: vec![false; rows],
+            final_values: vec![0.0; rows],
+            ..Self::default()
+        }
+    }
+}
+
 /// What a rollout reads and advances: the environment and its current observations, the
 /// networks, the normaliser (its statistics updated with the rollout's observations unless
 /// `freeze_norm`), the noise stream and DAgger's rows (labelled per step when present).
@@ -78,17 +96,11 @@ struct Acting<'a> {
 }
 
 /// One group's rollout, rows `[t][group agent]`.
-#[derive(Default)]
 struct GroupRollout {
     /// Observations as the environment gave them (the normaliser's statistics, DAgger).
     raw: Vec<f32>,
-    obs: Vec<f32>,
-    act_raw: Vec<f32>,
-    act_env: Vec<f32>,
-    logp: Vec<f32>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
+    /// Normalised observations, actions, log-probabilities, rewards and episode ends.
+    rows: Rollout,
     /// (group row, normalised last observation) of every truncated episode.
     finals: Vec<(usize, Vec<f32>)>,
     /// (step, episode) of every episode that ended.
@@ -109,39 +121,36 @@ fn collect_group(
     let n = env.num_agents();
     let (d, a) = ctx.dims;
     let rows = steps * n;
-    let mut ro = GroupRollout {
+    let mut g = GroupRollout {
         raw: Vec::with_capacity(rows * d),
-        obs: Vec::with_capacity(rows * d),
-        act_raw: vec![0.0; rows * a],
-        act_env: vec![0.0; rows * a],
-        logp: vec![0.0; rows],
-        rewards: vec![0.0; rows],
-        terminated: vec![false; rows],
-        truncated: vec![false; rows],
+        rows: Rollout::zeroed(rows, ctx.dims),
+        finals: Vec::new(),
+        episodes: Vec::new(),
         labels: vec![0.0; if ctx.label { rows * a } else { 0 }],
-        ..GroupRollout::default()
+        label_se: 0.0,
     };
+    let ro = &mut g.rows;
     let mut fin = vec![0f32; n * d];
     for t in 0..steps {
         let (r0, r1) = (t * n, (t + 1) * n);
         if ctx.label {
-            let labels = &mut ro.labels[r0 * a..r1 * a];
+            let labels = &mut g.labels[r0 * a..r1 * a];
             if !env.expert_actions(labels).map_err(TrainError::Env)? {
                 return Err(TrainError::Env(
                     "bc.dagger_rows needs an environment with the scripted demonstrator".into(),
                 ));
             }
         }
-        ro.raw.extend_from_slice(obs);
-        ro.obs.extend_from_slice(obs);
+        g.raw.extend_from_slice(obs);
         let o = &mut ro.obs[r0 * d..r1 * d];
+        o.copy_from_slice(obs);
         ctx.norm.apply(o);
         let x = Tensor::from_slice(o, (n, d), &Device::Cpu)?;
         let mean = vecs_of(&ctx.policy.net.forward(&x)?)?;
         if ctx.label {
-            ro.label_se += mean
+            g.label_se += mean
                 .iter()
-                .zip(&ro.labels[r0 * a..r1 * a])
+                .zip(&g.labels[r0 * a..r1 * a])
                 .map(|(&m, &l)| ((gaussian::bound(m) - l) as f64).powi(2))
                 .sum::<f64>();
         }
@@ -168,7 +177,7 @@ fn collect_group(
                 &mut ro.truncated[r0..r1],
             )
             .map_err(TrainError::Env)?;
-        ro.episodes.extend(eps.into_iter().map(|e| (t, e)));
+        g.episodes.extend(eps.into_iter().map(|e| (t, e)));
         for i in 0..n {
             let row = r0 + i;
             if ro.terminated[row] {
@@ -176,11 +185,11 @@ fn collect_group(
             } else if ro.truncated[row] {
                 let mut f = fin[i * d..(i + 1) * d].to_vec();
                 ctx.norm.apply(&mut f);
-                ro.finals.push((row, f));
+                g.finals.push((row, f));
             }
         }
     }
-    Ok(ro)
+    Ok(g)
 }
 
 impl Sampler<'_> {
@@ -295,17 +304,7 @@ fn run_groups(
 fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize)) -> Merged {
     let rows = steps * n;
     let label = parts.iter().any(|p| !p.labels.is_empty());
-    let mut ro = Rollout {
-        obs: vec![0.0; rows * d],
-        act_raw: vec![0.0; rows * a],
-        act_env: vec![0.0; rows * a],
-        logp: vec![0.0; rows],
-        rewards: vec![0.0; rows],
-        terminated: vec![false; rows],
-        truncated: vec![false; rows],
-        final_values: vec![0.0; rows],
-        ..Rollout::default()
-    };
+    let mut ro = Rollout::zeroed(rows, (d, a));
     let mut raw = vec![0.0; rows * d];
     let mut labels = vec![0.0; if label { rows * a } else { 0 }];
     let mut finals = Vec::new();
@@ -313,25 +312,25 @@ fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize
     let mut label_se = 0.0;
     let mut first = 0;
     for p in parts {
-        let m = p.logp.len() / steps.max(1);
+        let m = p.rows.logp.len() / steps.max(1);
         // Group row `t·m + i` is row `t·n + first + i` of the whole rollout.
         let at = |r: usize| (r / m) * n + first + r % m;
         for t in 0..steps {
             let (src, dst) = (t * m..(t + 1) * m, at(t * m)..at(t * m) + m);
             let span = |w: usize| (src.start * w..src.end * w, dst.start * w..dst.end * w);
             let (s, o) = span(d);
-            ro.obs[o.clone()].copy_from_slice(&p.obs[s.clone()]);
+            ro.obs[o.clone()].copy_from_slice(&p.rows.obs[s.clone()]);
             raw[o].copy_from_slice(&p.raw[s]);
             let (s, o) = span(a);
-            ro.act_raw[o.clone()].copy_from_slice(&p.act_raw[s.clone()]);
-            ro.act_env[o.clone()].copy_from_slice(&p.act_env[s.clone()]);
+            ro.act_raw[o.clone()].copy_from_slice(&p.rows.act_raw[s.clone()]);
+            ro.act_env[o.clone()].copy_from_slice(&p.rows.act_env[s.clone()]);
             if label {
                 labels[o].copy_from_slice(&p.labels[s]);
             }
-            ro.logp[dst.clone()].copy_from_slice(&p.logp[src.clone()]);
-            ro.rewards[dst.clone()].copy_from_slice(&p.rewards[src.clone()]);
-            ro.terminated[dst.clone()].copy_from_slice(&p.terminated[src.clone()]);
-            ro.truncated[dst].copy_from_slice(&p.truncated[src]);
+            ro.logp[dst.clone()].copy_from_slice(&p.rows.logp[src.clone()]);
+            ro.rewards[dst.clone()].copy_from_slice(&p.rows.rewards[src.clone()]);
+            ro.terminated[dst.clone()].copy_from_slice(&p.rows.terminated[src.clone()]);
+            ro.truncated[dst].copy_from_slice(&p.rows.truncated[src]);
         }
         finals.extend(p.finals.into_iter().map(|(r, f)| (at(r), f)));
         episodes.extend(p.episodes);

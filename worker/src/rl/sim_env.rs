@@ -42,6 +42,14 @@ impl SimEnv {
     pub fn sim(&self) -> &VecSim {
         &self.sim
     }
+
+    /// Makes the scripted demonstrators, one per agent, on first use.
+    fn make_shadows(&mut self) {
+        let n = self.sim.num_agents();
+        if self.shadows.len() != n {
+            self.shadows = vec![Demonstrator::new(); n];
+        }
+    }
 }
 
 /// Converts the simulator's episode record.
@@ -118,16 +126,17 @@ impl VecEnv for SimEnv {
         truncated: &mut [bool],
     ) -> Result<Vec<EpisodeStats>, String> {
         self.sim.step(actions, obs, rewards, terminated, truncated);
-        copy_final_obs(self.sim.final_obs(), final_obs, terminated, truncated);
-        Ok(self.sim.finished().iter().map(episode_stats).collect())
+        Ok(step_outcome(
+            (self.sim.final_obs(), self.sim.finished()),
+            final_obs,
+            terminated,
+            truncated,
+        ))
     }
 
     fn groups(&mut self, parts: usize) -> Vec<Box<dyn EnvGroup + '_>> {
-        let (n, a) = (self.sim.num_agents(), self.sim.act_dim());
-        if self.shadows.len() != n {
-            self.shadows = vec![Demonstrator::new(); n];
-        }
-        let (act_dim, k) = (a, self.cfg.coalitions);
+        let (act_dim, k) = (self.sim.act_dim(), self.cfg.coalitions);
+        self.make_shadows();
         let mut shadows: &mut [Demonstrator] = &mut self.shadows;
         self.sim
             .groups(parts)
@@ -162,14 +171,8 @@ impl VecEnv for SimEnv {
     }
 
     fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {
-        let (n, k, a) = (
-            self.sim.num_agents(),
-            self.cfg.coalitions,
-            self.sim.act_dim(),
-        );
-        if self.shadows.len() != n {
-            self.shadows = vec![Demonstrator::new(); n];
-        }
+        let (k, a) = (self.cfg.coalitions, self.sim.act_dim());
+        self.make_shadows();
         // Side by side: each demonstrator only reads its own coalition's world.
         let sim = &self.sim;
         let jobs: Vec<_> = self
@@ -185,14 +188,21 @@ impl VecEnv for SimEnv {
     }
 }
 
-/// Copies the last observations of the agents whose episode ended this step.
-fn copy_final_obs(fin: &[f32], final_obs: &mut [f32], terminated: &[bool], truncated: &[bool]) {
+/// What a step of the simulator (or of a group of its worlds) hands the trainer: the last
+/// observations of the agents whose episode ended copied into `final_obs`, and those episodes.
+fn step_outcome(
+    (fin, finished): (&[f32], &[EpisodeInfo]),
+    final_obs: &mut [f32],
+    terminated: &[bool],
+    truncated: &[bool],
+) -> Vec<EpisodeStats> {
     let d = fin.len() / terminated.len().max(1);
     for (i, (te, tr)) in terminated.iter().zip(truncated).enumerate() {
         if *te || *tr {
             final_obs[i * d..(i + 1) * d].copy_from_slice(&fin[i * d..(i + 1) * d]);
         }
     }
+    finished.iter().map(episode_stats).collect()
 }
 
 /// Some worlds of a [`SimEnv`] with their agents' demonstrators: one group of a rollout.
@@ -218,8 +228,12 @@ impl EnvGroup for SimGroup<'_> {
         truncated: &mut [bool],
     ) -> Result<Vec<EpisodeStats>, String> {
         self.sim.step(actions, obs, rewards, terminated, truncated);
-        copy_final_obs(self.sim.final_obs(), final_obs, terminated, truncated);
-        Ok(self.sim.finished().iter().map(episode_stats).collect())
+        Ok(step_outcome(
+            (self.sim.final_obs(), self.sim.finished()),
+            final_obs,
+            terminated,
+            truncated,
+        ))
     }
 
     fn expert_actions(&mut self, actions: &mut [f32]) -> Result<bool, String> {

@@ -37,9 +37,10 @@ struct CheckpointHeader {
     #[serde(default)]
     dagger_next: Option<usize>,
     /// The run's shards: gradient shards per minibatch and groups of worlds per rollout
-    /// (absent before there were any: one).
-    #[serde(default)]
-    gradient_shards: Option<usize>,
+    /// (absent before there were any: one; `gradient_shards` in checkpoints written before
+    /// shards also split rollouts).
+    #[serde(default, alias = "gradient_shards")]
+    shards: Option<usize>,
 }
 
 /// The experiment config a checkpoint was written for (to rebuild its trainer).
@@ -122,7 +123,7 @@ impl Trainer {
             obs_count: self.obs_norm.stats.count,
             reward_count: rs.stats.count,
             dagger_next: self.dagger.as_ref().map(Relabelled::next),
-            gradient_shards: self.shards,
+            shards: self.shards,
         };
         let mut meta = HashMap::new();
         meta.insert(
@@ -197,7 +198,7 @@ impl Trainer {
         self.reward_scaler.stats.count = header.reward_count;
         self.reward_scaler.returns = f64v("reward.returns")?;
         // A checkpoint from before shards existed was made with one.
-        self.shards = Some(header.gradient_shards.unwrap_or(1));
+        self.shards = Some(header.shards.unwrap_or(1));
         if let (Some(dagger), Some(next)) = (&mut self.dagger, header.dagger_next)
             && tensors.contains_key("dagger.obs")
         {
