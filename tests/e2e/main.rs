@@ -4,6 +4,7 @@
 
 mod cancel;
 mod cli;
+mod dashboard;
 mod datasets;
 mod helpers;
 mod lifecycle;

@@ -1,23 +1,24 @@
 //! The HTML dashboard: login form (the key goes into an HttpOnly cookie, never a URL), the
-//! tenant's experiments with state and progress, and an experiment page with SVG learning
-//! curves that refreshes while the experiment runs. Every user-supplied string is escaped.
+//! tenant's experiments with state, progress and outcome (filtered, and picked for
+//! [`super::compare`]), and an experiment page with SVG learning curves that refreshes while
+//! the experiment runs. Every user-supplied string is escaped.
 
 use std::fmt::Write;
 use std::sync::Arc;
 
 use axum::Form;
-use axum::extract::{Path, State};
+use axum::extract::{Path, RawQuery, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use serde::Deserialize;
 
 use super::api::progress;
 use super::auth;
+use super::charts::{DEFAULT_KEYS, Line, metric_chart};
 use super::error::ApiError;
-use super::svg::line_chart;
 use crate::error::Error;
 use crate::state::AppState;
-use crate::store::ArtifactKind;
+use crate::store::{ArtifactKind, ExperimentState, Tenant};
 
 /// Escapes `s` for HTML text and attribute values.
 pub fn esc(s: &str) -> String {
@@ -35,13 +36,17 @@ pub fn esc(s: &str) -> String {
     o
 }
 
-fn page(title: &str, refresh: bool, body: &str) -> String {
+/// A dashboard page: the header with the log-out button, `body`, and a 5 s refresh while
+/// something on it is live.
+pub(super) fn page(title: &str, refresh: bool, body: &str) -> String {
     format!(
         "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\">{}<title>{} · Coalition</title>\
          <style>body{{font-family:sans-serif;margin:2em;max-width:1100px}}table{{border-collapse:collapse}}\
          td,th{{padding:4px 10px;border-bottom:1px solid #ddd;text-align:left}}\
          .bar{{background:#eee;width:120px;height:10px}}.bar>div{{background:#1f77b4;height:10px}}\
-         .charts{{display:flex;flex-wrap:wrap;gap:12px}}.err{{color:#b00}}</style></head><body>\
+         .charts{{display:flex;flex-wrap:wrap;gap:12px}}.err{{color:#b00}}\
+         tr.diff td{{background:#fff3c4}}.keys{{columns:3;font-size:90%}}.keys label{{display:block}}\
+         .controls{{margin:1em 0}}</style></head><body>\
          <p><a href=\"/\">Coalition</a> · <form method=\"post\" action=\"/logout\" style=\"display:inline\">\
          <button>log out</button></form></p>{}</body></html>",
         if refresh {
@@ -112,62 +117,150 @@ fn bar(p: f64) -> String {
     )
 }
 
-/// `GET /`: the tenant's experiments (or the login form).
-pub async fn index(State(s): State<Arc<AppState>>, headers: HeaderMap) -> Response {
-    let t = match auth::tenant(&s, &headers).await {
-        Ok(t) => t,
-        Err(Error::Unauthenticated(_)) => return Redirect::to("/login").into_response(),
-        Err(e) => return ApiError(e).into_response(),
-    };
-    let page_ = match s.store.list_experiments(&t.id, None, 100, None).await {
-        Ok(p) => p,
-        Err(e) => return ApiError(e).into_response(),
-    };
-    let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
-    if page_.experiments.is_empty() {
-        body.push_str(
-            "<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>",
-        );
+/// The tenant of a page request; without a valid session, the response to send instead (the
+/// login form, or the JSON error).
+pub(super) async fn page_tenant(s: &AppState, headers: &HeaderMap) -> Result<Tenant, Response> {
+    match auth::tenant(s, headers).await {
+        Ok(t) => Ok(t),
+        Err(Error::Unauthenticated(_)) => Err(Redirect::to("/login").into_response()),
+        Err(e) => Err(ApiError(e).into_response()),
     }
-    body.push_str("<table><tr><th>name</th><th>state</th><th>progress</th><th>eval completion</th><th>eval return</th><th>eval steps</th><th>attempt</th><th>tags</th><th>id</th></tr>");
-    let mut live = false;
-    for e in &page_.experiments {
-        live |= !e.state().is_terminal();
-        let eval = match s.store.latest_evaluation(&e.id).await {
-            Ok(Some(v)) => format!(
-                "<td>{:.2}</td><td>{:.1}</td><td>{:.0}</td>",
-                v.completion_rate, v.mean_return, v.mean_steps
-            ),
-            Ok(None) => "<td>–</td><td>–</td><td>–</td>".into(),
-            Err(e) => return ApiError(e).into_response(),
-        };
-        let _ = write!(
-            body,
-            "<tr><td><a href=\"/experiments/{id}\">{name}</a></td><td>{state}</td><td>{bar} {pct:.0}%</td>\
-             {eval}<td>{a}/{m}</td><td>{tags}</td><td><code>{id}</code></td></tr>",
-            id = esc(&e.id),
-            name = esc(&e.name),
-            state = esc(&e.state),
-            bar = bar(progress(e)),
-            pct = progress(e) * 100.0,
-            a = e.attempt,
-            m = e.max_attempts,
-            tags = esc(&e.tags().join(", ")),
-        );
-    }
-    body.push_str("</table>");
-    Html(page("Experiments", live, &body)).into_response()
 }
 
-/// The curves of the experiment page: (title, candidate keys, first found is drawn).
-const CURVES: [(&str, &str); 6] = [
-    ("Episode return", "charts/episodic_return"),
-    ("Task completion rate", "charts/completion_rate"),
-    ("Steps per episode", "charts/episodic_length"),
-    ("Collisions (total)", "charts/collisions_total"),
-    ("Evaluation completion rate", "eval/completion_rate"),
-    ("Evaluation return", "eval/episodic_return"),
-];
+/// `ms` since the epoch as `YYYY-MM-DD HH:MM` UTC (the civil calendar from days, after
+/// Howard Hinnant's `civil_from_days`).
+fn utc(ms: i64) -> String {
+    let (days, secs) = (ms.div_euclid(86_400_000), ms.rem_euclid(86_400_000) / 1000);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02} {:02}:{:02}",
+        secs / 3600,
+        secs % 3600 / 60
+    )
+}
+
+/// A duration of `ms` as `1 h 02 min`, `3 min 05 s` or `12 s`.
+fn duration(ms: i64) -> String {
+    let s = ms.max(0) / 1000;
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min {:02} s", s / 60, s % 60),
+        _ => format!("{} h {:02} min", s / 3600, s % 3600 / 60),
+    }
+}
+
+/// The list page's filters: `state` (one of the states) and `q` (part of the name).
+fn list_filters(query: &str) -> Result<(Option<ExperimentState>, String), Error> {
+    let (mut state, mut q) = (None, String::new());
+    for (k, v) in form_urlencoded::parse(query.as_bytes()) {
+        match &*k {
+            "state" if !v.is_empty() => state = Some(v.parse::<ExperimentState>()?),
+            "q" => q = v.trim().to_string(),
+            _ => {}
+        }
+    }
+    Ok((state, q))
+}
+
+/// The filter form above the list.
+fn filter_form(state: Option<ExperimentState>, q: &str) -> String {
+    let mut s = String::from(
+        "<form method=\"get\" action=\"/\" class=\"controls\"><label>state <select name=\"state\"><option value=\"\">any</option>",
+    );
+    for st in ExperimentState::ALL {
+        let _ = write!(
+            s,
+            "<option{}>{}</option>",
+            if Some(st) == state { " selected" } else { "" },
+            st.as_str()
+        );
+    }
+    let _ = write!(
+        s,
+        "</select></label> <label>name contains <input name=\"q\" value=\"{}\"></label> <button>filter</button></form>",
+        esc(q)
+    );
+    s
+}
+
+/// `GET /`: the tenant's experiments, newest first, filtered by `?state=` and `?q=`, each
+/// with a box to pick it for a comparison (or the login form).
+pub async fn index(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    RawQuery(query): RawQuery,
+) -> Response {
+    let t = match page_tenant(&s, &headers).await {
+        Ok(t) => t,
+        Err(r) => return r,
+    };
+    let out = async {
+        let (state, q) = list_filters(query.as_deref().unwrap_or(""))?;
+        let mut experiments = s.store.list_experiments(&t.id, state, 100, None).await?.experiments;
+        let needle = q.to_lowercase();
+        experiments.retain(|e| e.name.to_lowercase().contains(&needle));
+        let ids: Vec<String> = experiments.iter().map(|e| e.id.clone()).collect();
+        let summaries = s.store.summaries(&ids).await?;
+        let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
+        body.push_str(&filter_form(state, &q));
+        if experiments.is_empty() {
+            body.push_str(if state.is_none() && q.is_empty() {
+                "<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>"
+            } else {
+                "<p>No experiment matches.</p>"
+            });
+        }
+        body.push_str(
+            "<form method=\"get\" action=\"/compare\"><p><button>compare selected</button></p>\
+             <table><tr><th></th><th>name</th><th>state</th><th>progress</th><th>eval completion</th>\
+             <th>eval return</th><th>eval steps</th><th>created (UTC)</th><th>duration</th><th>attempt</th><th>tags</th><th>id</th></tr>",
+        );
+        let mut live = false;
+        for e in &experiments {
+            live |= !e.state().is_terminal();
+            let eval = match summaries.get(&e.id).and_then(|m| m.latest_eval.as_ref()) {
+                Some(v) => format!(
+                    "<td>{:.2}</td><td>{:.1}</td><td>{:.0}</td>",
+                    v.completion_rate, v.mean_return, v.mean_steps
+                ),
+                None => "<td>–</td><td>–</td><td>–</td>".into(),
+            };
+            let took = e
+                .started_at
+                .map_or("–".into(), |st| duration(e.finished_at.unwrap_or(e.updated_at) - st));
+            let _ = write!(
+                body,
+                "<tr><td><input type=\"checkbox\" name=\"ids\" value=\"{id}\" aria-label=\"select {name}\"></td>\
+                 <td><a href=\"/experiments/{id}\">{name}</a></td><td>{state}</td><td>{bar} {pct:.0}%</td>\
+                 {eval}<td>{created}</td><td>{took}</td><td>{a}/{m}</td><td>{tags}</td><td><code>{id}</code></td></tr>",
+                id = esc(&e.id),
+                name = esc(&e.name),
+                state = esc(&e.state),
+                bar = bar(progress(e)),
+                pct = progress(e) * 100.0,
+                created = utc(e.created_at),
+                a = e.attempt,
+                m = e.max_attempts,
+                tags = esc(&e.tags().join(", ")),
+            );
+        }
+        body.push_str("</table></form>");
+        Ok::<_, Error>((body, live))
+    }
+    .await;
+    match out {
+        Ok((body, live)) => Html(page("Experiments", live, &body)).into_response(),
+        Err(e) => ApiError(e).into_response(),
+    }
+}
 
 /// `GET /experiments/{id}`: details and learning curves.
 pub async fn experiment(
@@ -175,16 +268,15 @@ pub async fn experiment(
     headers: HeaderMap,
     Path(id): Path<String>,
 ) -> Response {
-    let t = match auth::tenant(&s, &headers).await {
+    let t = match page_tenant(&s, &headers).await {
         Ok(t) => t,
-        Err(Error::Unauthenticated(_)) => return Redirect::to("/login").into_response(),
-        Err(e) => return ApiError(e).into_response(),
+        Err(r) => return r,
     };
     let e = match s.store.experiment(&t.id, &id).await {
         Ok(e) => e,
         Err(e) => return ApiError(e).into_response(),
     };
-    let keys: Vec<String> = CURVES.iter().map(|c| c.1.to_string()).collect();
+    let keys: Vec<String> = DEFAULT_KEYS.iter().map(|k| k.to_string()).collect();
     let series = match s.store.series_downsampled(&e.id, &keys, 0, 400).await {
         Ok(v) => v,
         Err(e) => return ApiError(e).into_response(),
@@ -206,8 +298,12 @@ pub async fn experiment(
         let _ = write!(body, "<p>tags: {}</p>", esc(&e.tags().join(", ")));
     }
     body.push_str("<div class=\"charts\">");
-    for ((title, _), s) in CURVES.iter().zip(&series) {
-        body.push_str(&line_chart(title, &s.points, 520, 220));
+    for (key, s) in DEFAULT_KEYS.iter().zip(series) {
+        let line = Line {
+            label: String::new(),
+            points: s.points,
+        };
+        body.push_str(&metric_chart(key, &[line], 0.0, (520.0, 260.0)));
     }
     body.push_str("</div>");
     if let Ok(Some(_)) = s
@@ -234,6 +330,7 @@ pub async fn experiment(
     let _ = write!(
         body,
         "<p>{policy}\
+         <a href=\"/compare?ids={id}\">every metric</a> · \
          <a href=\"/api/v1/experiments/{id}/metrics?max_points=500\">metrics (JSON)</a> · \
          <a href=\"/api/v1/experiments/{id}/checkpoints\">checkpoints (JSON)</a></p>\
          <details><summary>spec</summary><pre>{spec}</pre></details>",
@@ -274,5 +371,34 @@ pub async fn eval_plot(
         )
             .into_response(),
         Err(e) => ApiError(e).into_response(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_read_as_utc_dates_and_durations() {
+        assert_eq!(utc(0), "1970-01-01 00:00");
+        // 2026-12-18 00:40:00 UTC (date -d @1797554400).
+        assert_eq!(utc(1_797_554_400_000), "2026-12-18 00:40");
+        // A leap day.
+        assert_eq!(utc(951_782_400_000), "2000-02-29 00:00");
+        assert_eq!(duration(12_400), "12 s");
+        assert_eq!(duration(185_000), "3 min 05 s");
+        assert_eq!(duration(3_725_000), "1 h 02 min");
+    }
+
+    #[test]
+    fn a_bad_state_filter_names_its_parameter() {
+        assert!(matches!(
+            list_filters("state=bogus"),
+            Err(Error::InvalidArgument { field, .. }) if field == "state"
+        ));
+        assert_eq!(
+            list_filters("state=&q=+ppo+").unwrap(),
+            (None, "ppo".to_string())
+        );
     }
 }

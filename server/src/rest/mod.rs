@@ -4,10 +4,11 @@
 
 pub mod api;
 pub mod auth;
+pub mod charts;
+pub mod compare;
 pub mod error;
 pub mod html;
 pub mod ops;
-pub mod svg;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -26,6 +27,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/", get(html::index))
         .route("/login", get(html::login_page).post(html::login))
         .route("/logout", post(html::logout))
+        .route("/compare", get(compare::compare))
         .route("/experiments/{id}", get(html::experiment))
         .route("/experiments/{id}/eval.svg", get(html::eval_plot))
         .route("/api/v1/experiments", get(api::list_experiments))
