@@ -1,4 +1,5 @@
-"""Shared fixtures: the repository's specs, and a policy trained by the real `coalition` CLI."""
+"""Shared fixtures: the repository's specs, a policy trained by the real `coalition` CLI, and a
+real `coalition serve`."""
 
 from __future__ import annotations
 
@@ -48,3 +49,37 @@ def trained_policy(tmp_path_factory) -> Path:
         capture_output=True,
     )
     return out / "run" / "policy.safetensors"
+
+
+def small_quick_spec(name: str = "py-client") -> dict:
+    """`specs/quick.toml` cut to a few seconds of training, evaluated and checkpointed every
+    iteration."""
+    spec = spec_dict("quick")
+    spec.update(name=name, budget_env_steps=2 * 16 * 256, eval_interval=1, eval_episodes=1, checkpoint_interval=1)
+    spec["bc"]["pretrain_updates"] = 200
+    spec["dataset"]["episodes_per_scenario"] = 2
+    return spec
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    """A server on free loopback ports with one local worker: its gRPC address (a URL), its
+    HTTP address (host:port) and a tenant's key."""
+    data = tmp_path_factory.mktemp("serve")
+    made = subprocess.run(
+        [str(coalition_bin()), "tenant", "create", "py", "--data", str(data), "--json"],
+        check=True, capture_output=True, text=True,
+    )
+    key = json.loads(made.stdout)["key"]
+    proc = subprocess.Popen(
+        [str(coalition_bin()), "serve", "--data", str(data), "--grpc-addr", "127.0.0.1:0",
+         "--http-addr", "127.0.0.1:0", "--workers", "1", "--threads", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    try:
+        listening = json.loads(proc.stdout.readline())
+        assert listening["event"] == "listening"
+        yield f"http://{listening['grpc']}", listening["http"], key
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)

@@ -3,50 +3,15 @@ submit a TOML spec, watch it to the end, read the metrics, download the policy a
 
 from __future__ import annotations
 
-import json
-import subprocess
-
 import numpy as np
 import pytest
 
 import coalition
-from conftest import REPO, coalition_bin, spec_dict
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """A server on free loopback ports with one local worker, and a tenant's key."""
-    data = tmp_path_factory.mktemp("serve")
-    made = subprocess.run(
-        [str(coalition_bin()), "tenant", "create", "py", "--data", str(data), "--json"],
-        check=True, capture_output=True, text=True,
-    )
-    key = json.loads(made.stdout)["key"]
-    proc = subprocess.Popen(
-        [str(coalition_bin()), "serve", "--data", str(data), "--grpc-addr", "127.0.0.1:0",
-         "--http-addr", "127.0.0.1:0", "--workers", "1", "--threads", "1"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-    )
-    try:
-        listening = json.loads(proc.stdout.readline())
-        assert listening["event"] == "listening"
-        yield f"http://{listening['grpc']}", key
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
-
-
-def small_quick_spec() -> dict:
-    """`specs/quick.toml` cut to a few seconds of training."""
-    spec = spec_dict("quick")
-    spec.update(name="py-client", budget_env_steps=2 * 16 * 256, eval_interval=1, eval_episodes=1, checkpoint_interval=1)
-    spec["bc"]["pretrain_updates"] = 200
-    spec["dataset"]["episodes_per_scenario"] = 2
-    return spec
+from conftest import REPO, small_quick_spec
 
 
 def test_a_toml_spec_trains_to_a_policy_that_acts(server, tmp_path):
-    address, key = server
+    address, _, key = server
     with coalition.Client(address, key) as c:
         e = c.submit(small_quick_spec(), tags=["python"])
         assert coalition.state_name(e) in ("queued", "running") and e.name == "py-client"
@@ -82,7 +47,7 @@ def test_a_toml_spec_trains_to_a_policy_that_acts(server, tmp_path):
 
 
 def test_refusals_name_the_field(server):
-    address, key = server
+    address, _, key = server
     with coalition.Client(address, key) as c:
         bad = small_quick_spec()
         bad["env"]["coalitions"] = 0

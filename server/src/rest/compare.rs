@@ -111,7 +111,7 @@ fn spec_fields(spec_toml: &str) -> BTreeMap<String, String> {
     out
 }
 
-/// The specs table: one row per field, a column per run, differing rows first and marked.
+/// The specs side by side: the fields that differ (marked), then the rest folded away.
 fn spec_table(runs: &[Experiment]) -> String {
     let fields: Vec<BTreeMap<String, String>> =
         runs.iter().map(|e| spec_fields(&e.spec_toml)).collect();
@@ -120,28 +120,30 @@ fn spec_table(runs: &[Experiment]) -> String {
     let (differ, same): (Vec<&String>, Vec<&String>) = names
         .into_iter()
         .partition(|n| fields.iter().any(|f| value(f, n) != value(&fields[0], n)));
-    let mut s = format!(
-        "<h2>Specs</h2><p>{} of {} fields differ.</p><table class=\"spec\"><tr><th>field</th>",
-        differ.len(),
-        differ.len() + same.len()
-    );
-    for e in runs {
-        let _ = write!(s, "<th>{}</th>", esc(&e.name));
-    }
-    s.push_str("</tr>");
-    for (n, class) in differ
+    let head: String = runs
         .iter()
-        .map(|n| (n, " class=\"diff\""))
-        .chain(same.iter().map(|n| (n, "")))
-    {
-        let _ = write!(s, "<tr{class}><td><code>{}</code></td>", esc(n));
-        for f in &fields {
-            let _ = write!(s, "<td><code>{}</code></td>", esc(&value(f, n)));
+        .map(|e| format!("<th>{}</th>", esc(&e.name)))
+        .collect();
+    let rows = |names: &[&String], class: &str| -> String {
+        let mut s = format!("<table class=\"spec\"><tr><th>field</th>{head}</tr>");
+        for n in names {
+            let _ = write!(s, "<tr{class}><td><code>{}</code></td>", esc(n));
+            for f in &fields {
+                let _ = write!(s, "<td><code>{}</code></td>", esc(&value(f, n)));
+            }
+            s.push_str("</tr>");
         }
-        s.push_str("</tr>");
-    }
-    s.push_str("</table>");
-    s
+        s.push_str("</table>");
+        s
+    };
+    format!(
+        "<h2>Specs</h2><p>{} of {} fields differ.</p>{}<details><summary>the {} fields that are the same</summary>{}</details>",
+        differ.len(),
+        differ.len() + same.len(),
+        rows(&differ, " class=\"diff\""),
+        same.len(),
+        rows(&same, "")
+    )
 }
 
 /// The form that re-draws the comparison: the runs (hidden), the smoothing slider and the

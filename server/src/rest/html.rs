@@ -313,7 +313,7 @@ pub async fn experiment(
     {
         let _ = write!(
             body,
-            "<h2>Latest evaluation path</h2><img src=\"/experiments/{}/eval.svg\" alt=\"evaluation path\" width=\"600\">",
+            "<h2>Latest evaluation path</h2><img src=\"/experiments/{}/eval.svg\" alt=\"evaluation path\" style=\"max-width:100%\">",
             esc(&e.id)
         );
     }

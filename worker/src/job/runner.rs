@@ -12,8 +12,9 @@ use tokio::sync::mpsc;
 use super::Control;
 use crate::interrupt;
 use crate::rl::drive::{self, Ended, Flow, RunHooks};
-use crate::rl::plot::{PathTrial, path_plot};
 use crate::rl::{ExperimentConfig, IterationSummary, MetricSink, TrainError, Trainer};
+use crate::sim::Warehouse;
+use crate::sim::render::render_svg;
 use crate::threads::Threads;
 
 /// What the trainer thread tells the job loop.
@@ -101,22 +102,19 @@ fn build(cfg: ExperimentConfig, checkpoint: Option<&Path>) -> Result<Trainer, Tr
 fn eval_plot(trainer: &mut Trainer) -> Result<String, TrainError> {
     let seed = trainer.config().seed ^ 0x5eed_e7a1;
     let rep = trainer.evaluate(1, seed, true)?;
-    let trials: Vec<PathTrial> = rep
+    let layout = trainer.config().env.layout;
+    let trajectories: Vec<_> = rep
         .episodes
         .iter()
-        .map(|e| PathTrial {
-            points: e.trajectory.clone().unwrap_or_default(),
-            targets: e.targets.clone(),
-            success: e.success,
-        })
+        .filter_map(|e| crate::rl::sim_env::trajectory(e, layout))
         .collect();
-    let ok = trials.iter().filter(|t| t.success).count();
+    let ok = rep.episodes.iter().filter(|e| e.success).count();
     let title = format!(
         "evaluation at {} env steps: {ok}/{} reached all targets",
         trainer.env_steps(),
-        trials.len()
+        rep.episodes.len()
     );
-    Ok(path_plot(&title, &trials))
+    Ok(render_svg(&Warehouse::new(layout), &trajectories, &title))
 }
 
 /// The job's side of [`drive::run`]: metrics and files become [`Event`]s for the async side;

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::bail;
 
-use crate::rl::{self, EpisodeSummary, VecEnv, plot, sim_env::SimEnv};
+use crate::rl::{self, EpisodeSummary, VecEnv, sim_env::SimEnv};
 use crate::sim::{Layout, TargetSelection};
 
 /// Evaluates a policy file on `layout` (or its own), `episodes` deterministic episodes.
@@ -67,42 +67,31 @@ pub fn eval_text(s: &EpisodeSummary, lname: &str) -> String {
 
 /// The first (up to 8) evaluation episodes of `rep` drawn over the layout `lname`, as SVG.
 pub fn paths_svg(rep: &rl::EvalReport, lname: &str) -> anyhow::Result<String> {
-    use crate::sim::{Target, Trajectory, TrajectoryPoint, Warehouse};
+    let done = rep.episodes.iter().take(8).filter(|e| e.success).count();
+    let drawn = rep.episodes.len().min(8);
+    let title = format!("{lname} layout, {drawn} evaluation episodes, {done} completed");
+    render_episodes(rep, lname, 8, &title)
+}
+
+/// The first `n` recorded episodes of `rep` over the layout `lname` (`sim::render`: the plan
+/// zoomed to the paths, and the UAV's altitude along its path).
+fn render_episodes(
+    rep: &rl::EvalReport,
+    lname: &str,
+    n: usize,
+    title: &str,
+) -> anyhow::Result<String> {
     let layout: Layout = lname.parse()?;
-    let trajectories: Vec<Trajectory> = rep
+    let trajectories: Vec<_> = rep
         .episodes
         .iter()
-        .take(8)
-        .filter_map(|e| {
-            let points = e.trajectory.as_ref()?.iter().map(|p| TrajectoryPoint {
-                ugv: [p[0], p[1], p[2]],
-                uav: [p[3], p[4], p[5]],
-                docked: p[6] > 0.5,
-            });
-            Some(Trajectory {
-                layout,
-                targets: e
-                    .targets
-                    .iter()
-                    .map(|t| Target {
-                        pos: [t[0], t[1], t[2]],
-                        high: t[3] > 0.5,
-                        reached: false,
-                    })
-                    .collect(),
-                points: points.collect(),
-            })
-        })
+        .take(n)
+        .filter_map(|e| rl::sim_env::trajectory(e, layout))
         .collect();
-    let done = rep.episodes.iter().take(8).filter(|e| e.success).count();
-    let title = format!(
-        "{lname} layout, {} evaluation episodes, {done} completed",
-        trajectories.len()
-    );
     Ok(crate::sim::render::render_svg(
-        &Warehouse::new(layout),
+        &crate::sim::Warehouse::new(layout),
         &trajectories,
-        &title,
+        title,
     ))
 }
 
@@ -162,23 +151,12 @@ impl PathTestCounts {
 
 /// The Fig. 12 path plot of [`path_test_trials`], and what its trials show.
 pub fn path_test_svg(policy: &Path, title: &str) -> anyhow::Result<(String, PathTestCounts)> {
-    let (rep, _) = path_test_trials(policy, None)?;
+    let (rep, lname) = path_test_trials(policy, None)?;
     let counts = PathTestCounts::of(&rep);
-    let trials: Vec<plot::PathTrial> = rep
-        .episodes
-        .iter()
-        .map(|e| plot::PathTrial {
-            points: e.trajectory.clone().unwrap_or_default(),
-            targets: e.targets.clone(),
-            success: e.success,
-        })
-        .collect();
-    let svg = plot::path_plot(
-        &format!(
-            "{title}: {}/{} trials reached both targets",
-            counts.both, counts.trials
-        ),
-        &trials,
+    let title = format!(
+        "{title}: {}/{} trials reached both targets",
+        counts.both, counts.trials
     );
+    let svg = render_episodes(&rep, &lname, rep.episodes.len(), &title)?;
     Ok((svg, counts))
 }

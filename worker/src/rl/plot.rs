@@ -1,6 +1,5 @@
-//! Plain SVG figures for the command line, the reproduction report and the dashboard: line
-//! charts of metric series and the top-down path plot of paper Fig. 12. No dependencies; text
-//! in, text out.
+//! Plain SVG line charts of metric series for the command line, the reproduction report and
+//! the dashboard (paths are drawn by `sim::render`). No dependencies; text in, text out.
 
 use std::fmt::Write;
 
@@ -87,9 +86,13 @@ impl<'a> Chart<'a> {
                 .flat_map(|s| s.points.iter())
                 .filter(|p| p.0.is_finite() && p.1.is_finite())
         };
-        let (x0, x1) = span(finite().map(|p| p.0)).unwrap_or((0.0, 1.0));
-        let x_ticks = nice_ticks(x0, x1.max(x0 + 1.0), 5);
-        let (x0, x1) = (x0, x1.max(x0 + 1.0));
+        // Training curves start at step 0 (a run's first point is at its first iteration).
+        let (x0, x1) = match span(finite().map(|p| p.0)) {
+            Some((lo, hi)) => (lo.min(0.0), hi),
+            None => (0.0, 1.0),
+        };
+        let x1 = if x1 - x0 < 1e-9 { x0 + 1.0 } else { x1 };
+        let x_ticks = nice_ticks(x0, x1, 5);
         let (y0, y1) = match self.y_range {
             Some(range) => range,
             None => y_axis(span(finite().map(|p| p.1))),
@@ -322,104 +325,6 @@ fn fmt_value(v: f64) -> String {
         let digits = (3 - a.max(1e-300).log10().floor() as i32).clamp(0, 6) as usize;
         format!("{v:.digits$}")
     }
-}
-
-/// One episode's path for [`path_plot`]: `[ugv x, y, z, uav x, y, z, docked]` per step and the
-/// targets `[x, y, z, high]`.
-#[derive(Debug, Clone)]
-pub struct PathTrial {
-    /// Trajectory points.
-    pub points: Vec<[f32; 7]>,
-    /// Targets.
-    pub targets: Vec<[f32; 4]>,
-    /// Whether the episode reached all targets.
-    pub success: bool,
-}
-
-/// Top-down view (x, y in [−25, 25] m) of several trials: UGV paths blue, UAV paths red
-/// (darker while docked, lighter and dashed while airborne), targets as green (high) or
-/// olive (low) circles; the cross walls are drawn for orientation.
-pub fn path_plot(title: &str, trials: &[PathTrial]) -> String {
-    let size = 600.0;
-    let m = 30.0;
-    let sc = (size - 2.0 * m) / 50.0;
-    let px = |x: f32| m + (x as f64 + 25.0) * sc;
-    let py = |y: f32| size - m - (y as f64 + 25.0) * sc;
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{size}" height="{}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/><text x="{}" y="18" text-anchor="middle" font-size="14">{}</text><rect x="{m}" y="{m}" width="{}" height="{}" fill="none" stroke="#444" stroke-width="2"/><line x1="{}" x2="{}" y1="{m}" y2="{}" stroke="#999" stroke-width="3"/><line x1="{m}" x2="{}" y1="{}" y2="{}" stroke="#999" stroke-width="3"/>"##,
-        size + 20.0,
-        size / 2.0,
-        esc(title),
-        size - 2.0 * m,
-        size - 2.0 * m,
-        px(0.0),
-        px(0.0),
-        size - m,
-        size - m,
-        py(0.0),
-        py(0.0)
-    );
-    for tr in trials {
-        let ugv: Vec<String> = tr
-            .points
-            .iter()
-            .map(|p| format!("{:.1},{:.1}", px(p[0]), py(p[1])))
-            .collect();
-        let _ = write!(
-            s,
-            r##"<polyline fill="none" stroke="#1f77b4" stroke-width="2" opacity="0.8" points="{}"/>"##,
-            ugv.join(" ")
-        );
-        // UAV: split into docked / airborne runs.
-        let mut run: Vec<String> = Vec::new();
-        let mut docked = tr.points.first().map(|p| p[6] > 0.5).unwrap_or(true);
-        let flush = |s: &mut String, run: &mut Vec<String>, docked: bool| {
-            if run.len() > 1 {
-                let style = if docked {
-                    r##"stroke="#d62728" stroke-width="1""##
-                } else {
-                    r##"stroke="#ff7f7f" stroke-width="1.6" stroke-dasharray="4 2""##
-                };
-                let _ = write!(
-                    s,
-                    r#"<polyline fill="none" {style} points="{}"/>"#,
-                    run.join(" ")
-                );
-            }
-            let last = run.last().cloned();
-            run.clear();
-            if let Some(l) = last {
-                run.push(l);
-            }
-        };
-        for p in &tr.points {
-            let d = p[6] > 0.5;
-            if d != docked {
-                flush(&mut s, &mut run, docked);
-                docked = d;
-            }
-            run.push(format!("{:.1},{:.1}", px(p[3]), py(p[4])));
-        }
-        flush(&mut s, &mut run, docked);
-        for g in &tr.targets {
-            let c = if g[3] > 0.5 { "#2ca02c" } else { "#bcbd22" };
-            let _ = write!(
-                s,
-                r#"<circle cx="{:.1}" cy="{:.1}" r="5" fill="none" stroke="{c}" stroke-width="2"/>"#,
-                px(g[0]),
-                py(g[1])
-            );
-        }
-    }
-    let _ = write!(
-        s,
-        r##"<text x="{m}" y="{}">blue: UGV; red: UAV (solid docked, dashed airborne); green: high target, olive: low target</text></svg>"##,
-        size + 12.0
-    );
-    s.push('\n');
-    s
 }
 
 #[cfg(test)]

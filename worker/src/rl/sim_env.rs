@@ -3,7 +3,9 @@
 
 use super::env::{EnvGroup, EpisodeStats, VecEnv};
 use crate::demo::Demonstrator;
-use crate::sim::{EpisodeInfo, SimConfig, VecSim, WorldGroup};
+use crate::sim::{
+    EpisodeInfo, Layout, SimConfig, Target, Trajectory, TrajectoryPoint, VecSim, WorldGroup,
+};
 use crate::threads::Threads;
 
 /// A [`VecSim`] seen as a [`VecEnv`].
@@ -96,6 +98,30 @@ pub fn episode_stats(e: &EpisodeInfo) -> EpisodeStats {
         trajectory,
         targets,
     }
+}
+
+/// The recorded path of an episode (if recorded) back as the simulator's [`Trajectory`] on
+/// `layout`, for [`crate::sim::render::render_svg`]; targets are marked reached when the
+/// episode succeeded.
+pub fn trajectory(e: &EpisodeStats, layout: Layout) -> Option<Trajectory> {
+    let points = e.trajectory.as_ref()?.iter().map(|p| TrajectoryPoint {
+        ugv: [p[0], p[1], p[2]],
+        uav: [p[3], p[4], p[5]],
+        docked: p[6] > 0.5,
+    });
+    Some(Trajectory {
+        layout,
+        targets: e
+            .targets
+            .iter()
+            .map(|t| Target {
+                pos: [t[0], t[1], t[2]],
+                high: t[3] > 0.5,
+                reached: e.success,
+            })
+            .collect(),
+        points: points.collect(),
+    })
 }
 
 impl VecEnv for SimEnv {
