@@ -130,10 +130,15 @@ fn if_none_match(headers: &HeaderMap, etag: &str) -> bool {
 
 /// Fraction of the budget done, [0, 1].
 pub fn progress(e: &store::Experiment) -> f64 {
-    if e.budget_env_steps <= 0 {
+    fraction(e.env_steps, e.budget_env_steps)
+}
+
+/// `steps` of `budget`, in [0, 1].
+pub fn fraction(steps: i64, budget: i64) -> f64 {
+    if budget <= 0 {
         0.0
     } else {
-        (e.env_steps as f64 / e.budget_env_steps as f64).clamp(0.0, 1.0)
+        (steps as f64 / budget as f64).clamp(0.0, 1.0)
     }
 }
 

@@ -12,13 +12,14 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use serde::Deserialize;
 
-use super::api::progress;
+use super::api::fraction;
 use super::auth;
 use super::charts::{DEFAULT_KEYS, Line, metric_chart};
 use super::error::ApiError;
 use crate::error::Error;
 use crate::state::AppState;
-use crate::store::{ArtifactKind, ExperimentState, Tenant};
+use crate::store::Summary;
+use crate::store::{ArtifactKind, Experiment, ExperimentState, Tenant};
 
 /// Escapes `s` for HTML text and attribute values.
 pub fn esc(s: &str) -> String {
@@ -157,6 +158,14 @@ fn duration(ms: i64) -> String {
     }
 }
 
+/// Env steps done as the metric stream has them (the latest iteration's report), or as the
+/// last heartbeat left them in the row, whichever is further.
+fn live_steps(e: &Experiment, summary: Option<&Summary>) -> i64 {
+    summary
+        .and_then(|m| m.reported_steps)
+        .map_or(e.env_steps, |r| r.max(e.env_steps))
+}
+
 /// The list page's filters: `state` (one of the states) and `q` (part of the name).
 fn list_filters(query: &str) -> Result<(Option<ExperimentState>, String), Error> {
     let (mut state, mut q) = (None, String::new());
@@ -233,6 +242,7 @@ pub async fn index(
                 ),
                 None => "<td>–</td><td>–</td><td>–</td>".into(),
             };
+            let done = fraction(live_steps(e, summaries.get(&e.id)), e.budget_env_steps);
             let took = e
                 .started_at
                 .map_or("–".into(), |st| duration(e.finished_at.unwrap_or(e.updated_at) - st));
@@ -244,8 +254,8 @@ pub async fn index(
                 id = esc(&e.id),
                 name = esc(&e.name),
                 state = esc(&e.state),
-                bar = bar(progress(e)),
-                pct = progress(e) * 100.0,
+                bar = bar(done),
+                pct = done * 100.0,
                 created = utc(e.created_at),
                 a = e.attempt,
                 m = e.max_attempts,
@@ -281,15 +291,20 @@ pub async fn experiment(
         Ok(v) => v,
         Err(e) => return ApiError(e).into_response(),
     };
+    let summary = match s.store.summaries(std::slice::from_ref(&e.id)).await {
+        Ok(mut m) => m.remove(&e.id),
+        Err(e) => return ApiError(e).into_response(),
+    };
+    let steps = live_steps(&e, summary.as_ref());
     let mut body = format!(
         "<h1>{}</h1><p>state <b>{}</b> · attempt {}/{} · {} / {} env steps {}</p>",
         esc(&e.name),
         esc(&e.state),
         e.attempt,
         e.max_attempts,
-        e.env_steps,
+        steps,
         e.budget_env_steps,
-        bar(progress(&e))
+        bar(fraction(steps, e.budget_env_steps))
     );
     if let Some(err) = &e.error {
         let _ = write!(body, "<p class=\"err\">{}</p>", esc(err));

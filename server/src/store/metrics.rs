@@ -54,6 +54,9 @@ pub struct Summary {
     pub has_policy: bool,
     /// The latest complete evaluation.
     pub latest_eval: Option<Evaluation>,
+    /// Env steps of the latest training iteration reported (its `charts/SPS` point): ahead
+    /// of the row's `env_steps`, which moves at heartbeats.
+    pub reported_steps: Option<i64>,
 }
 
 /// The keys [`Evaluation`] is read from, in its field order.
@@ -225,11 +228,14 @@ impl Store {
                     (SELECT MAX(step) FROM checkpoints
                        WHERE experiment_id = e.id AND kind = 'checkpoint'),
                     EXISTS (SELECT 1 FROM checkpoints WHERE experiment_id = e.id AND kind = 'policy'),
-                    {}, {}, {}
+                    {}, {}, {},
+                    (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ?{}
+                       ORDER BY step DESC LIMIT 1)
                  FROM experiments e WHERE e.id IN ({marks})",
                 latest(n + 1),
                 latest(n + 2),
-                latest(n + 3)
+                latest(n + 3),
+                n + 4
             );
             type Row = (
                 String,
@@ -241,6 +247,7 @@ impl Store {
                 Option<f64>,
                 Option<i64>,
                 Option<f64>,
+                Option<i64>,
             );
             let mut q = sqlx::query_as::<_, Row>(sqlx::AssertSqlSafe(sql));
             for id in chunk {
@@ -249,7 +256,10 @@ impl Store {
             for k in EVAL_KEYS {
                 q = q.bind(k);
             }
-            for (id, ckpt, policy, s0, v0, s1, v1, s2, v2) in q.fetch_all(&self.pool).await? {
+            q = q.bind(keys::SPS);
+            for (id, ckpt, policy, s0, v0, s1, v1, s2, v2, reported) in
+                q.fetch_all(&self.pool).await?
+            {
                 // The trainer writes the three keys at one step; anything else is not one
                 // evaluation (as in `latest_evaluation`).
                 let eval = match (s0, v0, s1, v1, s2, v2) {
@@ -271,6 +281,7 @@ impl Store {
                         checkpoint_step: ckpt,
                         has_policy: policy,
                         latest_eval: eval,
+                        reported_steps: reported,
                     },
                 );
             }

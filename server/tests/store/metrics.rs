@@ -120,6 +120,18 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys() {
     assert_eq!(sums[&other].latest_eval.unwrap().step, 5);
     assert_eq!(sums[&other].checkpoint_step, None);
     assert!(!sums[&other].has_policy);
+    // The steps the metric stream has reached (its throughput points), ahead of heartbeats.
+    assert_eq!(sums[&other].reported_steps, None);
+    t.store()
+        .report_metrics(&other, &l2.token, &pts("charts/SPS", [256, 512], |_| 900.0))
+        .await
+        .unwrap();
+    let sums = t
+        .store()
+        .summaries(std::slice::from_ref(&other))
+        .await
+        .unwrap();
+    assert_eq!(sums[&other].reported_steps, Some(512));
 }
 
 #[tokio::test]
