@@ -1,6 +1,8 @@
 //! The file a policy download serves, in the format asked for: the stored
 //! `policy.safetensors` itself, or its ONNX model, made from it on the first request and kept
-//! beside it (so REST ranges, gRPC offsets and ETags work on it as on any artifact).
+//! beside it (so REST ranges, gRPC offsets and ETags work on it as on any artifact); or, for
+//! an ended run, the policy of its latest checkpoint (a cancelled or failed run has no
+//! exported policy), made the same way as `coalition export --checkpoint`.
 
 use std::path::{Path, PathBuf};
 
@@ -63,28 +65,63 @@ pub async fn served_file(
             size: p.size_bytes as u64,
             sha256: p.sha256.clone(),
         }),
-        PolicyFormat::Onnx => tokio::task::spawn_blocking(move || onnx_beside(&stored))
-            .await
-            .map_err(|e| Error::Internal(format!("ONNX conversion task: {e}")))?,
+        PolicyFormat::Onnx => blocking(move || onnx_beside(&stored)).await,
     }
 }
 
-/// The ONNX model beside the policy file at `stored` (same name, `.onnx`), written through a
-/// temporary file and a rename the first time, so that concurrent first requests never see
-/// a partial file.
+/// The policy of the checkpoint at `checkpoint` in `format` (`dataset`: the run's τ_E file,
+/// when it trained on an uploaded one), made beside it on the first request.
+pub async fn from_checkpoint(
+    checkpoint: PathBuf,
+    dataset: Option<PathBuf>,
+    format: PolicyFormat,
+) -> Result<ServedFile> {
+    blocking(move || {
+        let policy = derived_beside(&checkpoint, "policy.safetensors", |tmp| {
+            coalition_worker::lab::policy_from_checkpoint(&checkpoint, dataset.as_deref(), tmp)
+        })?;
+        match format {
+            PolicyFormat::Safetensors => Ok(policy),
+            PolicyFormat::Onnx => onnx_beside(&policy.path),
+        }
+    })
+    .await
+}
+
+/// Runs a conversion off the async threads.
+async fn blocking(f: impl FnOnce() -> Result<ServedFile> + Send + 'static) -> Result<ServedFile> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| Error::Internal(format!("policy conversion task: {e}")))?
+}
+
+/// The ONNX model beside the policy file at `stored` (same name, `.onnx`).
 fn onnx_beside(stored: &Path) -> Result<ServedFile> {
-    let path = stored.with_extension("onnx");
+    derived_beside(stored, "onnx", |tmp| {
+        // The conversion `coalition export --onnx` runs.
+        coalition_worker::lab::onnx_from_policy(stored, tmp).map(|_| ())
+    })
+}
+
+/// The file `make` writes from `stored`, kept beside it with extension `ext`: written through
+/// a temporary file and a rename the first time, so that concurrent first requests never see
+/// a partial file.
+fn derived_beside(
+    stored: &Path,
+    ext: &str,
+    make: impl FnOnce(&Path) -> anyhow::Result<()>,
+) -> Result<ServedFile> {
+    let path = stored.with_extension(ext);
     if !path.exists() {
         // Unique per process and request, in the same directory so the rename is atomic.
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos());
-        let tmp = path.with_extension(format!("onnx.tmp-{}-{nanos}", std::process::id()));
-        // The conversion `coalition export --onnx` runs.
-        if let Err(e) = coalition_worker::lab::onnx_from_policy(stored, &tmp) {
+        let tmp = path.with_extension(format!("{ext}.tmp-{}-{nanos}", std::process::id()));
+        if let Err(e) = make(&tmp) {
             let _ = std::fs::remove_file(&tmp);
             return Err(Error::Internal(format!(
-                "converting the policy to ONNX: {e:#}"
+                "making the policy's {ext} file: {e:#}"
             )));
         }
         if let Err(e) = std::fs::rename(&tmp, &path) {

@@ -39,7 +39,8 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
         ..Default::default()
     })
     .await;
-    let c = s.client(&s.tenant("dave", 1, 10)).await;
+    let key = s.tenant("dave", 1, 10);
+    let c = s.client(&key).await;
     let e = c
         .create(create_req("long", tiny_spec("long", 100_000, 64, 2)))
         .await
@@ -49,6 +50,21 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
     })
     .await;
     assert!(running.checkpoint_step > 0);
+    let auth = format!("Bearer {key}");
+    let from_checkpoint = |query: &'static str| {
+        let (s, auth, id) = (&s, auth.clone(), e.id.clone());
+        async move {
+            s.get(
+                &format!("/api/v1/experiments/{id}/policy?from=checkpoint{query}"),
+                &[("Authorization", &auth)],
+            )
+            .await
+        }
+    };
+    // Not while it runs: its checkpoints still change, and its policy comes when it ends.
+    let early = from_checkpoint("").await;
+    assert_eq!(early.status, 400);
+    assert!(early.text().contains("`from`"), "{}", early.text());
     let x = c.cancel(&e.id).await.unwrap();
     assert!(x.cancel_requested);
     // Heartbeats come every lease_ttl / 4 = 0.5 s; an iteration takes milliseconds.
@@ -59,6 +75,28 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
         "the last checkpoint is kept"
     );
     assert!(!done.has_policy);
+    // The cancelled run's latest checkpoint, as a policy file (and as ONNX): what
+    // `coalition export --checkpoint` writes, made by the server on the first request.
+    let policy = from_checkpoint("").await;
+    assert_eq!(policy.status, 200, "{}", policy.text());
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&policy.body).unwrap();
+    let meta = meta.metadata().clone().unwrap();
+    assert_eq!(meta["format"], "coalition-policy/1");
+    assert_eq!(
+        from_checkpoint("").await.header("etag"),
+        policy.header("etag"),
+        "made once, then served as it is"
+    );
+    let onnx = from_checkpoint("&format=onnx").await;
+    assert_eq!(onnx.status, 200);
+    assert_ne!(onnx.body, policy.body);
+    let bad = s
+        .get(
+            &format!("/api/v1/experiments/{}/policy?from=elsewhere", e.id),
+            &[("Authorization", &auth)],
+        )
+        .await;
+    assert_eq!(bad.status, 400);
     // The worker is free again: the next experiment runs.
     let next = c
         .create(create_req("next", tiny_spec("next", 2, 32, 0)))

@@ -15,7 +15,7 @@ use tokio::io::{AsyncReadExt, AsyncSeekExt};
 use super::auth;
 use super::error::{ApiError, ApiResult};
 use crate::error::Error;
-use crate::policy_files::{PolicyFormat, served_file};
+use crate::policy_files::{self, PolicyFormat, served_file};
 use crate::state::AppState;
 use crate::store::{self, ArtifactKind, ExperimentState};
 
@@ -409,12 +409,45 @@ pub async fn policy(
 ) -> ApiResult<Response> {
     let format = PolicyFormat::parse(q.text("format").unwrap_or(""))?;
     let e = own_experiment(&s, &headers, &id).await?;
-    let p = s
-        .store
-        .latest_checkpoint(&e.id, ArtifactKind::Policy)
-        .await?
-        .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
-    let file = served_file(&p, s.store.artifact_path(&p.path), format).await?;
+    let file = match q.text("from").unwrap_or("policy") {
+        "policy" => {
+            let p = s
+                .store
+                .latest_checkpoint(&e.id, ArtifactKind::Policy)
+                .await?
+                .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
+            served_file(&p, s.store.artifact_path(&p.path), format).await?
+        }
+        // The policy of the latest checkpoint: what a cancelled or failed run leaves. Only
+        // once the run has ended, so its checkpoints no longer change.
+        "checkpoint" => {
+            if !e.state().is_terminal() {
+                return Err(ApiError(Error::invalid(
+                    "from",
+                    format!(
+                        "`checkpoint` needs an ended experiment (this one is {}); its policy is exported when it ends",
+                        e.state
+                    ),
+                )));
+            }
+            let c = s
+                .store
+                .latest_checkpoint(&e.id, ArtifactKind::Checkpoint)
+                .await?
+                .ok_or_else(|| Error::NotFound(format!("checkpoint of experiment `{}`", e.id)))?;
+            let dataset = e
+                .dataset_id
+                .as_ref()
+                .map(|d| s.store.artifact_path(&format!("datasets/{d}.bin")));
+            policy_files::from_checkpoint(s.store.artifact_path(&c.path), dataset, format).await?
+        }
+        other => {
+            return Err(ApiError(Error::invalid(
+                "from",
+                format!("must be `policy` or `checkpoint` (got `{other}`)"),
+            )));
+        }
+    };
     let size = file.size;
     let etag = format!("\"{}\"", file.sha256);
     if if_none_match(&headers, &etag) {

@@ -334,10 +334,22 @@ pub async fn experiment(
     }
     // The download link only where there is a policy to download (a queued, running or
     // cancelled run may have none yet; the link would lead to a JSON 404).
-    let policy = match s.store.latest_checkpoint(&e.id, ArtifactKind::Policy).await {
-        Ok(Some(_)) => format!(
+    // An ended run without one (cancelled, failed) offers the policy of its latest checkpoint.
+    let policy = match (&summary, e.state().is_terminal()) {
+        (Some(m), _) if m.has_policy => format!(
             "<a href=\"/api/v1/experiments/{id}/policy\">download policy</a> \
              (<a href=\"/api/v1/experiments/{id}/policy?format=onnx\">ONNX</a>) · ",
+            id = esc(&e.id)
+        ),
+        (
+            Some(Summary {
+                checkpoint_step: Some(step),
+                ..
+            }),
+            true,
+        ) => format!(
+            "<a href=\"/api/v1/experiments/{id}/policy?from=checkpoint\">download the policy of the latest checkpoint</a> \
+             (step {step}; <a href=\"/api/v1/experiments/{id}/policy?from=checkpoint&amp;format=onnx\">ONNX</a>) · ",
             id = esc(&e.id)
         ),
         _ => String::new(),

@@ -138,6 +138,7 @@ pub const OPENAPI: &str = r##"{
     "/api/v1/experiments/{id}/policy": {"get": {"summary": "The trained policy (safetensors, or ?format=onnx for its ONNX model: input obs [N, obs_dim], output action [N, act_dim]); supports a single Range (and If-Range); ETag and x-sha256 carry the file's SHA-256",
       "parameters": [{"$ref": "#/components/parameters/id"},
                      {"name": "format", "in": "query", "schema": {"type": "string", "enum": ["safetensors", "onnx"], "default": "safetensors"}},
+                     {"name": "from", "in": "query", "description": "`checkpoint`: the policy of the latest checkpoint of an ended run (a cancelled or failed one has no exported policy), as `coalition export --checkpoint` makes it", "schema": {"type": "string", "enum": ["policy", "checkpoint"], "default": "policy"}},
                      {"name": "Range", "in": "header", "schema": {"type": "string"}},
                      {"$ref": "#/components/parameters/ifNoneMatch"}],
       "responses": {"200": {"description": "The file"}, "206": {"description": "A range of the file"},
