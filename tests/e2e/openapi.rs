@@ -149,6 +149,12 @@ async fn every_route_answers_what_openapi_json_documents() {
     let auth = format!("Bearer {key}");
     let h = [("Authorization", auth.as_str())];
     let id = &e.id;
+    let listed = s
+        .get(&format!("/api/v1/experiments/{id}/checkpoints"), &h)
+        .await
+        .json();
+    let first = &listed["checkpoints"][0];
+    let file_url = first["download_url"].as_str().unwrap().to_string();
     // (the document's route, the URL asked, its headers, the status expected)
     type Case<'a> = (&'a str, String, &'a [(&'a str, &'a str)], u16);
     let cases: Vec<Case> = vec![
@@ -249,6 +255,30 @@ async fn every_route_answers_what_openapi_json_documents() {
             &h,
             400,
         ),
+        (
+            "/api/v1/experiments/{id}/policy",
+            format!("/api/v1/experiments/{id}/policy?from=checkpoint"),
+            &h,
+            200,
+        ),
+        (
+            "/api/v1/experiments/{id}/policy",
+            format!("/api/v1/experiments/{id}/policy?from=somewhere"),
+            &h,
+            400,
+        ),
+        (
+            "/api/v1/experiments/{id}/checkpoints/{checkpoint_id}/file",
+            file_url.clone(),
+            &h,
+            200,
+        ),
+        (
+            "/api/v1/experiments/{id}/checkpoints/{checkpoint_id}/file",
+            format!("/api/v1/experiments/{id}/checkpoints/ckpt_nope/file"),
+            &h,
+            404,
+        ),
         ("/api/v1/datasets", "/api/v1/datasets".into(), &h, 200),
         ("/api/v1/datasets", "/api/v1/datasets".into(), &[], 401),
         ("/healthz", "/healthz".into(), &[], 200),
@@ -259,6 +289,13 @@ async fn every_route_answers_what_openapi_json_documents() {
         assert_eq!(r.status, status, "{url}: {}", r.text());
         check(&doc, route, &r);
     }
+    // A listed artifact downloads as listed.
+    let file = s.get(&file_url, &h).await;
+    assert_eq!(sha256_hex(&file.body), first["sha256"].as_str().unwrap());
+    assert_eq!(
+        file.body.len() as u64,
+        first["size_bytes"].as_u64().unwrap()
+    );
     // Summary list items leave the spec out; `view=full` and the single GET carry it.
     let list = s.get("/api/v1/experiments", &h).await.json();
     assert!(list["experiments"][0].get("spec_toml").is_none());

@@ -15,7 +15,7 @@ use tokio::io::{AsyncReadExt, AsyncSeekExt};
 use super::auth;
 use super::error::{ApiError, ApiResult};
 use crate::error::Error;
-use crate::policy_files::{self, PolicyFormat, served_file};
+use crate::policy_files::{self, PolicyFormat, ServedFile, served_file};
 use crate::state::AppState;
 use crate::store::{self, ArtifactKind, ExperimentState};
 
@@ -336,6 +336,8 @@ pub struct CheckpointJson {
     size_bytes: i64,
     sha256: String,
     created_unix_ms: i64,
+    /// Where the file downloads.
+    download_url: String,
 }
 
 /// `GET /api/v1/experiments/{id}/checkpoints`
@@ -351,6 +353,7 @@ pub async fn checkpoints(
         .await?
         .into_iter()
         .map(|c| CheckpointJson {
+            download_url: format!("/api/v1/experiments/{}/checkpoints/{}/file", e.id, c.id),
             id: c.id,
             kind: c.kind,
             step: c.step,
@@ -360,6 +363,26 @@ pub async fn checkpoints(
         })
         .collect();
     json_with_etag(&headers, &serde_json::json!({"checkpoints": cs}))
+}
+
+/// `GET /api/v1/experiments/{id}/checkpoints/{checkpoint_id}/file`: one stored artifact (a
+/// training checkpoint to resume or export from, a policy, an evaluation plot), downloaded as
+/// the policy route sends files.
+pub async fn checkpoint_file(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path((id, checkpoint_id)): Path<(String, String)>,
+) -> ApiResult<Response> {
+    let e = own_experiment(&s, &headers, &id).await?;
+    let c = s.store.checkpoint(&e.id, &checkpoint_id).await?;
+    let ext = c.path.rsplit('.').next().unwrap_or("bin").to_string();
+    let file = ServedFile {
+        path: s.store.artifact_path(&c.path),
+        size: c.size_bytes as u64,
+        sha256: c.sha256.clone(),
+    };
+    let name = format!("{}-{}-{}.{ext}", e.id, c.kind, c.step);
+    Ok(send_file(&headers, file, &name).await?)
 }
 
 /// `GET /api/v1/datasets`
@@ -448,9 +471,17 @@ pub async fn policy(
             )));
         }
     };
+    let name = format!("{}-policy.{}", e.id, format.extension());
+    Ok(send_file(&headers, file, &name).await?)
+}
+
+/// Sends `file` as `name` with the download contract of every artifact route: a single
+/// `Range` (honoured under a matching `If-Range`), `ETag` = its SHA-256 (`If-None-Match` →
+/// 304) and `x-sha256`.
+async fn send_file(headers: &HeaderMap, file: ServedFile, name: &str) -> Result<Response, Error> {
     let size = file.size;
     let etag = format!("\"{}\"", file.sha256);
-    if if_none_match(&headers, &etag) {
+    if if_none_match(headers, &etag) {
         let mut resp = StatusCode::NOT_MODIFIED.into_response();
         if let Ok(v) = HeaderValue::from_str(&etag) {
             resp.headers_mut().insert(header::ETAG, v);
@@ -503,11 +534,7 @@ pub async fn policy(
     set(
         h,
         header::CONTENT_DISPOSITION,
-        format!(
-            "attachment; filename=\"{}-policy.{}\"",
-            e.id,
-            format.extension()
-        ),
+        format!("attachment; filename=\"{name}\""),
     );
     set(h, header::HeaderName::from_static("x-sha256"), file.sha256);
     if status == StatusCode::PARTIAL_CONTENT {

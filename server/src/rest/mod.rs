@@ -37,6 +37,10 @@ pub fn router(state: Arc<AppState>) -> Router {
             "/api/v1/experiments/{id}/checkpoints",
             get(api::checkpoints),
         )
+        .route(
+            "/api/v1/experiments/{id}/checkpoints/{checkpoint_id}/file",
+            get(api::checkpoint_file),
+        )
         .route("/api/v1/experiments/{id}/policy", get(api::policy))
         .route("/api/v1/datasets", get(api::datasets))
         .route("/healthz", get(ops::healthz))

@@ -95,9 +95,10 @@ pub const OPENAPI: &str = r##"{
         "properties": {"step": {"type": "integer"}, "completion_rate": {"type": "number"}, "mean_return": {"type": "number"}, "mean_steps": {"type": "number"}}},
       "Series": {"type": "object", "additionalProperties": false, "required": ["key", "steps", "values"], "properties": {"key": {"type": "string"},
         "steps": {"type": "array", "items": {"type": "integer"}}, "values": {"type": "array", "items": {"oneOf": [{"type": "number"}, {"type": "string", "enum": ["Infinity", "-Infinity"]}]}}}},
-      "Checkpoint": {"type": "object", "additionalProperties": false, "required": ["id", "kind", "step", "size_bytes", "sha256", "created_unix_ms"],
+      "Checkpoint": {"type": "object", "additionalProperties": false, "required": ["id", "kind", "step", "size_bytes", "sha256", "created_unix_ms", "download_url"],
         "properties": {"id": {"type": "string"}, "kind": {"type": "string", "enum": ["checkpoint", "policy", "eval_plot"]},
-        "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}},
+        "step": {"type": "integer"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"},
+        "download_url": {"type": "string", "description": "GET it for the file (Range, ETag as for the policy)"}}},
       "Dataset": {"type": "object", "additionalProperties": false, "required": ["id", "name", "size_bytes", "sha256", "created_unix_ms"],
         "properties": {"id": {"type": "string"}, "name": {"type": "string"}, "size_bytes": {"type": "integer"}, "sha256": {"type": "string"}, "created_unix_ms": {"type": "integer"}}}
     }
@@ -144,6 +145,14 @@ pub const OPENAPI: &str = r##"{
       "responses": {"200": {"description": "The file"}, "206": {"description": "A range of the file"},
                     "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"},
                     "400": {"$ref": "#/components/responses/BadRequest"}, "404": {"$ref": "#/components/responses/NotFound"}, "416": {"description": "Range not satisfiable"}}}},
+    "/api/v1/experiments/{id}/checkpoints/{checkpoint_id}/file": {"get": {"summary": "One stored artifact's file (a training checkpoint to resume or `coalition export --checkpoint` from, a policy, an evaluation plot); supports a single Range (and If-Range); ETag and x-sha256 carry its SHA-256",
+      "parameters": [{"$ref": "#/components/parameters/id"},
+                     {"name": "checkpoint_id", "in": "path", "required": true, "schema": {"type": "string"}},
+                     {"name": "Range", "in": "header", "schema": {"type": "string"}},
+                     {"$ref": "#/components/parameters/ifNoneMatch"}],
+      "responses": {"200": {"description": "The file"}, "206": {"description": "A range of the file"},
+                    "304": {"$ref": "#/components/responses/NotModified"}, "401": {"$ref": "#/components/responses/Unauthenticated"},
+                    "404": {"$ref": "#/components/responses/NotFound"}, "416": {"description": "Range not satisfiable"}}}},
     "/api/v1/datasets": {"get": {"summary": "The tenant's datasets",
       "parameters": [{"$ref": "#/components/parameters/ifNoneMatch"}],
       "responses": {"200": {"description": "Datasets", "content": {"application/json": {"schema": {"type": "object", "additionalProperties": false, "required": ["datasets"], "properties": {
