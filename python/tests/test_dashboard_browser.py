@@ -142,6 +142,11 @@ def test_a_researcher_compares_two_runs_and_sees_the_path(server, tmp_path):
             "[...document.querySelectorAll('tr.diff td:first-child')].map(td => td.textContent)"
         )
         assert "ppo.learning_rate" in differ and "name" in differ, differ
+        # Both runs' latest evaluation paths, loaded under the CSP.
+        widths = b.eval(
+            "[...document.querySelectorAll('figure img[src$=\"eval.svg\"]')].map(i => i.naturalWidth)"
+        )
+        assert len(widths) == 2 and min(widths) > 0, widths
         b.screenshot(SHOTS / "compare.png")
 
         # The experiment page shows the latest evaluation's path; the picture itself holds

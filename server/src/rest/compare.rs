@@ -1,6 +1,7 @@
 //! `GET /compare?ids=…`: a tenant's experiments side by side — their curves overlaid on one
-//! chart per metric (any stored key, picked in a form), TensorBoard's smoothing, and their
-//! specs with the fields that differ highlighted. Plain HTML forms, no script.
+//! chart per metric (any stored key, picked in a form), TensorBoard's smoothing, their latest
+//! evaluation paths, and their specs with the fields that differ highlighted. Plain HTML
+//! forms, no script.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write;
@@ -15,7 +16,7 @@ use super::error::ApiError;
 use super::html::{esc, page, page_tenant};
 use crate::error::Error;
 use crate::state::AppState;
-use crate::store::Experiment;
+use crate::store::{ArtifactKind, Experiment};
 
 /// Most experiments one comparison draws (the chart palette has 8 colours).
 pub const MAX_RUNS: usize = 8;
@@ -261,12 +262,36 @@ pub async fn compare(
             body.push_str(&metric_chart(key, &l, r.smooth, (540.0, 300.0)));
         }
         body.push_str("</div>");
+        // The runs' latest evaluation paths side by side, where they have one.
+        let mut paths = String::new();
+        for e in &runs {
+            if s.store
+                .latest_checkpoint(&e.id, ArtifactKind::EvalPlot)
+                .await?
+                .is_some()
+            {
+                let _ = write!(
+                    paths,
+                    "<figure style=\"margin:0\"><img src=\"/experiments/{id}/eval.svg\" alt=\"evaluation path of {name}\" style=\"max-width:520px\"><figcaption>{name}</figcaption></figure>",
+                    id = esc(&e.id),
+                    name = esc(&e.name)
+                );
+            }
+        }
+        if !paths.is_empty() {
+            let _ = write!(
+                body,
+                "<h2>Latest evaluation paths</h2><div class=\"charts\">{paths}</div>"
+            );
+        }
         body.push_str(&spec_table(&runs));
-        Ok::<_, Error>(body)
+        let live = runs.iter().any(|e| !e.state().is_terminal());
+        Ok::<_, Error>((body, live))
     }
     .await;
     match out {
-        Ok(body) => Html(page("Compare", false, &body)).into_response(),
+        // Refreshed like an experiment page while one of the runs is still going.
+        Ok((body, live)) => Html(page("Compare", live, &body)).into_response(),
         Err(e) => ApiError(e).into_response(),
     }
 }
