@@ -458,10 +458,13 @@ pub async fn policy(
                 .latest_checkpoint(&e.id, ArtifactKind::Checkpoint)
                 .await?
                 .ok_or_else(|| Error::NotFound(format!("checkpoint of experiment `{}`", e.id)))?;
-            let dataset = e
-                .dataset_id
-                .as_ref()
-                .map(|d| s.store.artifact_path(&format!("datasets/{d}.bin")));
+            let dataset = match &e.dataset_id {
+                Some(d) => Some(
+                    s.store
+                        .artifact_path(&s.store.dataset(&e.tenant_id, d).await?.path),
+                ),
+                None => None,
+            };
             policy_files::from_checkpoint(s.store.artifact_path(&c.path), dataset, format).await?
         }
         other => {

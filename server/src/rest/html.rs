@@ -18,8 +18,7 @@ use super::charts::{DEFAULT_KEYS, Line, metric_chart};
 use super::error::ApiError;
 use crate::error::Error;
 use crate::state::AppState;
-use crate::store::Summary;
-use crate::store::{ArtifactKind, Experiment, ExperimentState, Tenant};
+use crate::store::{ArtifactKind, Experiment, ExperimentState, Summary, Tenant};
 
 /// Escapes `s` for HTML text and attribute values.
 pub fn esc(s: &str) -> String {
