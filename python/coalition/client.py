@@ -166,10 +166,18 @@ class Client:
             for s in resp.series
         }
 
-    def download_policy(self, experiment_id: str, out: str | os.PathLike[str], format: str = "safetensors") -> str:
+    def download_policy(
+        self,
+        experiment_id: str,
+        out: str | os.PathLike[str],
+        format: str = "safetensors",
+        source: str = "policy",
+    ) -> str:
         """Writes the trained policy (`safetensors`, or `onnx`) to `out`; returns its SHA-256,
-        checked against the server's before the file is put in place."""
-        req = pb.DownloadPolicyRequest(id=experiment_id, format=format)
+        checked against the server's before the file is put in place. `source="checkpoint"`:
+        for an ended run, the policy of its latest checkpoint (a cancelled or failed run
+        exports none)."""
+        req = pb.DownloadPolicyRequest(id=experiment_id, format=format, source=source)
         chunks = self._call("DownloadPolicy", req, pb.DownloadChunk, stream=True)
         first = next(chunks, None)
         if first is None or first.WhichOneof("chunk") != "info":

@@ -37,6 +37,10 @@ def test_a_toml_spec_trains_to_a_policy_that_acts(server, tmp_path):
         assert len(sha) == 64 and out.stat().st_size > 0
         onnx = tmp_path / "policy.onnx"
         assert c.download_policy(e.id, onnx, format="onnx") != sha
+        # An ended run's latest checkpoint as a policy (what a cancelled run leaves).
+        from_ckpt = tmp_path / "from-checkpoint.safetensors"
+        assert len(c.download_policy(e.id, from_ckpt, source="checkpoint")) == 64
+        assert coalition.Policy.load(from_ckpt).obs_dim == coalition.Policy.load(out).obs_dim
 
     policy = coalition.Policy.load(out)
     env = coalition.make(REPO / "specs" / "quick.toml")

@@ -223,15 +223,18 @@ impl Client {
     /// Downloads the policy (safetensors) to `out`, resuming from a `.part` file left by an
     /// earlier try; returns its SHA-256 once it matches the server's.
     pub async fn download_policy(&self, id: &str, out: &Path) -> Result<String, ClientError> {
-        self.download_policy_as(id, out, "safetensors").await
+        self.download_policy_as(id, out, "safetensors", "policy")
+            .await
     }
 
-    /// [`Client::download_policy`] in `format`: `safetensors` or `onnx`.
+    /// [`Client::download_policy`] in `format` (`safetensors` or `onnx`) from `source`
+    /// (`policy`: the exported one; `checkpoint`: an ended run's latest checkpoint).
     pub async fn download_policy_as(
         &self,
         id: &str,
         out: &Path,
         format: &str,
+        source: &str,
     ) -> Result<String, ClientError> {
         use pb::download_chunk::Chunk;
         let part = out.with_extension("part");
@@ -243,6 +246,7 @@ impl Client {
                 id: id.into(),
                 offset,
                 format: format.into(),
+                source: source.into(),
             })
             .await?
             .into_inner();

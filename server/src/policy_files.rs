@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use sha2::Digest;
 
 use crate::error::{Error, Result};
-use crate::store::Checkpoint;
+use crate::store::{ArtifactKind, Checkpoint, Experiment, Store};
 
 /// The formats a policy is served in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -42,6 +42,70 @@ impl PolicyFormat {
     }
 }
 
+/// Where a downloaded policy comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PolicySource {
+    /// The policy the run exported (at its end, and at evaluations).
+    Exported,
+    /// The policy of the run's latest checkpoint, for a run that ended without one (cancelled,
+    /// failed).
+    Checkpoint,
+}
+
+impl PolicySource {
+    /// Parses request field `field`; empty means the exported policy.
+    pub fn parse(field: &str, s: &str) -> Result<Self> {
+        match s {
+            "" | "policy" => Ok(Self::Exported),
+            "checkpoint" => Ok(Self::Checkpoint),
+            other => Err(Error::invalid(
+                field,
+                format!("must be `policy` or `checkpoint` (got `{other}`)"),
+            )),
+        }
+    }
+}
+
+/// The file a download of `e`'s policy from `source` in `format` sends, and the env step it
+/// is of. A checkpoint's policy only for an ended run (`field` names the source in the
+/// refusal), whose checkpoints no longer change.
+pub async fn policy_file(
+    store: &Store,
+    e: &Experiment,
+    (source, field): (PolicySource, &str),
+    format: PolicyFormat,
+) -> Result<(ServedFile, u64)> {
+    let kind = match source {
+        PolicySource::Exported => ArtifactKind::Policy,
+        PolicySource::Checkpoint => ArtifactKind::Checkpoint,
+    };
+    if source == PolicySource::Checkpoint && !e.state().is_terminal() {
+        return Err(Error::invalid(
+            field,
+            format!(
+                "`checkpoint` needs an ended experiment (this one is {}); its policy is exported when it ends",
+                e.state
+            ),
+        ));
+    }
+    let c = store
+        .latest_checkpoint(&e.id, kind)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("{} of experiment `{}`", kind.as_str(), e.id)))?;
+    let stored = store.artifact_path(&c.path);
+    let file = match source {
+        PolicySource::Exported => served_file(&c, stored, format).await?,
+        PolicySource::Checkpoint => {
+            let dataset = match &e.dataset_id {
+                Some(d) => Some(store.artifact_path(&store.dataset(&e.tenant_id, d).await?.path)),
+                None => None,
+            };
+            from_checkpoint(stored, dataset, format).await?
+        }
+    };
+    Ok((file, c.step as u64))
+}
+
 /// A file to send: where it is, its size and SHA-256.
 #[derive(Debug)]
 pub struct ServedFile {
@@ -54,11 +118,7 @@ pub struct ServedFile {
 }
 
 /// The file of the policy `p` (whose file is at `stored`) in `format`.
-pub async fn served_file(
-    p: &Checkpoint,
-    stored: PathBuf,
-    format: PolicyFormat,
-) -> Result<ServedFile> {
+async fn served_file(p: &Checkpoint, stored: PathBuf, format: PolicyFormat) -> Result<ServedFile> {
     match format {
         PolicyFormat::Safetensors => Ok(ServedFile {
             path: stored,
@@ -71,7 +131,7 @@ pub async fn served_file(
 
 /// The policy of the checkpoint at `checkpoint` in `format` (`dataset`: the run's τ_E file,
 /// when it trained on an uploaded one), made beside it on the first request.
-pub async fn from_checkpoint(
+async fn from_checkpoint(
     checkpoint: PathBuf,
     dataset: Option<PathBuf>,
     format: PolicyFormat,

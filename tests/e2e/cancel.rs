@@ -87,6 +87,15 @@ async fn cancelling_a_running_experiment_stops_its_worker_and_keeps_the_checkpoi
         policy.header("etag"),
         "made once, then served as it is"
     );
+    // The same file over gRPC (`source`), as the Python client and `coalition download
+    // --from checkpoint` fetch it.
+    let out = s.dir.path().join("from-checkpoint.safetensors");
+    let sha = c
+        .download_policy_as(&e.id, &out, "safetensors", "checkpoint")
+        .await
+        .unwrap();
+    assert_eq!(std::fs::read(&out).unwrap(), policy.body);
+    assert_eq!(Some(format!("\"{sha}\"").as_str()), policy.header("etag"));
     let onnx = from_checkpoint("&format=onnx").await;
     assert_eq!(onnx.status, 200);
     assert_ne!(onnx.body, policy.body);

@@ -250,7 +250,10 @@ async fn the_policy_downloads_as_onnx_over_grpc_and_rest() {
     let (s, key, c, e) = finished_experiment().await;
     let auth = format!("Bearer {key}");
     let out = s.dir.path().join("policy.onnx");
-    let sha = c.download_policy_as(&e.id, &out, "onnx").await.unwrap();
+    let sha = c
+        .download_policy_as(&e.id, &out, "onnx", "policy")
+        .await
+        .unwrap();
     let onnx = std::fs::read(&out).unwrap();
     assert_eq!(sha256_hex(&onnx), sha);
     // ModelProto field 1 (ir_version, varint) = 8, then the producer name.
@@ -279,7 +282,7 @@ async fn the_policy_downloads_as_onnx_over_grpc_and_rest() {
     assert_eq!(bad.status, 400);
     assert!(String::from_utf8_lossy(&bad.body).contains("format"));
     let err = c
-        .download_policy_as(&e.id, &s.dir.path().join("x"), "pt")
+        .download_policy_as(&e.id, &s.dir.path().join("x"), "pt", "policy")
         .await
         .unwrap_err();
     assert!(err.to_string().contains("format"), "{err}");

@@ -132,6 +132,10 @@ pub struct DownloadArgs {
     /// `safetensors` or `onnx` (the deterministic policy, normaliser included).
     #[arg(long, default_value = "safetensors")]
     pub format: String,
+    /// `policy`: the one the run exported; `checkpoint`: the policy of an ended run's latest
+    /// checkpoint (a cancelled or failed run exports none).
+    #[arg(long, default_value = "policy")]
+    pub from: String,
 }
 
 /// `coalition datasets ...`
@@ -210,7 +214,9 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
                 let out = a
                     .out
                     .unwrap_or_else(|| PathBuf::from(format!("policy.{}", a.format)));
-                let sha = c.download_policy_as(&a.id, &out, &a.format).await?;
+                let sha = c
+                    .download_policy_as(&a.id, &out, &a.format, &a.from)
+                    .await?;
                 println!("{} sha256={sha}", out.display());
                 Ok(())
             }

@@ -11,11 +11,11 @@ use tonic::{Request, Response, Status, Streaming};
 use super::transfer::{self, DownloadStream};
 use super::{auth, convert, spec};
 use crate::error::{Error, Result, check_chars};
-use crate::policy_files::{PolicyFormat, served_file};
+use crate::policy_files::{PolicyFormat, PolicySource, policy_file};
 use crate::state::{AppState, WatchTicket};
+use crate::store::NewExperiment;
 use crate::store::TenantId;
 use crate::store::artifacts::Upload;
-use crate::store::{ArtifactKind, NewExperiment};
 
 /// The `Experiments` implementation.
 #[derive(Debug, Clone)]
@@ -466,15 +466,11 @@ impl Experiments for ExperimentsService {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let format = PolicyFormat::parse(&r.format)?;
+            let source = PolicySource::parse("source", &r.source)?;
             let e = self.state.store.experiment(&tenant.id, &r.id).await?;
-            let p = self
-                .state
-                .store
-                .latest_checkpoint(&e.id, ArtifactKind::Policy)
-                .await?
-                .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
-            let file = served_file(&p, self.state.store.artifact_path(&p.path), format).await?;
-            transfer::download(file.path, file.size, file.sha256, p.step as u64, r.offset)
+            let (file, step) =
+                policy_file(&self.state.store, &e, (source, "source"), format).await?;
+            transfer::download(file.path, file.size, file.sha256, step, r.offset)
         }
         .await;
         Ok(Response::new(out?))

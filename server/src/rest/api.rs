@@ -15,9 +15,9 @@ use tokio::io::{AsyncReadExt, AsyncSeekExt};
 use super::auth;
 use super::error::{ApiError, ApiResult};
 use crate::error::Error;
-use crate::policy_files::{self, PolicyFormat, ServedFile, served_file};
+use crate::policy_files::{self, PolicyFormat, PolicySource, ServedFile};
 use crate::state::AppState;
-use crate::store::{self, ArtifactKind, ExperimentState};
+use crate::store::{self, ExperimentState};
 
 /// An experiment as JSON.
 #[derive(Debug, Serialize)]
@@ -432,48 +432,8 @@ pub async fn policy(
 ) -> ApiResult<Response> {
     let format = PolicyFormat::parse(q.text("format").unwrap_or(""))?;
     let e = own_experiment(&s, &headers, &id).await?;
-    let file = match q.text("from").unwrap_or("policy") {
-        "policy" => {
-            let p = s
-                .store
-                .latest_checkpoint(&e.id, ArtifactKind::Policy)
-                .await?
-                .ok_or_else(|| Error::NotFound(format!("policy of experiment `{}`", e.id)))?;
-            served_file(&p, s.store.artifact_path(&p.path), format).await?
-        }
-        // The policy of the latest checkpoint: what a cancelled or failed run leaves. Only
-        // once the run has ended, so its checkpoints no longer change.
-        "checkpoint" => {
-            if !e.state().is_terminal() {
-                return Err(ApiError(Error::invalid(
-                    "from",
-                    format!(
-                        "`checkpoint` needs an ended experiment (this one is {}); its policy is exported when it ends",
-                        e.state
-                    ),
-                )));
-            }
-            let c = s
-                .store
-                .latest_checkpoint(&e.id, ArtifactKind::Checkpoint)
-                .await?
-                .ok_or_else(|| Error::NotFound(format!("checkpoint of experiment `{}`", e.id)))?;
-            let dataset = match &e.dataset_id {
-                Some(d) => Some(
-                    s.store
-                        .artifact_path(&s.store.dataset(&e.tenant_id, d).await?.path),
-                ),
-                None => None,
-            };
-            policy_files::from_checkpoint(s.store.artifact_path(&c.path), dataset, format).await?
-        }
-        other => {
-            return Err(ApiError(Error::invalid(
-                "from",
-                format!("must be `policy` or `checkpoint` (got `{other}`)"),
-            )));
-        }
-    };
+    let source = PolicySource::parse("from", q.text("from").unwrap_or(""))?;
+    let (file, _) = policy_files::policy_file(&s.store, &e, (source, "from"), format).await?;
     let name = format!("{}-policy.{}", e.id, format.extension());
     Ok(send_file(&headers, file, &name).await?)
 }
