@@ -11,6 +11,8 @@ use axum::extract::{RawQuery, State};
 use axum::http::HeaderMap;
 use axum::response::{Html, IntoResponse, Response};
 
+use coalition_worker::rl::config::dotted_fields;
+
 use super::charts::{DEFAULT_KEYS, Line, metric_chart};
 use super::error::ApiError;
 use super::html::{esc, page, page_tenant};
@@ -85,31 +87,10 @@ fn parse(query: &str) -> Result<Request, Error> {
 
 /// A spec's fields as dotted paths (`ppo.learning_rate`) and their TOML values.
 fn spec_fields(spec_toml: &str) -> BTreeMap<String, String> {
-    fn walk(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let path = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    walk(&path, v, out);
-                }
-            }
-            other => {
-                out.insert(prefix.to_string(), other.to_string());
-            }
-        }
+    match toml::from_str::<toml::Value>(spec_toml) {
+        Ok(v) => dotted_fields(&v),
+        Err(e) => BTreeMap::from([("(spec)".to_string(), format!("unreadable: {e}"))]),
     }
-    let mut out = BTreeMap::new();
-    match toml::from_str::<toml::Table>(spec_toml) {
-        Ok(t) => walk("", &toml::Value::Table(t), &mut out),
-        Err(e) => {
-            out.insert("(spec)".into(), format!("unreadable: {e}"));
-        }
-    }
-    out
 }
 
 /// The specs side by side: the fields that differ (marked), then the rest folded away.

@@ -485,3 +485,33 @@ impl ExperimentConfig {
         Ok(())
     }
 }
+
+/// A TOML document's leaves as dotted paths (`ppo.learning_rate`) and their values in TOML,
+/// floats in the shortest form that reads back as the same f32 (spec floats are f32: `0.05`,
+/// not the f64 widening `0.05000000074505806`). What the reproduction report's departures and
+/// the dashboard's spec comparison list.
+pub fn dotted_fields(v: &toml::Value) -> std::collections::BTreeMap<String, String> {
+    fn walk(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, v, out);
+                }
+            }
+            toml::Value::Float(x) if f64::from(*x as f32) == *x => {
+                out.insert(prefix.to_string(), format!("{:?}", *x as f32));
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk("", v, &mut out);
+    out
+}

@@ -392,38 +392,10 @@ pub fn departures(
     reference: &ExperimentConfig,
     cfg: &ExperimentConfig,
 ) -> Vec<(String, String, String)> {
-    fn flatten(
-        prefix: &str,
-        v: &toml::Value,
-        out: &mut std::collections::BTreeMap<String, String>,
-    ) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    flatten(&key, v, out);
-                }
-            }
-            // Spec floats are f32: print the shortest form that reads back as the same f32
-            // (`0.05`, not the f64 widening `0.05000000074505806`).
-            toml::Value::Float(x) if f64::from(*x as f32) == *x => {
-                out.insert(prefix.to_string(), format!("{:?}", *x as f32));
-            }
-            other => {
-                out.insert(prefix.to_string(), other.to_string());
-            }
-        }
-    }
     let table = |c: &ExperimentConfig| {
-        let mut out = std::collections::BTreeMap::new();
-        if let Ok(v) = toml::Value::try_from(c) {
-            flatten("", &v, &mut out);
-        }
-        out
+        toml::Value::try_from(c)
+            .map(|v| crate::rl::config::dotted_fields(&v))
+            .unwrap_or_default()
     };
     let (default, used) = (table(reference), table(cfg));
     let keys: std::collections::BTreeSet<&String> = default.keys().chain(used.keys()).collect();
