@@ -120,6 +120,10 @@ pub struct ReproduceArgs {
     /// same spec are read back, not trained again.
     #[arg(long)]
     pub resume: bool,
+    /// Also run one ablation per departure of the comparison's spec from the paper's (hours
+    /// more on 2 cores; with --resume, the comparison's finished runs are read back).
+    #[arg(long)]
+    pub ablations: bool,
 }
 
 /// `coalition bench train`
@@ -154,6 +158,7 @@ pub fn run(cmd: TrainCommand) -> anyhow::Result<()> {
                 processes: a.threads,
                 exe: std::env::current_exe()?,
                 resume: a.resume,
+                ablations: a.ablations,
             })?;
             println!("{}", report.display());
             Ok(())

@@ -1,8 +1,8 @@
 //! `coalition reproduce`: the paper's comparison (IADRL, PPO, GAIL, BC on the paper's setting
-//! with the departures of `specs/paper-dagger.toml`, several seeds), one ablation per departure,
-//! the Fig. 12 path test and the `complex` layout with the comparison's own IADRL policies, and
-//! the Fig. 12 task trained on itself — written up as `REPRODUCTION.md` with plots, each claim
-//! of the paper marked from the numbers of the run that wrote it.
+//! with the departures of `specs/paper-dagger.toml`, several seeds), the Fig. 12 path test and
+//! the `complex` layout with the comparison's own IADRL policies, the Fig. 12 task trained on
+//! itself, and with `--ablations` one ablation per departure — written up as `REPRODUCTION.md`
+//! with plots, each claim of the paper marked from the numbers of the run that wrote it.
 
 mod jobs;
 mod plots;
@@ -17,9 +17,18 @@ use crate::rl::{self, ExperimentConfig};
 use super::{POLICY, path_test_svg};
 use jobs::{Job, Outcome, run_jobs};
 use plots::write_plots;
-use report::{Timing, ablation_report, report, task_report};
+use report::{Invocation, Timing, ablation_report, report, task_report};
 
 pub use report::departures;
+
+/// The comparison's algorithms, its longest runs first (IADRL's, then GAIL's, BC's, PPO's:
+/// docs/reproduction), the order they are started in.
+const BY_LENGTH: [rl::Algorithm; 4] = [
+    rl::Algorithm::Iadrl,
+    rl::Algorithm::Gail,
+    rl::Algorithm::Bc,
+    rl::Algorithm::Ppo,
+];
 
 /// Evaluation seed of every deterministic evaluation: no training run uses it.
 const EVAL_SEED: u64 = 999;
@@ -191,10 +200,29 @@ pub struct Options {
     pub exe: PathBuf,
     /// Take over the runs an earlier, interrupted reproduction into `out` finished.
     pub resume: bool,
+    /// Also run one ablation per departure (hours: the paper's networks are most of it).
+    pub ablations: bool,
 }
 
-/// Runs the comparison, the ablations and the Fig. 12 task, and writes `REPRODUCTION.md`
-/// with its plots; the report's path.
+impl Options {
+    /// The command line that asks for this reproduction, as the report quotes it.
+    fn command(&self) -> String {
+        let mut c = String::from("coalition reproduce");
+        for (on, flag) in [
+            (self.quick, " --quick"),
+            (self.ablations && !self.quick, " --ablations"),
+            (self.resume, " --resume"),
+        ] {
+            if on {
+                c.push_str(flag);
+            }
+        }
+        c + " --out DIR"
+    }
+}
+
+/// Runs the comparison, the Fig. 12 task and, if asked, the ablations, and writes
+/// `REPRODUCTION.md` with its plots; the report's path.
 pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
     let base = comparison_config(a.quick);
     let started = std::time::Instant::now();
@@ -206,13 +234,14 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         rl::Algorithm::Bc,
     ];
     let episodes = eval_episodes(a.quick);
-    // The comparison, the ablations and the Fig. 12 task, longest first so that the two
-    // processes finish together.
+    // The ablations, the comparison and the Fig. 12 task, longest first so that the two
+    // processes finish together: the comparison by algorithm, IADRL's runs the longest and
+    // PPO's the shortest (docs/reproduction).
     let mut jobs = Vec::new();
-    let ablations = if a.quick {
-        Vec::new()
-    } else {
+    let ablations = if a.ablations && !a.quick {
         ablations(&base)
+    } else {
+        Vec::new()
     };
     for (name, _, cfg) in &ablations {
         jobs.push(Job {
@@ -223,8 +252,8 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
             complex: false,
         });
     }
-    for &seed in &seeds(a.quick) {
-        for alg in algs {
+    for alg in BY_LENGTH {
+        for &seed in &seeds(a.quick) {
             let mut cfg = for_algorithm(&base, alg);
             cfg.seed = seed;
             jobs.push(Job {
@@ -250,22 +279,32 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
     }
     let processes = a.processes.max(1);
     let outcomes = run_jobs(&a.exe, &jobs, processes, a.resume)?;
-    let timing = Timing {
-        wall_secs: started.elapsed().as_secs_f64(),
-        runs: outcomes.len(),
-        reused: outcomes.iter().filter(|o| o.reused).count(),
-        run_secs: outcomes.iter().map(|o| o.seconds).sum(),
-    };
+    let (trained, reused) = (
+        outcomes.iter().filter(|o| !o.reused).count(),
+        outcomes.iter().filter(|o| o.reused).count(),
+    );
+    let run_secs = outcomes.iter().map(|o| o.seconds).sum();
     let mut outcomes = outcomes.into_iter();
     let mut ablated = Vec::new();
     for (name, what, _) in &ablations {
         ablated.push((*name, *what, outcomes.next().expect("one per job")));
     }
+    let mut by_length = Vec::new();
+    for alg in BY_LENGTH {
+        for &seed in &seeds(a.quick) {
+            let out = outcomes.next().expect("one per job");
+            by_length.push(Run { alg, seed, out });
+        }
+    }
+    // The report's order: seed by seed, the paper's order of algorithms within each.
     let mut runs = Vec::new();
     for &seed in &seeds(a.quick) {
         for alg in algs {
-            let out = outcomes.next().expect("one per job");
-            runs.push(Run { alg, seed, out });
+            let k = by_length
+                .iter()
+                .position(|r| r.alg == alg && r.seed == seed)
+                .expect("every algorithm ran every seed");
+            runs.push(by_length.swap_remove(k));
         }
     }
     let mut task = Vec::new();
@@ -321,6 +360,14 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
         });
     }
     write_plots(&a.out, &runs, &task)?;
+    let history = Invocation {
+        command: a.command(),
+        wall_secs: started.elapsed().as_secs_f64(),
+        trained,
+        reused,
+    }
+    .append_to(&a.out)?;
+    let timing = Timing { run_secs, history };
     let mut md = report(&base, a.quick, &runs, &paths, &timing, processes);
     md.push_str(&ablation_report(&base, &runs, &ablated));
     md.push_str(&task_report(a.quick, &task));
@@ -332,6 +379,25 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_quotes_the_command_that_was_asked_for() {
+        let mut o = Options {
+            quick: false,
+            out: PathBuf::from("x"),
+            processes: 2,
+            exe: PathBuf::from("coalition"),
+            resume: true,
+            ablations: true,
+        };
+        assert_eq!(
+            o.command(),
+            "coalition reproduce --ablations --resume --out DIR"
+        );
+        // `--quick` runs no ablation, whatever else is asked.
+        (o.quick, o.resume) = (true, false);
+        assert_eq!(o.command(), "coalition reproduce --quick --out DIR");
+    }
 
     #[test]
     fn departures_list_exactly_the_fields_that_differ_from_the_defaults() {
