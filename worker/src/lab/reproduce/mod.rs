@@ -95,7 +95,19 @@ fn ablations(base: &ExperimentConfig) -> Vec<(&'static str, &'static str, Experi
     // Checkpoints at the comparison's interval, so that `--resume` goes on from them.
     spec.checkpoint_interval = base.checkpoint_interval;
     spec.name = format!("{}-paper", base.name);
+    // The two with the paper's 3 × 512 networks first: they take most of the hours, and the
+    // runs are started in this order.
     vec![
+        (
+            "paper-networks",
+            "the paper's networks: policy and critic 3 × 512, D 2 × 128",
+            with("paper-networks", &|c| c.networks = paper.networks.clone()),
+        ),
+        (
+            "paper",
+            "every departure reverted: `specs/paper.toml` (the paper's networks, ML-Agents' PPO settings, no hint, no BC terms), same budget",
+            spec,
+        ),
         (
             "no-route-hint",
             "`env.sensors.route_hint = false`",
@@ -135,16 +147,6 @@ fn ablations(base: &ExperimentConfig) -> Vec<(&'static str, &'static str, Experi
                 c.ppo.init_log_std = paper.ppo.init_log_std;
                 c.ppo.final_log_std = paper.ppo.final_log_std;
             }),
-        ),
-        (
-            "paper-networks",
-            "the paper's networks: policy and critic 3 × 512, D 2 × 128",
-            with("paper-networks", &|c| c.networks = paper.networks.clone()),
-        ),
-        (
-            "paper",
-            "every departure reverted: `specs/paper.toml` (the paper's networks, ML-Agents' PPO settings, no hint, no BC terms), same budget",
-            spec,
         ),
     ]
 }
