@@ -207,12 +207,17 @@ pub struct Options {
 }
 
 impl Options {
+    /// Whether the ablations run: asked for, and never with `--quick`.
+    fn runs_ablations(&self) -> bool {
+        self.ablations && !self.quick
+    }
+
     /// The command line that asks for this reproduction, as the report quotes it.
     fn command(&self) -> String {
         let mut c = String::from("coalition reproduce");
         for (on, flag) in [
             (self.quick, " --quick"),
-            (self.ablations && !self.quick, " --ablations"),
+            (self.runs_ablations(), " --ablations"),
             (self.resume, " --resume"),
         ] {
             if on {
@@ -240,7 +245,7 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
     // processes finish together: the comparison by algorithm, IADRL's runs the longest and
     // PPO's the shortest (docs/reproduction).
     let mut jobs = Vec::new();
-    let ablations = if a.ablations && !a.quick {
+    let ablations = if a.runs_ablations() {
         ablations(&base)
     } else {
         Vec::new()
@@ -281,34 +286,23 @@ pub fn reproduce(a: &Options) -> anyhow::Result<PathBuf> {
     }
     let processes = a.processes.max(1);
     let outcomes = run_jobs(&a.exe, &jobs, processes, a.resume)?;
-    let (trained, reused) = (
-        outcomes.iter().filter(|o| !o.reused).count(),
-        outcomes.iter().filter(|o| o.reused).count(),
-    );
+    let reused = outcomes.iter().filter(|o| o.reused).count();
+    let trained = outcomes.len() - reused;
     let run_secs = outcomes.iter().map(|o| o.seconds).sum();
     let mut outcomes = outcomes.into_iter();
     let mut ablated = Vec::new();
     for (name, what, _) in &ablations {
         ablated.push((*name, *what, outcomes.next().expect("one per job")));
     }
-    let mut by_length = Vec::new();
+    let mut runs = Vec::new();
     for alg in BY_LENGTH {
         for &seed in &seeds(a.quick) {
             let out = outcomes.next().expect("one per job");
-            by_length.push(Run { alg, seed, out });
+            runs.push(Run { alg, seed, out });
         }
     }
     // The report's order: seed by seed, the paper's order of algorithms within each.
-    let mut runs = Vec::new();
-    for &seed in &seeds(a.quick) {
-        for alg in algs {
-            let k = by_length
-                .iter()
-                .position(|r| r.alg == alg && r.seed == seed)
-                .expect("every algorithm ran every seed");
-            runs.push(by_length.swap_remove(k));
-        }
-    }
+    runs.sort_by_key(|r| (r.seed, algs.iter().position(|&g| g == r.alg)));
     let mut task = Vec::new();
     for alg in algs {
         let run = outcomes.next().expect("one per job");

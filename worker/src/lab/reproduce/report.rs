@@ -60,11 +60,16 @@ pub(super) struct Timing {
 }
 
 impl Timing {
+    /// The invocation writing the report ([`Invocation::append_to`] puts it last).
+    fn current(&self) -> &Invocation {
+        self.history
+            .last()
+            .expect("the log holds the current invocation")
+    }
+
     /// The invocation's wall time, and how much of the report an earlier one did.
     fn describe(&self) -> String {
-        let Some(this) = self.history.last() else {
-            return String::new();
-        };
+        let this = self.current();
         let runs = this.trained + this.reused;
         let all = format!(
             "the {runs} runs' training took {:.0} s in all",
@@ -81,7 +86,7 @@ impl Timing {
 
     /// After a resumed invocation, the sentence listing every invocation of the log.
     fn invocations(&self) -> String {
-        if self.history.last().is_none_or(|i| i.reused == 0) {
+        if self.current().reused == 0 {
             return String::new();
         }
         let each: Vec<String> = self
@@ -138,10 +143,7 @@ pub(super) fn report(
          The paper's setting with the departures of `specs/paper-dagger.toml`: {} coalitions per world, {} worlds, layout `simple`, targets {} per coalition (random, as are the spawns), `max_steps` {}, networks policy {}×{}, critic {}×{}, D {}×{}, β = {}, \
          budget **{} env steps per run**, training seeds {:?} (the first ones, none chosen for its result), τ_E: {} scripted demonstrations per Fig. 4 scenario. \
          Every evaluation: the deterministic policy, {} episodes on evaluation seed {EVAL_SEED} (never used in training).\n",
-        timing
-            .history
-            .last()
-            .map_or("coalition reproduce", |i| &i.command),
+        timing.current().command,
         timing.describe(),
         timing.invocations(),
         base.env.coalitions,
