@@ -112,14 +112,24 @@ impl BcRows<'_> {
     /// hundreds of thousands, and copying and normalising all of them every iteration took
     /// half of a training run's time.
     pub fn sample(&self, rng: &mut Rng, b: usize) -> (Vec<f32>, Vec<f32>) {
-        let (d, a) = (self.expert.obs_dim, self.expert.act_dim);
+        self.rows(&self.draw(rng, b))
+    }
+
+    /// The draws of [`sample`](Self::sample): `b` row numbers, uniform over [`len`](Self::len).
+    pub fn draw(&self, rng: &mut Rng, b: usize) -> Vec<usize> {
         let m = self.len();
+        (0..b).map(|_| rng.below(m)).collect()
+    }
+
+    /// Rows `idx` (numbers from [`draw`](Self::draw)): normalised observations and actions.
+    /// Normalisation is row by row, so rows fetched in parts equal rows fetched at once.
+    pub fn rows(&self, idx: &[usize]) -> (Vec<f32>, Vec<f32>) {
+        let (d, a) = (self.expert.obs_dim, self.expert.act_dim);
         let (dagger_obs, dagger_actions) = self.dagger.map_or((&[][..], &[][..]), |g| g.rows());
         let e = self.expert.len();
-        let mut xo = Vec::with_capacity(b * d);
-        let mut xa = Vec::with_capacity(b * a);
-        for _ in 0..b {
-            let r = rng.below(m);
+        let mut xo = Vec::with_capacity(idx.len() * d);
+        let mut xa = Vec::with_capacity(idx.len() * a);
+        for &r in idx {
             let (obs, actions, k) = if r < e {
                 (&self.expert.obs[..], &self.expert.actions[..], r)
             } else {
@@ -130,5 +140,38 @@ impl BcRows<'_> {
         }
         self.norm.normalize(&mut xo);
         (xo, xa)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The training loop draws a minibatch's rows once and lets each gradient shard fetch its
+    /// part: that must be the minibatch fetched at once, τ_E's rows and DAgger's alike.
+    #[test]
+    fn rows_fetched_in_parts_are_the_sample_fetched_at_once() {
+        let (d, a) = (4, 2);
+        let mut data = Rng::new(3);
+        let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| data.normal()).collect() };
+        let expert = ExpertData::new(r(10 * d), r(10 * a), d, a).unwrap();
+        let mut dagger = Relabelled::new(8, d, a);
+        for _ in 0..8 {
+            dagger.push(&r(d), &r(a));
+        }
+        let mut norm = ObsNormalizer::new(d, 5.0);
+        norm.stats.update(&r(6 * d));
+        let rows = BcRows {
+            expert: &expert,
+            dagger: Some(&dagger),
+            norm: &norm,
+        };
+        let whole = rows.sample(&mut Rng::new(9), 13);
+        let idx = rows.draw(&mut Rng::new(9), 13);
+        assert!(idx.iter().any(|&i| i < 10) && idx.iter().any(|&i| i >= 10));
+        let (o1, a1) = rows.rows(&idx[..6]);
+        let (o2, a2) = rows.rows(&idx[6..]);
+        assert_eq!(whole.0, [o1, o2].concat());
+        assert_eq!(whole.1, [a1, a2].concat());
     }
 }

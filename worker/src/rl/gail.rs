@@ -126,7 +126,7 @@ pub struct DiscStep {
 
 /// One shard of a discriminator minibatch: policy inputs, expert inputs (`[b, obs + act]`
 /// each) and the interpolation weights of its penalty points (`[b]`).
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct DiscShard {
     /// Policy rows.
     pub policy_x: Tensor,
@@ -174,9 +174,24 @@ impl Discriminator {
         threads: &Threads,
     ) -> candle_core::Result<DiscStep> {
         let total: usize = shards.iter().map(|s| s.alpha.len()).sum();
+        let shard = |i: usize| Ok(shards[i].clone());
+        self.step_sharded(total, shards.len(), shard, gp_weight, threads)
+    }
+
+    /// [`train_sharded`](Self::train_sharded) on a minibatch of `total` rows whose shard `i`
+    /// of `count` is made by `shard(i)` on the thread that runs its passes (the training loop's
+    /// shards gather and normalise their own rows).
+    fn step_sharded(
+        &mut self,
+        total: usize,
+        count: usize,
+        shard: impl Fn(usize) -> candle_core::Result<DiscShard> + Sync,
+        gp_weight: f64,
+        threads: &Threads,
+    ) -> candle_core::Result<DiscStep> {
         let net = &self.net;
-        let steps = threads.map(shards.iter().collect(), |s| {
-            Self::shard_step(net, s, total, gp_weight)
+        let steps = threads.map((0..count).collect(), |i| {
+            Self::shard_step(net, &shard(i)?, total, gp_weight)
         });
         let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
         let mut out = DiscStep::default();
@@ -287,20 +302,19 @@ pub(crate) fn update(
             let b = chunk.len();
             let eidx: Vec<usize> = (0..b).map(|_| rng.below(m)).collect();
             let alpha: Vec<f32> = (0..b).map(|_| rng.next_f64() as f32).collect();
-            let parts = shard_ranges(b, shards)
-                .into_iter()
-                .map(|r| -> candle_core::Result<DiscShard> {
-                    let xp = disc_rows(&ro.obs, &ro.act_env, d, a, &chunk[r.clone()]);
-                    let xe = expert.disc_rows(norm, &eidx[r.clone()]);
-                    let rows = r.len();
-                    Ok(DiscShard {
-                        policy_x: Tensor::from_vec(xp, (rows, d + a), &Device::Cpu)?,
-                        expert_x: Tensor::from_vec(xe, (rows, d + a), &Device::Cpu)?,
-                        alpha: alpha[r].to_vec(),
-                    })
+            let ranges = shard_ranges(b, shards);
+            let shard = |i: usize| -> candle_core::Result<DiscShard> {
+                let r = ranges[i].clone();
+                let xp = disc_rows(&ro.obs, &ro.act_env, d, a, &chunk[r.clone()]);
+                let xe = expert.disc_rows(norm, &eidx[r.clone()]);
+                let rows = r.len();
+                Ok(DiscShard {
+                    policy_x: Tensor::from_vec(xp, (rows, d + a), &Device::Cpu)?,
+                    expert_x: Tensor::from_vec(xe, (rows, d + a), &Device::Cpu)?,
+                    alpha: alpha[r].to_vec(),
                 })
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let s = disc.train_sharded(&parts, dc.gradient_penalty, threads)?;
+            };
+            let s = disc.step_sharded(b, ranges.len(), shard, dc.gradient_penalty, threads)?;
             check_finite(keys::DISC_LOSS, s.loss, iteration)?;
             check_finite(keys::GRADIENT_PENALTY, s.gradient_penalty, iteration)?;
             sum.loss += s.loss;
@@ -316,16 +330,22 @@ pub(crate) fn update(
         expert_score: sum.expert_score / k,
         policy_score: sum.policy_score / k,
     };
-    let mut imitation_rewards = Vec::with_capacity(rows);
+    // The rewards in fixed chunks side by side: the same values on any number of threads.
     let all: Vec<usize> = (0..rows).collect();
-    for chunk in all.chunks(4096) {
+    let net = &*disc;
+    let chunks = threads.map(all.chunks(4096).collect(), |chunk| {
         let x = disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
         let x = Tensor::from_vec(x, (chunk.len(), d + a), &Device::Cpu)?;
-        imitation_rewards.extend(
-            disc.logits(&x)?
+        Ok::<_, candle_core::Error>(
+            net.logits(&x)?
                 .into_iter()
-                .map(|z| imitation_reward(z, dc.reward_form)),
-        );
+                .map(|z| imitation_reward(z, dc.reward_form))
+                .collect::<Vec<_>>(),
+        )
+    });
+    let mut imitation_rewards = Vec::with_capacity(rows);
+    for c in chunks {
+        imitation_rewards.extend(c?);
     }
     Ok(DiscUpdate {
         mean,

@@ -175,7 +175,7 @@ fn value_loss_over(
 }
 
 /// One PPO minibatch (rows gathered from the rollout).
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Minibatch {
     /// Normalised observations `[B, obs]`.
     pub obs: Tensor,
@@ -287,10 +287,32 @@ pub fn update_sharded(
             .filter_map(|s| s.expert.as_ref().map(|e| e.1.elem_count()))
             .sum(),
     };
+    let learner = (policy, critic, opt);
+    step_sharded(
+        learner,
+        totals,
+        shards.len(),
+        |i| Ok(shards[i].clone()),
+        p,
+        threads,
+    )
+}
+
+/// [`update_sharded`] with shard `i` of `count` made by `shard(i)` on the thread that runs
+/// its passes: the training loop's shards gather and normalise their own rows, so that
+/// assembling a minibatch is not a serial part of every step.
+fn step_sharded(
+    (policy, critic, opt): (&Policy, &Mlp, &mut AdamW),
+    totals: Totals,
+    count: usize,
+    shard: impl Fn(usize) -> candle_core::Result<Minibatch> + Sync,
+    p: &PpoConfig,
+    threads: &Threads,
+) -> candle_core::Result<StepStats> {
     let entropy = gaussian::entropy(policy.log_std.as_tensor())?;
-    let jobs: Vec<(usize, &Minibatch)> = shards.iter().enumerate().collect();
-    let steps = threads.map(jobs, |(i, mb)| {
-        shard_step(policy, critic, mb, totals, (i == 0).then_some(&entropy), p)
+    let steps = threads.map((0..count).collect(), |i| {
+        let mb = shard(i)?;
+        shard_step(policy, critic, &mb, totals, (i == 0).then_some(&entropy), p)
     });
     let mut vars = policy.vars();
     vars.extend(critic.vars());
@@ -431,59 +453,58 @@ pub(crate) fn update(
         rng.shuffle(&mut perm);
         for chunk in perm.chunks(mb) {
             let b = chunk.len();
-            let mut xo = Vec::with_capacity(b * d);
-            let mut xa = Vec::with_capacity(b * a);
-            let (mut lp, mut ad, mut rt, mut vo) = (
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-            );
-            for &r in chunk {
-                xo.extend_from_slice(&ro.obs[r * d..(r + 1) * d]);
-                xa.extend_from_slice(&ro.act_raw[r * a..(r + 1) * a]);
-                lp.push(ro.logp[r]);
-                ad.push(adv[r]);
-                rt.push(ret[r]);
-                vo.push(ro.values[r]);
-            }
+            // Serial: the draws (one stream) and the advantages' normalisation (over the
+            // whole minibatch). Each shard gathers its rows itself.
+            let mut ad: Vec<f32> = chunk.iter().map(|&r| adv[r]).collect();
             if p.norm_adv {
                 normalize_advantages(&mut ad);
             }
             let expert = learner
                 .bc
                 .as_ref()
-                .map(|(rows, coef)| (rows.sample(rng, b), *coef));
-            // Shards of the minibatch, expert rows cut at the same places.
+                .map(|(rows, coef)| (rows, rows.draw(rng, b), *coef));
+            let totals = Totals {
+                rows: b,
+                expert_elems: expert.as_ref().map_or(0, |_| b * a),
+            };
+            let ranges = shard_ranges(b, learner.shards);
             let dev = &Device::Cpu;
-            let shards = shard_ranges(b, learner.shards)
-                .into_iter()
-                .map(|r| -> candle_core::Result<Minibatch> {
-                    let rows = r.len();
-                    let part = |v: &[f32], w: usize| v[r.start * w..r.end * w].to_vec();
-                    Ok(Minibatch {
-                        expert: match &expert {
-                            Some(((eo, ea), coef)) => Some((
-                                Tensor::from_vec(part(eo, d), (rows, d), dev)?,
-                                Tensor::from_vec(part(ea, a), (rows, a), dev)?,
+            let shard = |i: usize| -> candle_core::Result<Minibatch> {
+                let r = ranges[i].clone();
+                let (rows, n) = (&chunk[r.clone()], r.len());
+                let gather = |v: &[f32], w: usize| -> Vec<f32> {
+                    let mut out = Vec::with_capacity(n * w);
+                    for &k in rows {
+                        out.extend_from_slice(&v[k * w..(k + 1) * w]);
+                    }
+                    out
+                };
+                Ok(Minibatch {
+                    expert: match &expert {
+                        Some((bc, idx, coef)) => {
+                            let (eo, ea) = bc.rows(&idx[r.clone()]);
+                            Some((
+                                Tensor::from_vec(eo, (n, d), dev)?,
+                                Tensor::from_vec(ea, (n, a), dev)?,
                                 *coef,
-                            )),
-                            None => None,
-                        },
-                        obs: Tensor::from_vec(part(&xo, d), (rows, d), dev)?,
-                        actions: Tensor::from_vec(part(&xa, a), (rows, a), dev)?,
-                        old_logp: Tensor::from_vec(part(&lp, 1), rows, dev)?,
-                        adv: Tensor::from_vec(part(&ad, 1), rows, dev)?,
-                        returns: Tensor::from_vec(part(&rt, 1), rows, dev)?,
-                        old_values: Tensor::from_vec(part(&vo, 1), rows, dev)?,
-                    })
+                            ))
+                        }
+                        None => None,
+                    },
+                    obs: Tensor::from_vec(gather(&ro.obs, d), (n, d), dev)?,
+                    actions: Tensor::from_vec(gather(&ro.act_raw, a), (n, a), dev)?,
+                    old_logp: Tensor::from_vec(gather(&ro.logp, 1), n, dev)?,
+                    adv: Tensor::from_slice(&ad[r], n, dev)?,
+                    returns: Tensor::from_vec(gather(&ret, 1), n, dev)?,
+                    old_values: Tensor::from_vec(gather(&ro.values, 1), n, dev)?,
                 })
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let st = update_sharded(
-                learner.policy,
-                learner.critic,
-                learner.opt,
-                &shards,
+            };
+            let opt = &mut *learner.opt;
+            let st = step_sharded(
+                (learner.policy, learner.critic, opt),
+                totals,
+                ranges.len(),
+                shard,
                 p,
                 learner.threads,
             )?;
