@@ -165,17 +165,45 @@ fn live_steps(e: &Experiment, summary: Option<&Summary>) -> i64 {
         .map_or(e.env_steps, |r| r.max(e.env_steps))
 }
 
-/// The list page's filters: `state` (one of the states) and `q` (part of the name).
-fn list_filters(query: &str) -> Result<(Option<ExperimentState>, String), Error> {
-    let (mut state, mut q) = (None, String::new());
+/// The list page's query: `state` (one of the states), `q` (part of the name) and `page`
+/// (the token of the page of older experiments).
+#[derive(Debug, Default, PartialEq)]
+struct ListQuery {
+    state: Option<ExperimentState>,
+    q: String,
+    page: Option<String>,
+}
+
+/// Experiments per list page.
+const LIST_PAGE: u32 = 100;
+
+fn list_filters(query: &str) -> Result<ListQuery, Error> {
+    let mut out = ListQuery::default();
     for (k, v) in form_urlencoded::parse(query.as_bytes()) {
         match &*k {
-            "state" if !v.is_empty() => state = Some(v.parse::<ExperimentState>()?),
-            "q" => q = v.trim().to_string(),
+            "state" if !v.is_empty() => out.state = Some(v.parse::<ExperimentState>()?),
+            "q" => out.q = v.trim().to_string(),
+            "page" if !v.is_empty() => out.page = Some(v.into_owned()),
             _ => {}
         }
     }
-    Ok((state, q))
+    Ok(out)
+}
+
+/// The link to the page after this one, with the same filters.
+fn older_link(query: &ListQuery, token: &str) -> String {
+    let mut url = form_urlencoded::Serializer::new(String::new());
+    if let Some(st) = query.state {
+        url.append_pair("state", st.as_str());
+    }
+    if !query.q.is_empty() {
+        url.append_pair("q", &query.q);
+    }
+    url.append_pair("page", token);
+    format!(
+        "<p><a href=\"/?{}\">older experiments →</a></p>",
+        esc(&url.finish())
+    )
 }
 
 /// The filter form above the list.
@@ -211,14 +239,17 @@ pub async fn index(
         Err(r) => return r,
     };
     let out = async {
-        let (state, q) = list_filters(query.as_deref().unwrap_or(""))?;
-        let mut experiments = s.store.list_experiments(&t.id, state, 100, None).await?.experiments;
-        let needle = q.to_lowercase();
-        experiments.retain(|e| e.name.to_lowercase().contains(&needle));
+        let lq = list_filters(query.as_deref().unwrap_or(""))?;
+        let (state, q) = (lq.state, &lq.q);
+        let page = s
+            .store
+            .list_experiments_named(&t.id, state, Some(q), LIST_PAGE, lq.page.as_deref())
+            .await?;
+        let experiments = page.experiments;
         let ids: Vec<String> = experiments.iter().map(|e| e.id.clone()).collect();
         let summaries = s.store.summaries(&ids).await?;
         let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
-        body.push_str(&filter_form(state, &q));
+        body.push_str(&filter_form(state, q));
         if experiments.is_empty() {
             body.push_str(if state.is_none() && q.is_empty() {
                 "<p>No experiments yet. Submit one with <code>coalition submit SPEC.toml</code>.</p>"
@@ -262,6 +293,9 @@ pub async fn index(
             );
         }
         body.push_str("</table></form>");
+        if let Some(token) = &page.next_page_token {
+            body.push_str(&older_link(&lq, token));
+        }
         Ok::<_, Error>((body, live))
     }
     .await;
@@ -424,7 +458,19 @@ mod tests {
         ));
         assert_eq!(
             list_filters("state=&q=+ppo+").unwrap(),
-            (None, "ppo".to_string())
+            ListQuery {
+                q: "ppo".into(),
+                ..ListQuery::default()
+            }
+        );
+    }
+
+    #[test]
+    fn the_older_page_link_keeps_the_filters() {
+        let lq = list_filters("state=succeeded&q=a%20b").unwrap();
+        assert_eq!(
+            older_link(&lq, "v1tok"),
+            "<p><a href=\"/?state=succeeded&amp;q=a+b&amp;page=v1tok\">older experiments →</a></p>"
         );
     }
 }

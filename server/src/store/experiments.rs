@@ -361,6 +361,21 @@ impl Store {
         page_size: u32,
         page_token: Option<&str>,
     ) -> Result<Page> {
+        self.list_experiments_named(tenant_id, state, None, page_size, page_token)
+            .await
+    }
+
+    /// [`list_experiments`](Self::list_experiments) of the experiments whose name contains
+    /// `name_contains` (ASCII letters in either case; `None` or empty: all). The filter is in
+    /// the statement, so pages hold matches only and reach back to the tenant's oldest run.
+    pub async fn list_experiments_named(
+        &self,
+        tenant_id: &TenantId,
+        state: Option<ExperimentState>,
+        name_contains: Option<&str>,
+        page_size: u32,
+        page_token: Option<&str>,
+    ) -> Result<Page> {
         let size = match page_size {
             0 => 20,
             1..=100 => page_size,
@@ -390,6 +405,7 @@ impl Store {
             "SELECT {COLUMNS} FROM experiments
              WHERE tenant_id = ?1 AND (?2 IS NULL OR state = ?2)
                AND (created_at < ?3 OR (created_at = ?3 AND rowid < ?4))
+               AND (?6 IS NULL OR instr(lower(name), ?6) > 0)
              ORDER BY created_at DESC, rowid DESC LIMIT ?5"
         )))
         .bind(tenant_id)
@@ -397,6 +413,12 @@ impl Store {
         .bind(after_ts)
         .bind(after_row)
         .bind(size as i64 + 1)
+        // SQLite's lower() folds ASCII letters only; the needle is folded the same way.
+        .bind(
+            name_contains
+                .filter(|n| !n.is_empty())
+                .map(str::to_ascii_lowercase),
+        )
         .fetch_all(&self.pool)
         .await?;
         let next_page_token = if rows.len() > size as usize {

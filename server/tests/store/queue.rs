@@ -130,6 +130,48 @@ async fn listing_pages_through_every_experiment_once_newest_first() {
 }
 
 #[tokio::test]
+async fn a_name_filter_pages_through_every_match_past_the_newest_hundred() {
+    let t = spawn_store().await;
+    let a = tenant(&t, "a", 1, 500).await;
+    // The matches are the oldest: a filter applied to the newest page alone would miss them.
+    let mut want = vec![];
+    for i in 0..25 {
+        want.push(submit(&t, &a, &format!("Sweep-{i}"), 0).await);
+    }
+    for i in 0..120 {
+        submit(&t, &a, &format!("other-{i}"), 0).await;
+    }
+    let mut seen = vec![];
+    let mut token: Option<String> = None;
+    loop {
+        let p = t
+            .store()
+            .list_experiments_named(&a, None, Some("sWEEP"), 10, token.as_deref())
+            .await
+            .unwrap();
+        assert!(
+            p.experiments
+                .iter()
+                .all(|e| e.name.starts_with("exp-Sweep-"))
+        );
+        seen.extend(p.experiments.into_iter().map(|e| e.id));
+        match p.next_page_token {
+            Some(n) => token = Some(n),
+            None => break,
+        }
+    }
+    want.reverse();
+    assert_eq!(seen, want);
+    let everything = t
+        .store()
+        .list_experiments_named(&a, None, Some(""), 100, None)
+        .await
+        .unwrap();
+    assert_eq!(everything.experiments.len(), 100);
+    assert!(everything.next_page_token.is_some());
+}
+
+#[tokio::test]
 async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempts() {
     let t = spawn_store().await;
     let a = tenant(&t, "a", 1, 10).await;
