@@ -165,6 +165,15 @@ pub fn bench(
             "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
             "threads": threads.count(),
         }));
+        // The same with two worlds (as `specs/paper-dagger.toml`): one world's rollout is
+        // one thread's work, two worlds' are split into a group per thread.
+        paper.num_worlds = 2;
+        let sps = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
+        emit(&serde_json::json!({
+            "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128), 2 worlds",
+            "algorithm": alg.name(), "coalitions": 5, "worlds": 2, "rollout_steps": 512,
+            "env_steps_per_s": sps, "threads": threads.count(),
+        }));
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
         let quick = throughput_config(&for_algorithm(&quick_spec, alg));

@@ -332,12 +332,12 @@ pub(crate) fn update(
     };
     // The rewards in fixed chunks side by side: the same values on any number of threads.
     let all: Vec<usize> = (0..rows).collect();
-    let net = &*disc;
+    let disc = &*disc;
     let chunks = threads.map(all.chunks(4096).collect(), |chunk| {
         let x = disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
         let x = Tensor::from_vec(x, (chunk.len(), d + a), &Device::Cpu)?;
         Ok::<_, candle_core::Error>(
-            net.logits(&x)?
+            disc.logits(&x)?
                 .into_iter()
                 .map(|z| imitation_reward(z, dc.reward_form))
                 .collect::<Vec<_>>(),
