@@ -126,7 +126,7 @@ async fn the_cli_submits_watches_lists_downloads_and_cancels() {
 
 /// `coalition train` and a service run are one run loop (`rl::drive::run`) with two sets of
 /// hooks: the same spec and seed must give the same metric series (all but the wall-clock
-/// `charts/SPS`), checkpoints and resumes included.
+/// `charts/SPS` and `timers/`), checkpoints and resumes included.
 #[tokio::test]
 async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
     let s = spawn_server(ServeOpts {
@@ -185,9 +185,9 @@ async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
         .into_iter()
         .map(|m| (m.key, m.steps.into_iter().zip(m.values).collect()))
         .collect();
-    let timed = |k: &String| k != "charts/SPS";
-    let file_keys: Vec<_> = from_file.keys().filter(|k| timed(k)).collect();
-    let service_keys: Vec<_> = from_service.keys().filter(|k| timed(k)).collect();
+    let deterministic = |k: &String| k != "charts/SPS" && !k.starts_with("timers/");
+    let file_keys: Vec<_> = from_file.keys().filter(|k| deterministic(k)).collect();
+    let service_keys: Vec<_> = from_service.keys().filter(|k| deterministic(k)).collect();
     assert_eq!(file_keys, service_keys);
     assert!(
         file_keys.iter().any(|k| k.starts_with("eval/")),

@@ -118,8 +118,26 @@ pub mod keys {
     pub const REWARD_IMITATION: &str = "charts/reward_imitation";
     /// Current learning rate.
     pub const LEARNING_RATE: &str = "charts/learning_rate";
-    /// Env steps per second (wall clock; the only non-deterministic metric).
+    /// Env steps per second (wall clock, like the `timers/` keys: see [`is_wall_clock`]).
     pub const SPS: &str = "charts/SPS";
+    /// Seconds of the BC warm start (the first iteration of a run with one).
+    pub const TIME_BC_PRETRAIN: &str = "timers/bc_pretrain_s";
+    /// Seconds of the iteration's rollout (Algorithm 1 line 3).
+    pub const TIME_ROLLOUT: &str = "timers/rollout_s";
+    /// Seconds of DAgger's deterministic probe.
+    pub const TIME_DAGGER_PROBE: &str = "timers/dagger_probe_s";
+    /// Seconds of D's update and the imitation rewards (line 4).
+    pub const TIME_DISCRIMINATOR: &str = "timers/discriminator_s";
+    /// Seconds of the policy's update: PPO's (lines 5–6, the BC term included) or BC's.
+    pub const TIME_POLICY_UPDATE: &str = "timers/policy_update_s";
+    /// Seconds of the evaluation, when one ran.
+    pub const TIME_EVAL: &str = "timers/eval_s";
+
+    /// Keys measured on the wall clock: the only metrics that differ between two runs of the
+    /// same spec, seed and shards (a resumed run's and a thread count's equality excludes them).
+    pub fn is_wall_clock(key: &str) -> bool {
+        key == SPS || key.starts_with("timers/")
+    }
     /// PPO clipped surrogate loss.
     pub const POLICY_LOSS: &str = "losses/policy_loss";
     /// Value loss.

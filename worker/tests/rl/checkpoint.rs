@@ -4,11 +4,11 @@ use coalition_worker::rl::{Algorithm, VecSink, keys, policy};
 
 use crate::toy::{toy_config, toy_trainer};
 
-/// Every metric but wall-clock throughput, bit for bit.
+/// Every metric but the wall-clock ones (throughput, timers), bit for bit.
 pub fn comparable(s: &VecSink) -> Vec<(u64, String, u64)> {
     s.records
         .iter()
-        .filter(|r| r.1 != keys::SPS)
+        .filter(|r| !keys::is_wall_clock(&r.1))
         .map(|r| (r.0, r.1.clone(), r.2.to_bits()))
         .collect()
 }
@@ -66,6 +66,51 @@ fn resumes_on_the_same_curve(mut cfg: coalition_worker::rl::ExperimentConfig) {
     }
     assert!(!tail_a.records.is_empty());
     assert_eq!(comparable(&tail_c), comparable(&tail_a));
+}
+
+/// Each iteration says where its wall time went, per phase that ran, and those timers (with
+/// `charts/SPS`) are the only keys the comparisons above leave out.
+#[test]
+fn every_iteration_times_its_phases() {
+    let mut cfg = toy_config(Algorithm::Iadrl, 3);
+    cfg.eval_interval = 2;
+    cfg.eval_episodes = 2;
+    cfg.budget_env_steps = 64 * 3 * 2;
+    let mut t = toy_trainer(cfg);
+    let mut sink = VecSink::default();
+    while !t.is_done() {
+        t.run_iteration(&mut sink).unwrap();
+    }
+    let count = |k: &str| sink.records.iter().filter(|r| r.1 == k).count();
+    for k in [
+        keys::TIME_ROLLOUT,
+        keys::TIME_DISCRIMINATOR,
+        keys::TIME_POLICY_UPDATE,
+    ] {
+        assert_eq!(count(k), 2, "{k}");
+    }
+    // Evaluation ran once (at iteration 2); no DAgger, no warm start in this spec.
+    assert_eq!(count(keys::TIME_EVAL), 1);
+    assert_eq!(
+        count(keys::TIME_DAGGER_PROBE) + count(keys::TIME_BC_PRETRAIN),
+        0
+    );
+    let wall: Vec<&str> = sink
+        .records
+        .iter()
+        .filter(|r| keys::is_wall_clock(&r.1))
+        .map(|r| r.1.as_str())
+        .collect();
+    assert!(
+        wall.iter()
+            .all(|k| *k == keys::SPS || k.starts_with("timers/"))
+    );
+    assert!(
+        sink.records
+            .iter()
+            .filter(|r| r.1.starts_with("timers/"))
+            .all(|r| r.2 >= 0.0)
+    );
 }
 
 #[test]

@@ -225,6 +225,7 @@ impl Trainer {
                 .set(&Tensor::full(v as f32, self.act_dim, &Device::Cpu)?)?;
         }
         if it == 0 && self.cfg.bc.pretrain_updates > 0 && alg.trains_on_reward() {
+            let timer = Instant::now();
             let rows = bc_rows(&self.expert, &self.dagger, &self.obs_norm)?;
             let mse = bc::pretrain(
                 &self.policy,
@@ -235,11 +236,13 @@ impl Trainer {
                 &mut self.rng,
             )?;
             metrics.push((keys::BC_PRETRAIN_MSE.into(), mse));
+            metrics.push((keys::TIME_BC_PRETRAIN.into(), timer.elapsed().as_secs_f64()));
         }
 
         // Algorithm 1 line 3: sample with π.
         let sample = alg.trains_on_reward() || self.dagger.is_none();
         let groups = self.shards();
+        let timer = Instant::now();
         let mut ro = rollout::Sampler {
             env: self.env.as_mut(),
             obs: &mut self.obs,
@@ -253,6 +256,7 @@ impl Trainer {
             groups,
         }
         .collect(self.cfg.ppo.rollout_steps, sample)?;
+        metrics.push((keys::TIME_ROLLOUT.into(), timer.elapsed().as_secs_f64()));
         self.env_steps += (self.cfg.ppo.rollout_steps * self.agents) as u64;
         let ep = EpisodeSummary::from_episodes(&ro.episodes);
         let r_ex_mean = ro.rewards.iter().map(|&r| r as f64).sum::<f64>() / ro.rewards.len() as f64;
@@ -263,6 +267,7 @@ impl Trainer {
         if alg.trains_on_reward() {
             self.reward_update(&mut ro, &mut metrics)?;
         } else {
+            let timer = Instant::now();
             let rows = bc_rows(&self.expert, &self.dagger, &self.obs_norm)?;
             let (cfg, max_norm) = (&self.cfg.bc, self.cfg.ppo.max_grad_norm);
             let u = bc::update(
@@ -275,6 +280,10 @@ impl Trainer {
                 it,
             )?;
             metrics.extend(u.metrics());
+            metrics.push((
+                keys::TIME_POLICY_UPDATE.into(),
+                timer.elapsed().as_secs_f64(),
+            ));
         }
 
         self.iteration += 1;
@@ -292,6 +301,7 @@ impl Trainer {
         let eval_due = done || (ei > 0 && self.iteration.is_multiple_of(ei));
         let mut eval_summary = None;
         if eval_due {
+            let timer = Instant::now();
             let seed = Rng::derive(self.cfg.seed, 7).next_u64();
             let rep = self.evaluate(self.cfg.eval_episodes, seed, false)?;
             let s = rep.summary.clone();
@@ -302,6 +312,7 @@ impl Trainer {
             metrics.push((keys::EVAL_COLLISIONS_UAV.into(), s.collisions_uav));
             eval_summary = Some(s);
             self.last_eval = Some(rep);
+            metrics.push((keys::TIME_EVAL.into(), timer.elapsed().as_secs_f64()));
         }
         if ep.episodes > 0 {
             for (k, v) in ep.train_metrics() {
@@ -348,6 +359,7 @@ impl Trainer {
         let it = self.iteration;
         let shards = self.shards();
         if let Some(dagger) = &mut self.dagger {
+            let timer = Instant::now();
             let mut obs = match self.probe_obs.take() {
                 Some(o) => o,
                 None => {
@@ -368,8 +380,13 @@ impl Trainer {
                 &self.threads,
             )?);
             self.probe_obs = Some(obs);
+            metrics.push((
+                keys::TIME_DAGGER_PROBE.into(),
+                timer.elapsed().as_secs_f64(),
+            ));
         }
         if let (Some(disc), Some(expert)) = (&mut self.disc, &self.expert) {
+            let timer = Instant::now();
             let u = gail::update(
                 disc,
                 ro,
@@ -393,6 +410,10 @@ impl Trainer {
                 // eq. (5): r_au = β·r_im + (1−β)·r_ex
                 *r = iadrl::augmented_reward(beta, *im, *r);
             }
+            metrics.push((
+                keys::TIME_DISCRIMINATOR.into(),
+                timer.elapsed().as_secs_f64(),
+            ));
         }
         if self.cfg.ppo.norm_reward {
             let n = self.agents;
@@ -404,6 +425,7 @@ impl Trainer {
                     .scale(&mut ro.rewards[t * n..(t + 1) * n], &done);
             }
         }
+        let timer = Instant::now();
         let coef = self.cfg.bc.regularization;
         let bc = match bc_rows(&self.expert, &self.dagger, &self.obs_norm) {
             Ok(rows) if coef > 0.0 => Some((rows, coef)),
@@ -419,6 +441,10 @@ impl Trainer {
         };
         let u = ppo::update(learner, ro, self.agents, &self.cfg.ppo, &mut self.rng, it)?;
         metrics.extend(u.metrics());
+        metrics.push((
+            keys::TIME_POLICY_UPDATE.into(),
+            timer.elapsed().as_secs_f64(),
+        ));
         Ok(())
     }
 }
