@@ -185,7 +185,7 @@ async fn a_local_train_and_a_service_run_of_one_spec_record_the_same_metrics() {
         .into_iter()
         .map(|m| (m.key, m.steps.into_iter().zip(m.values).collect()))
         .collect();
-    let deterministic = |k: &String| k != "charts/SPS" && !k.starts_with("timers/");
+    let deterministic = |k: &String| !coalition_worker::rl::keys::is_wall_clock(k);
     let file_keys: Vec<_> = from_file.keys().filter(|k| deterministic(k)).collect();
     let service_keys: Vec<_> = from_service.keys().filter(|k| deterministic(k)).collect();
     assert_eq!(file_keys, service_keys);

@@ -95,16 +95,25 @@ fn every_iteration_times_its_phases() {
         count(keys::TIME_DAGGER_PROBE) + count(keys::TIME_BC_PRETRAIN),
         0
     );
-    let wall: Vec<&str> = sink
+    // The wall-clock keys a run records are exactly the throughput and the phases that ran.
+    let mut wall: Vec<&str> = sink
         .records
         .iter()
         .filter(|r| keys::is_wall_clock(&r.1))
         .map(|r| r.1.as_str())
         .collect();
-    assert!(
-        wall.iter()
-            .all(|k| *k == keys::SPS || k.starts_with("timers/"))
-    );
+    wall.sort();
+    wall.dedup();
+    let mut want = vec![
+        keys::SPS,
+        keys::TIME_ROLLOUT,
+        keys::TIME_DISCRIMINATOR,
+        keys::TIME_POLICY_UPDATE,
+        keys::TIME_EVAL,
+    ];
+    want.sort();
+    assert_eq!(wall, want);
+    assert!(!keys::is_wall_clock(keys::POLICY_LOSS));
     assert!(
         sink.records
             .iter()

@@ -99,6 +99,11 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
+/// A `timers/` metric: the seconds since `start`.
+fn seconds_since(key: &str, start: Instant) -> (String, f64) {
+    (key.into(), start.elapsed().as_secs_f64())
+}
+
 /// τ_E, or the error of a run that has none.
 fn expert_of(expert: &Option<ExpertData>) -> Result<&ExpertData, TrainError> {
     expert
@@ -236,7 +241,7 @@ impl Trainer {
                 &mut self.rng,
             )?;
             metrics.push((keys::BC_PRETRAIN_MSE.into(), mse));
-            metrics.push((keys::TIME_BC_PRETRAIN.into(), timer.elapsed().as_secs_f64()));
+            metrics.push(seconds_since(keys::TIME_BC_PRETRAIN, timer));
         }
 
         // Algorithm 1 line 3: sample with π.
@@ -256,7 +261,7 @@ impl Trainer {
             groups,
         }
         .collect(self.cfg.ppo.rollout_steps, sample)?;
-        metrics.push((keys::TIME_ROLLOUT.into(), timer.elapsed().as_secs_f64()));
+        metrics.push(seconds_since(keys::TIME_ROLLOUT, timer));
         self.env_steps += (self.cfg.ppo.rollout_steps * self.agents) as u64;
         let ep = EpisodeSummary::from_episodes(&ro.episodes);
         let r_ex_mean = ro.rewards.iter().map(|&r| r as f64).sum::<f64>() / ro.rewards.len() as f64;
@@ -280,10 +285,7 @@ impl Trainer {
                 it,
             )?;
             metrics.extend(u.metrics());
-            metrics.push((
-                keys::TIME_POLICY_UPDATE.into(),
-                timer.elapsed().as_secs_f64(),
-            ));
+            metrics.push(seconds_since(keys::TIME_POLICY_UPDATE, timer));
         }
 
         self.iteration += 1;
@@ -312,7 +314,7 @@ impl Trainer {
             metrics.push((keys::EVAL_COLLISIONS_UAV.into(), s.collisions_uav));
             eval_summary = Some(s);
             self.last_eval = Some(rep);
-            metrics.push((keys::TIME_EVAL.into(), timer.elapsed().as_secs_f64()));
+            metrics.push(seconds_since(keys::TIME_EVAL, timer));
         }
         if ep.episodes > 0 {
             for (k, v) in ep.train_metrics() {
@@ -380,10 +382,7 @@ impl Trainer {
                 &self.threads,
             )?);
             self.probe_obs = Some(obs);
-            metrics.push((
-                keys::TIME_DAGGER_PROBE.into(),
-                timer.elapsed().as_secs_f64(),
-            ));
+            metrics.push(seconds_since(keys::TIME_DAGGER_PROBE, timer));
         }
         if let (Some(disc), Some(expert)) = (&mut self.disc, &self.expert) {
             let timer = Instant::now();
@@ -410,10 +409,7 @@ impl Trainer {
                 // eq. (5): r_au = β·r_im + (1−β)·r_ex
                 *r = iadrl::augmented_reward(beta, *im, *r);
             }
-            metrics.push((
-                keys::TIME_DISCRIMINATOR.into(),
-                timer.elapsed().as_secs_f64(),
-            ));
+            metrics.push(seconds_since(keys::TIME_DISCRIMINATOR, timer));
         }
         if self.cfg.ppo.norm_reward {
             let n = self.agents;
@@ -441,10 +437,7 @@ impl Trainer {
         };
         let u = ppo::update(learner, ro, self.agents, &self.cfg.ppo, &mut self.rng, it)?;
         metrics.extend(u.metrics());
-        metrics.push((
-            keys::TIME_POLICY_UPDATE.into(),
-            timer.elapsed().as_secs_f64(),
-        ));
+        metrics.push(seconds_since(keys::TIME_POLICY_UPDATE, timer));
         Ok(())
     }
 }
