@@ -15,15 +15,15 @@ use anyhow::Context;
 
 use crate::queue::{Queue, QueueConfig};
 use crate::state::{AppState, Limits};
-use crate::store::{Store, SystemClock, random_hex};
+use crate::store::{Store, StoreLocation, SystemClock, random_hex};
 use crate::supervisor::{SupervisorConfig, stopped, supervise};
 use crate::tls::{ServerTls, TlsFiles, TlsListener};
 
 /// How to run the service.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
-    /// Data directory: `coalition.db` and the artifacts.
-    pub data_dir: PathBuf,
+    /// The database and the artifact root.
+    pub store: StoreLocation,
     /// gRPC listen address.
     pub grpc_addr: SocketAddr,
     /// REST/HTML listen address.
@@ -55,9 +55,9 @@ impl Application {
     pub async fn build(cfg: ServerConfig) -> anyhow::Result<Self> {
         // Certificate trouble fails here, before anything is opened or bound.
         let tls = cfg.tls.as_ref().map(ServerTls::load).transpose()?;
-        let store = Store::open(&cfg.data_dir, Arc::new(SystemClock))
+        let store = Store::open_at(&cfg.store, Arc::new(SystemClock))
             .await
-            .with_context(|| format!("opening the store in {}", cfg.data_dir.display()))?;
+            .with_context(|| format!("opening the store of {}", cfg.store))?;
         let queue = Queue::new(store, cfg.queue);
         let state = AppState::new(queue, &cfg.worker_token, cfg.limits);
         let grpc = TcpListener::bind(cfg.grpc_addr)
@@ -183,9 +183,8 @@ async fn rescue_loop(state: Arc<AppState>, every: Duration, mut stop: watch::Rec
 /// run it (also their command-line flags).
 #[derive(clap::Args, Debug, Clone)]
 pub struct ServiceOpts {
-    /// Data directory (SQLite file and artifacts).
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
+    #[command(flatten)]
+    pub store: StoreArgs,
     /// gRPC listen address.
     #[arg(long, default_value = "127.0.0.1:50051")]
     pub grpc_addr: SocketAddr,
@@ -253,12 +252,40 @@ pub struct ServiceOpts {
     pub tls_domain: String,
 }
 
+/// Where the server (or an admin command) finds the store.
+#[derive(clap::Args, Debug, Clone)]
+pub struct StoreArgs {
+    /// Data directory: this server's local work directory, and by default the SQLite file
+    /// and the artifacts.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Database URL: `postgres://USER[:PASSWORD]@HOST[:PORT]/DB` for a store several servers
+    /// share (default: SQLite, `DATA/coalition.db`).
+    #[arg(long, env = "COALITION_DATABASE", hide_env_values = true)]
+    pub database: Option<String>,
+    /// Artifact directory (checkpoints, policies, datasets) every server of one database
+    /// shares, e.g. a network mount (default: the data directory).
+    #[arg(long)]
+    pub artifacts: Option<PathBuf>,
+}
+
+impl StoreArgs {
+    /// The store these options name.
+    pub fn location(&self) -> StoreLocation {
+        StoreLocation {
+            data_dir: self.data.clone(),
+            database: self.database.clone(),
+            artifacts: self.artifacts.clone(),
+        }
+    }
+}
+
 impl ServiceOpts {
     /// The application's part of these options, with `worker_token`.
     pub fn server_config(&self, worker_token: String) -> ServerConfig {
         let o = self;
         ServerConfig {
-            data_dir: o.data.clone(),
+            store: o.store.location(),
             grpc_addr: o.grpc_addr,
             http_addr: o.http_addr,
             queue: QueueConfig {
@@ -367,7 +394,7 @@ pub async fn start(
             domain: o.tls_cert.as_ref().map(|_| o.tls_domain.clone()),
         },
         token: token.clone(),
-        work_dir: o.data.join("work"),
+        work_dir: o.store.data.join("work"),
         log_filter: worker_log.map(str::to_string),
         threads_per_worker: (o.threads / o.workers.max(1)).max(1),
     };

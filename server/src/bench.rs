@@ -84,7 +84,7 @@ async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
         sqlx::query(
             "INSERT INTO experiments (id, tenant_id, request_id, name, spec_toml, priority, state,
                  max_attempts, budget_env_steps, scheduled_at, created_at, updated_at)
-             VALUES (?, ?, ?, 'bench', '', ?, 'queued', 3, 1, ?, ?, ?)",
+             VALUES ($1, $2, $3, 'bench', '', $4, 'queued', 3, 1, $5, $6, $7)",
         )
         .bind(format!("exp_bench_{i:06}"))
         .bind(&tenants[i % TENANTS])
@@ -131,7 +131,7 @@ async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
 async fn server_figures(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
     let token = format!("wtok_{}", random_hex(8));
     let cfg = ServerConfig {
-        data_dir: dir.to_path_buf(),
+        store: crate::store::StoreLocation::local(dir),
         grpc_addr: "127.0.0.1:0".parse()?,
         http_addr: "127.0.0.1:0".parse()?,
         queue: QueueConfig::default(),

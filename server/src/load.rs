@@ -201,7 +201,7 @@ fn start_in_process(root: &std::path::Path) -> anyhow::Result<InProcess> {
             .build()?;
         rt.block_on(async move {
             let cfg = ServerConfig {
-                data_dir: root,
+                store: crate::store::StoreLocation::local(&root),
                 grpc_addr: "127.0.0.1:0".parse()?,
                 http_addr: "127.0.0.1:0".parse()?,
                 queue: QueueConfig::default(),

@@ -31,7 +31,7 @@ use std::time::Duration;
 
 use crate::error::{Error, Result};
 use crate::store::experiments::COLUMNS;
-use crate::store::{Experiment, ExperimentState, Store, random_hex};
+use crate::store::{Backend, Experiment, ExperimentState, Store, random_hex};
 use crate::store::{LeaseToken, TenantId};
 
 /// Queue timing.
@@ -57,6 +57,39 @@ impl Default for QueueConfig {
         }
     }
 }
+
+/// The claim's change of the chosen job (binds: token, now, ttl, worker).
+const CLAIM_SET: &str = "UPDATE experiments
+    SET state = 'running', attempt = attempt + 1, lease_token = $1,
+        lease_expires_at = $2 + $3, worker_id = $4, started_at = COALESCE(started_at, $2),
+        updated_at = $2";
+
+/// The job to claim on SQLite: each tenant's best ready job, then the tenant with the fewest
+/// running (SQLite runs one writer at a time, so what this reads holds until the UPDATE).
+const CLAIM_PICK_SQLITE: &str = "SELECT c.jid FROM (
+        SELECT t.max_running AS maxrun, t.running AS nrun,
+            (SELECT e.id FROM experiments e
+               WHERE e.tenant_id = t.id AND e.state = 'queued' AND e.scheduled_at <= $2
+               ORDER BY e.priority DESC, e.created_at, e.id LIMIT 1) AS jid
+        FROM tenants t) c
+    JOIN experiments j ON j.id = c.jid
+    WHERE c.nrun < c.maxrun
+    ORDER BY c.nrun, j.priority DESC, j.created_at, j.id
+    LIMIT 1";
+
+/// The same choice on PostgreSQL, where claims run side by side: the chosen tenant's row is
+/// locked (`FOR UPDATE OF t`), so its running count cannot pass its cap between the choice
+/// and the UPDATE, and a tenant another claim holds is skipped (`SKIP LOCKED`), so claimers
+/// do not queue behind each other.
+const CLAIM_PICK_POSTGRES: &str = "SELECT j.id FROM tenants t
+    CROSS JOIN LATERAL (
+        SELECT e.id, e.priority, e.created_at FROM experiments e
+        WHERE e.tenant_id = t.id AND e.state = 'queued' AND e.scheduled_at <= $2
+        ORDER BY e.priority DESC, e.created_at, e.id LIMIT 1) j
+    WHERE t.running < t.max_running
+    ORDER BY t.running, j.priority DESC, j.created_at, j.id
+    LIMIT 1
+    FOR UPDATE OF t SKIP LOCKED";
 
 /// A claimed job.
 #[derive(Debug, Clone)]
@@ -111,24 +144,14 @@ impl Queue {
     pub async fn claim(&self, worker_id: &str) -> Result<Option<Lease>> {
         let now = self.store.now_ms();
         let token = LeaseToken::from(format!("lease_{}", random_hex(16)));
-        let sql = format!(
-            "UPDATE experiments
-             SET state = 'running', attempt = attempt + 1, lease_token = ?1,
-                 lease_expires_at = ?2 + ?3, worker_id = ?4, started_at = COALESCE(started_at, ?2),
-                 updated_at = ?2
-             WHERE state = 'queued' AND id = (
-                 SELECT c.jid FROM (
-                     SELECT t.max_running AS maxrun, t.running AS nrun,
-                         (SELECT e.id FROM experiments e
-                            WHERE e.tenant_id = t.id AND e.state = 'queued' AND e.scheduled_at <= ?2
-                            ORDER BY e.priority DESC, e.created_at, e.id LIMIT 1) AS jid
-                     FROM tenants t) c
-                 JOIN experiments j ON j.id = c.jid
-                 WHERE c.nrun < c.maxrun
-                 ORDER BY c.nrun, j.priority DESC, j.created_at, j.id
-                 LIMIT 1)
-             RETURNING {COLUMNS}"
-        );
+        let sql = match self.store.backend() {
+            Backend::Sqlite => format!(
+                "{CLAIM_SET} WHERE state = 'queued' AND id = ({CLAIM_PICK_SQLITE}) RETURNING {COLUMNS}"
+            ),
+            Backend::Postgres => format!(
+                "WITH pick AS ({CLAIM_PICK_POSTGRES}) {CLAIM_SET} WHERE state = 'queued' AND id = (SELECT id FROM pick) RETURNING {COLUMNS}"
+            ),
+        };
         let row = sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(sql))
             .bind(&token)
             .bind(now)
@@ -142,9 +165,9 @@ impl Queue {
     /// Extends a lease and records progress; returns whether a cancel was asked.
     pub async fn heartbeat(&self, id: &str, token: &LeaseToken, env_steps: u64) -> Result<bool> {
         let now = self.store.now_ms();
-        let cancel: Option<bool> = sqlx::query_scalar(
-            "UPDATE experiments SET lease_expires_at = ?1 + ?2, env_steps = ?3, updated_at = ?1
-             WHERE id = ?4 AND lease_token = ?5 AND state = 'running'
+        let cancel: Option<i64> = sqlx::query_scalar(
+            "UPDATE experiments SET lease_expires_at = $1 + $2, env_steps = $3, updated_at = $1
+             WHERE id = $4 AND lease_token = $5 AND state = 'running'
              RETURNING cancel_requested",
         )
         .bind(now)
@@ -154,7 +177,7 @@ impl Queue {
         .bind(token)
         .fetch_optional(self.store.writer())
         .await?;
-        cancel.ok_or(Error::LeaseLost)
+        Ok(cancel.ok_or(Error::LeaseLost)? != 0)
     }
 
     /// Checks that `token` is the current lease of running experiment `id`.
@@ -182,12 +205,12 @@ impl Queue {
         let now = self.store.now_ms();
         let state: Option<String> = sqlx::query_scalar(
             "UPDATE experiments
-             SET state = CASE WHEN cancel_requested THEN 'cancelled' ELSE 'succeeded' END,
-                 lease_token = NULL, lease_expires_at = NULL, env_steps = ?1,
-                 finished_at = ?2, updated_at = ?2, error = NULL
-             WHERE id = ?3 AND lease_token = ?4 AND state = 'running'
-               AND (cancel_requested OR EXISTS
-                    (SELECT 1 FROM checkpoints WHERE experiment_id = ?3 AND kind = 'policy'))
+             SET state = CASE WHEN cancel_requested <> 0 THEN 'cancelled' ELSE 'succeeded' END,
+                 lease_token = NULL, lease_expires_at = NULL, env_steps = $1,
+                 finished_at = $2, updated_at = $2, error = NULL
+             WHERE id = $3 AND lease_token = $4 AND state = 'running'
+               AND (cancel_requested <> 0 OR EXISTS
+                    (SELECT 1 FROM checkpoints WHERE experiment_id = $3 AND kind = 'policy'))
              RETURNING state",
         )
         .bind(env_steps.min(i64::MAX as u64) as i64)
@@ -218,19 +241,20 @@ impl Queue {
     ) -> Result<ExperimentState> {
         let now = self.store.now_ms();
         let error: String = error.chars().take(2000).collect();
-        let state: Option<String> = sqlx::query_scalar(
+        let state: Option<String> = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
             "UPDATE experiments
              SET state = CASE
-                   WHEN cancel_requested THEN 'cancelled'
-                   WHEN ?1 AND attempt < max_attempts THEN 'queued'
+                   WHEN cancel_requested <> 0 THEN 'cancelled'
+                   WHEN $1 AND attempt < max_attempts THEN 'queued'
                    ELSE 'failed' END,
-                 scheduled_at = ?2 + MIN(?3 << MIN(attempt - 1, 20), ?4),
-                 finished_at = CASE WHEN ?1 AND attempt < max_attempts AND NOT cancel_requested
-                                    THEN NULL ELSE ?2 END,
-                 lease_token = NULL, lease_expires_at = NULL, error = ?5, updated_at = ?2
-             WHERE id = ?6 AND lease_token = ?7 AND state = 'running'
+                 scheduled_at = $2 + {least}($3 << CAST({least}(attempt - 1, 20) AS INTEGER), $4),
+                 finished_at = CASE WHEN $1 AND attempt < max_attempts AND cancel_requested = 0
+                                    THEN NULL ELSE $2 END,
+                 lease_token = NULL, lease_expires_at = NULL, error = $5, updated_at = $2
+             WHERE id = $6 AND lease_token = $7 AND state = 'running'
              RETURNING state",
-        )
+            least = self.store.backend().least()
+        )))
         .bind(retryable)
         .bind(now)
         .bind(self.cfg.backoff_base.as_millis() as i64)
@@ -258,15 +282,15 @@ impl Queue {
                 .rows_affected())
         };
         let done = update(
-            "UPDATE experiments SET state = 'cancelled', finished_at = ?1, updated_at = ?1
-             WHERE id = ?2 AND tenant_id = ?3 AND state = 'queued'",
+            "UPDATE experiments SET state = 'cancelled', finished_at = $1, updated_at = $1
+             WHERE id = $2 AND tenant_id = $3 AND state = 'queued'",
         )
         .await?;
         if done == 0 {
             let asked = update(
-                "UPDATE experiments SET cancel_requested = 1, updated_at = ?1,
-                     cancel_requested_at = COALESCE(cancel_requested_at, ?1)
-                 WHERE id = ?2 AND tenant_id = ?3 AND state = 'running'",
+                "UPDATE experiments SET cancel_requested = 1, updated_at = $1,
+                     cancel_requested_at = COALESCE(cancel_requested_at, $1)
+                 WHERE id = $2 AND tenant_id = $3 AND state = 'running'",
             )
             .await?;
             if asked == 0 {
@@ -284,15 +308,15 @@ impl Queue {
     /// (attempts used up) or re-queued with backoff, in one transaction.
     pub async fn rescue(&self) -> Result<Rescued> {
         let now = self.store.now_ms();
-        let mut tx = self.store.writer().begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.store.begin_write().await?;
         // A cancel not honoured within one lease period (the worker heartbeats but does not
         // stop): the lease is revoked, so the job and its tenant's running slot are free.
         let mut cancelled: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
-                 finished_at = ?1, updated_at = ?1,
+                 finished_at = $1, updated_at = $1,
                  error = 'cancel not acknowledged by worker ' || COALESCE(worker_id, '?')
                          || ' within one lease period; lease revoked'
-             WHERE state = 'running' AND cancel_requested AND cancel_requested_at + ?2 < ?1
+             WHERE state = 'running' AND cancel_requested <> 0 AND cancel_requested_at + $2 < $1
              RETURNING id",
         )
         .bind(now)
@@ -302,8 +326,8 @@ impl Queue {
         cancelled.extend(
             sqlx::query_scalar::<_, String>(
                 "UPDATE experiments SET state = 'cancelled', lease_token = NULL, lease_expires_at = NULL,
-                 finished_at = ?1, updated_at = ?1, error = 'lease expired while a cancel was pending'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND cancel_requested
+                 finished_at = $1, updated_at = $1, error = 'lease expired while a cancel was pending'
+             WHERE state = 'running' AND lease_expires_at < $1 AND cancel_requested <> 0
              RETURNING id",
             )
             .bind(now)
@@ -312,23 +336,24 @@ impl Queue {
         );
         let failed: Vec<String> = sqlx::query_scalar(
             "UPDATE experiments SET state = 'failed', lease_token = NULL, lease_expires_at = NULL,
-                 finished_at = ?1, updated_at = ?1,
+                 finished_at = $1, updated_at = $1,
                  error = 'lease expired on attempt ' || attempt || ' of ' || max_attempts
                          || ' (worker ' || COALESCE(worker_id, '?') || ' stopped heartbeating); no attempts left'
-             WHERE state = 'running' AND lease_expires_at < ?1 AND attempt >= max_attempts
+             WHERE state = 'running' AND lease_expires_at < $1 AND attempt >= max_attempts
              RETURNING id",
         )
         .bind(now)
         .fetch_all(&mut *tx)
         .await?;
-        let requeued: Vec<String> = sqlx::query_scalar(
+        let requeued: Vec<String> = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
             "UPDATE experiments SET state = 'queued', lease_token = NULL, lease_expires_at = NULL,
-                 scheduled_at = ?1 + MIN(?2 << MIN(attempt - 1, 20), ?3), updated_at = ?1,
+                 scheduled_at = $1 + {least}($2 << CAST({least}(attempt - 1, 20) AS INTEGER), $3), updated_at = $1,
                  error = 'lease expired on attempt ' || attempt || ' (worker '
                          || COALESCE(worker_id, '?') || ' stopped heartbeating); re-queued'
-             WHERE state = 'running' AND lease_expires_at < ?1
+             WHERE state = 'running' AND lease_expires_at < $1
              RETURNING id",
-        )
+            least = self.store.backend().least()
+        )))
         .bind(now)
         .bind(self.cfg.backoff_base.as_millis() as i64)
         .bind(self.cfg.backoff_max.as_millis() as i64)

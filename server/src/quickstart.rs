@@ -66,7 +66,7 @@ pub async fn quickstart(
         finish_line(&done)?;
         let out = out
             .clone()
-            .unwrap_or_else(|| o.data.join("quickstart-policy.safetensors"));
+            .unwrap_or_else(|| o.store.data.join("quickstart-policy.safetensors"));
         let sha = c.download_policy(&e.id, &out).await?;
         println!("policy: {} (sha256 {sha})", out.display());
         anyhow::Ok(e.id)

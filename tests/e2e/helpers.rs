@@ -152,7 +152,7 @@ pub async fn spawn_app() -> TestServer {
     let dir = Arc::new(tempfile::tempdir().unwrap());
     let opts = ServeOpts::default();
     let cfg = ServerConfig {
-        data_dir: data_dir(dir.path()),
+        store: coalition_server::store::StoreLocation::local(&data_dir(dir.path())),
         grpc_addr: ([127, 0, 0, 1], 0).into(),
         http_addr: ([127, 0, 0, 1], 0).into(),
         queue: coalition_server::queue::QueueConfig {

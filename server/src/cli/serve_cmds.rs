@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 
-use crate::app::{self, ServiceOpts};
+use crate::app::{self, ServiceOpts, StoreArgs};
 use crate::store::tenants::Quotas;
 use crate::store::{Store, SystemClock};
 
@@ -17,7 +17,7 @@ pub enum ServeCommand {
     Serve(ServeArgs),
     /// Run a worker that leases jobs from a server.
     Worker(WorkerArgs),
-    /// Manage tenants (admin, on the server's data directory).
+    /// Manage tenants (admin, on the server's store: its data directory or `--database`).
     #[command(subcommand)]
     Tenant(TenantCommand),
 }
@@ -83,9 +83,9 @@ pub enum TenantCommand {
 pub struct TenantKeyArgs {
     /// Tenant name.
     pub name: String,
-    /// The server's data directory.
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
+    /// The server's store.
+    #[command(flatten)]
+    pub store: StoreArgs,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -96,9 +96,9 @@ pub struct TenantKeyArgs {
 pub struct TenantCreateArgs {
     /// Tenant name.
     pub name: String,
-    /// The server's data directory.
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
+    /// The server's store.
+    #[command(flatten)]
+    pub store: StoreArgs,
     /// Quota: experiments running at once.
     #[arg(long, default_value_t = Quotas::default().max_running)]
     pub max_running: i64,
@@ -198,8 +198,16 @@ async fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     }
 }
 
+/// The server's store, for an admin command beside (or without) a running server.
+async fn open_store(a: &StoreArgs) -> anyhow::Result<Store> {
+    let at = a.location();
+    Store::open_at(&at, std::sync::Arc::new(SystemClock))
+        .await
+        .with_context(|| format!("opening the store of {at}"))
+}
+
 async fn tenant_create(a: TenantCreateArgs) -> anyhow::Result<()> {
-    let store = Store::open(&a.data, std::sync::Arc::new(SystemClock)).await?;
+    let store = open_store(&a.store).await?;
     let k = store
         .create_tenant(
             &a.name,
@@ -223,7 +231,7 @@ async fn tenant_create(a: TenantCreateArgs) -> anyhow::Result<()> {
 }
 
 async fn tenant_rotate_key(a: TenantKeyArgs) -> anyhow::Result<()> {
-    let store = Store::open(&a.data, std::sync::Arc::new(SystemClock)).await?;
+    let store = open_store(&a.store).await?;
     let (k, revoked) = store.rotate_key(&a.name).await?;
     if a.json {
         println!(
@@ -242,7 +250,7 @@ async fn tenant_rotate_key(a: TenantKeyArgs) -> anyhow::Result<()> {
 }
 
 async fn tenant_revoke_key(a: TenantKeyArgs) -> anyhow::Result<()> {
-    let store = Store::open(&a.data, std::sync::Arc::new(SystemClock)).await?;
+    let store = open_store(&a.store).await?;
     let (t, revoked) = store.revoke_keys(&a.name).await?;
     if a.json {
         println!(

@@ -244,14 +244,14 @@ pub fn check_svg(path: &Path) -> Result<()> {
 /// Deletes the rows of all but the newest `keep` (at least one) checkpoints of the experiment
 /// and returns their files' paths, to remove once the transaction has committed.
 async fn prune_checkpoints(
-    tx: &mut sqlx::SqliteConnection,
+    tx: &mut sqlx::AnyConnection,
     experiment_id: &str,
     keep: usize,
 ) -> Result<Vec<String>> {
     Ok(sqlx::query_scalar(
         "DELETE FROM checkpoints WHERE id IN (
-             SELECT id FROM checkpoints WHERE experiment_id = ? AND kind = 'checkpoint'
-             ORDER BY step DESC LIMIT -1 OFFSET ?)
+             SELECT id FROM checkpoints WHERE experiment_id = $1 AND kind = 'checkpoint'
+             ORDER BY step DESC LIMIT 9223372036854775807 OFFSET $2)
          RETURNING path",
     )
     .bind(experiment_id)
@@ -287,15 +287,15 @@ impl Store {
             "artifacts/{experiment_id}/{kind}-{step:012}-{}.{ext}",
             &id[5..]
         );
-        let abs = self.data_dir().join(&rel);
+        let abs = self.artifact_root().join(&rel);
         if let Some(dir) = abs.parent() {
             std::fs::create_dir_all(dir)?;
         }
         let now = self.now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        super::hold_lease(&mut tx, experiment_id, lease_token).await?;
+        let mut tx = self.begin_write().await?;
+        super::hold_lease(&mut tx, self.backend, experiment_id, lease_token).await?;
         let old: Option<String> = sqlx::query_scalar(
-            "SELECT path FROM checkpoints WHERE experiment_id = ? AND kind = ? AND step = ?",
+            "SELECT path FROM checkpoints WHERE experiment_id = $1 AND kind = $2 AND step = $3",
         )
         .bind(experiment_id)
         .bind(kind.as_str())
@@ -305,7 +305,7 @@ impl Store {
         std::fs::rename(&file.tmp, &abs)?;
         let res = sqlx::query(
             "INSERT INTO checkpoints (id, experiment_id, kind, step, path, size_bytes, sha256, created_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?)
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8)
              ON CONFLICT (experiment_id, kind, step) DO UPDATE SET
                id = excluded.id, path = excluded.path, size_bytes = excluded.size_bytes,
                sha256 = excluded.sha256, created_at = excluded.created_at",
@@ -335,7 +335,7 @@ impl Store {
             let _ = std::fs::remove_file(&abs);
         })?;
         for old in old.into_iter().chain(pruned) {
-            let _ = std::fs::remove_file(self.data_dir().join(old));
+            let _ = std::fs::remove_file(self.artifact_root().join(old));
         }
         Ok(Checkpoint {
             id,
@@ -353,7 +353,7 @@ impl Store {
     /// have already fetched the experiment for the tenant).
     pub async fn checkpoints(&self, experiment_id: &str) -> Result<Vec<Checkpoint>> {
         Ok(sqlx::query_as::<_, Checkpoint>(sqlx::AssertSqlSafe(format!(
-            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = ? ORDER BY step, kind"
+            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = $1 ORDER BY step, kind"
         )))
         .bind(experiment_id)
         .fetch_all(&self.pool)
@@ -367,7 +367,7 @@ impl Store {
         kind: ArtifactKind,
     ) -> Result<Option<Checkpoint>> {
         Ok(sqlx::query_as::<_, Checkpoint>(sqlx::AssertSqlSafe(format!(
-            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = ? AND kind = ?
+            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = $1 AND kind = $2
              ORDER BY step DESC LIMIT 1"
         )))
         .bind(experiment_id)
@@ -379,7 +379,7 @@ impl Store {
     /// One checkpoint of an experiment.
     pub async fn checkpoint(&self, experiment_id: &str, id: &str) -> Result<Checkpoint> {
         sqlx::query_as::<_, Checkpoint>(sqlx::AssertSqlSafe(format!(
-            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = ? AND id = ?"
+            "SELECT {CHECKPOINT_COLUMNS} FROM checkpoints WHERE experiment_id = $1 AND id = $2"
         )))
         .bind(experiment_id)
         .bind(id)
@@ -400,33 +400,47 @@ impl Store {
         crate::error::check_chars("name", name, 128)?;
         let id = new_id("ds");
         let rel = format!("datasets/{id}.bin");
-        let abs = self.data_dir().join(&rel);
+        let abs = self.artifact_root().join(&rel);
         std::fs::rename(&file.tmp, &abs)?;
         let now = self.now_ms();
-        // The quota is checked in the insert itself: two uploads finishing together cannot
-        // both fit under it.
-        let res = sqlx::query(
-            "INSERT INTO datasets (id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at)
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8
-             WHERE (SELECT COALESCE(SUM(size_bytes), 0) FROM datasets WHERE tenant_id = ?2) + ?5 <= ?9",
-        )
-        .bind(&id)
-        .bind(tenant_id)
-        .bind(name)
-        .bind(&rel)
-        .bind(file.size as i64)
-        .bind(&file.sha256)
-        .bind(obs_layout)
-        .bind(now)
-        .bind(i64::try_from(quota).unwrap_or(i64::MAX))
-        .execute(&self.writer)
-        .await;
+        // The quota is checked in the insert itself, under the tenant's row lock on
+        // PostgreSQL: two uploads finishing together cannot both fit under it.
+        let insert = async {
+            let mut tx = self.begin_write().await?;
+            sqlx::query(sqlx::AssertSqlSafe(format!(
+                "SELECT 1 FROM tenants WHERE id = $1{}",
+                self.backend.for_update()
+            )))
+            .bind(tenant_id)
+            .execute(&mut *tx)
+            .await?;
+            let done = sqlx::query(
+                "INSERT INTO datasets (id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at)
+                 SELECT $1, $2, $3, $4, $5, $6, $7, $8
+                 WHERE (SELECT CAST(COALESCE(SUM(size_bytes), 0) AS BIGINT) FROM datasets
+                        WHERE tenant_id = $2) + $5 <= $9",
+            )
+            .bind(&id)
+            .bind(tenant_id)
+            .bind(name)
+            .bind(&rel)
+            .bind(file.size as i64)
+            .bind(&file.sha256)
+            .bind(obs_layout)
+            .bind(now)
+            .bind(i64::try_from(quota).unwrap_or(i64::MAX))
+            .execute(&mut *tx)
+            .await?;
+            tx.commit().await?;
+            Ok::<_, Error>(done)
+        };
+        let res = insert.await;
         let refused = match res {
             Ok(r) if r.rows_affected() == 1 => None,
             Ok(_) => Some(Error::ResourceExhausted(format!(
                 "the tenant's datasets would hold more than its quota of {quota} bytes; delete one or ask for a larger quota"
             ))),
-            Err(e) => Some(e.into()),
+            Err(e) => Some(e),
         };
         if let Some(e) = refused {
             let _ = std::fs::remove_file(&abs);
@@ -448,7 +462,7 @@ impl Store {
     pub async fn dataset(&self, tenant_id: &TenantId, id: &str) -> Result<Dataset> {
         sqlx::query_as::<_, Dataset>(
             "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
-             WHERE id = ? AND tenant_id = ?",
+             WHERE id = $1 AND tenant_id = $2",
         )
         .bind(id)
         .bind(tenant_id)
@@ -460,7 +474,7 @@ impl Store {
     /// Bytes of the datasets `tenant_id` stores.
     pub async fn dataset_bytes(&self, tenant_id: &TenantId) -> Result<u64> {
         let n: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(SUM(size_bytes), 0) FROM datasets WHERE tenant_id = ?",
+            "SELECT CAST(COALESCE(SUM(size_bytes), 0) AS BIGINT) FROM datasets WHERE tenant_id = $1",
         )
         .bind(tenant_id)
         .fetch_one(&self.pool)
@@ -472,7 +486,7 @@ impl Store {
     pub async fn datasets(&self, tenant_id: &TenantId) -> Result<Vec<Dataset>> {
         Ok(sqlx::query_as::<_, Dataset>(
             "SELECT id, tenant_id, name, path, size_bytes, sha256, obs_layout, created_at FROM datasets
-             WHERE tenant_id = ? ORDER BY created_at DESC, id DESC",
+             WHERE tenant_id = $1 ORDER BY created_at DESC, id DESC",
         )
         .bind(tenant_id)
         .fetch_all(&self.pool)
@@ -481,6 +495,6 @@ impl Store {
 
     /// Absolute path of a stored artifact.
     pub fn artifact_path(&self, rel: &str) -> PathBuf {
-        self.data_dir().join(rel)
+        self.artifact_root().join(rel)
     }
 }

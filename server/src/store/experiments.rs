@@ -131,6 +131,7 @@ pub struct Experiment {
     /// The worker holding the lease.
     pub worker_id: Option<String>,
     /// A cancel was asked while running.
+    #[sqlx(try_from = "Flag")]
     pub cancel_requested: bool,
     /// Progress, env steps.
     pub env_steps: i64,
@@ -148,6 +149,18 @@ pub struct Experiment {
     pub finished_at: Option<i64>,
     /// Last change, ms.
     pub updated_at: i64,
+}
+
+/// A 0/1 flag column: both backends store flags as integers (the Any driver decodes no
+/// integer as `bool`).
+#[derive(sqlx::Type)]
+#[sqlx(transparent)]
+pub(crate) struct Flag(i64);
+
+impl From<Flag> for bool {
+    fn from(f: Flag) -> bool {
+        f.0 != 0
+    }
 }
 
 /// Every column, in [`Experiment`]'s order.
@@ -208,10 +221,17 @@ impl Store {
         }
         let now = self.now_ms();
         // IMMEDIATE: the quota count and the insert see the same queue.
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let (queued, max_queued): (i64, i64) = sqlx::query_as(
-            "SELECT (SELECT COUNT(*) FROM experiments WHERE tenant_id = ?1 AND state = 'queued'),
-                    (SELECT max_queued FROM tenants WHERE id = ?1)",
+        let mut tx = self.begin_write().await?;
+        // On PostgreSQL the tenant's row lock orders its creates.
+        let max_queued: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+            "SELECT max_queued FROM tenants WHERE id = $1{}",
+            self.backend.for_update()
+        )))
+        .bind(tenant_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let queued: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM experiments WHERE tenant_id = $1 AND state = 'queued'",
         )
         .bind(tenant_id)
         .fetch_one(&mut *tx)
@@ -225,7 +245,7 @@ impl Store {
         let res = sqlx::query(
             "INSERT INTO experiments (id, tenant_id, request_id, name, spec_toml, dataset_id, priority,
                  tags_json, state, max_attempts, budget_env_steps, scheduled_at, created_at, updated_at)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?, ?, ?)",
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, 'queued', $9, $10, $11, $12, $13)",
         )
         .bind(&id)
         .bind(tenant_id)
@@ -269,8 +289,8 @@ impl Store {
     /// Bytes of the artifacts (checkpoints, policies, plots) of all the tenant's experiments.
     pub async fn artifact_bytes(&self, tenant_id: &TenantId) -> Result<u64> {
         let n: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(SUM(c.size_bytes), 0) FROM checkpoints c
-             JOIN experiments e ON e.id = c.experiment_id WHERE e.tenant_id = ?",
+            "SELECT CAST(COALESCE(SUM(c.size_bytes), 0) AS BIGINT) FROM checkpoints c
+             JOIN experiments e ON e.id = c.experiment_id WHERE e.tenant_id = $1",
         )
         .bind(tenant_id)
         .fetch_one(&self.pool)
@@ -282,13 +302,15 @@ impl Store {
     /// metric points and artifact rows cascade; the files go once the delete has committed);
     /// the bytes its artifacts held. `FailedPrecondition` while it is queued or running.
     pub async fn delete_experiment(&self, tenant_id: &TenantId, id: &str) -> Result<u64> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let state: Option<String> =
-            sqlx::query_scalar("SELECT state FROM experiments WHERE id = ? AND tenant_id = ?")
-                .bind(id)
-                .bind(tenant_id)
-                .fetch_optional(&mut *tx)
-                .await?;
+        let mut tx = self.begin_write().await?;
+        let state: Option<String> = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+            "SELECT state FROM experiments WHERE id = $1 AND tenant_id = $2{}",
+            self.backend.for_update()
+        )))
+        .bind(id)
+        .bind(tenant_id)
+        .fetch_optional(&mut *tx)
+        .await?;
         let state = state.ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
         if state == "queued" || state == "running" {
             return Err(Error::FailedPrecondition(format!(
@@ -296,18 +318,18 @@ impl Store {
             )));
         }
         let freed: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(SUM(size_bytes), 0) FROM checkpoints WHERE experiment_id = ?",
+            "SELECT CAST(COALESCE(SUM(size_bytes), 0) AS BIGINT) FROM checkpoints WHERE experiment_id = $1",
         )
         .bind(id)
         .fetch_one(&mut *tx)
         .await?;
-        sqlx::query("DELETE FROM experiments WHERE id = ?")
+        sqlx::query("DELETE FROM experiments WHERE id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
         // The id came from the row just deleted, so it names this experiment's directory.
-        let dir = self.data_dir().join("artifacts").join(id);
+        let dir = self.artifact_root().join("artifacts").join(id);
         if let Err(e) = std::fs::remove_dir_all(&dir)
             && e.kind() != std::io::ErrorKind::NotFound
         {
@@ -322,7 +344,7 @@ impl Store {
         request_id: &str,
     ) -> Result<Option<Experiment>> {
         Ok(sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS} FROM experiments WHERE tenant_id = ? AND request_id = ?"
+            "SELECT {COLUMNS} FROM experiments WHERE tenant_id = $1 AND request_id = $2"
         )))
         .bind(tenant_id)
         .bind(request_id)
@@ -333,7 +355,7 @@ impl Store {
     /// One of the tenant's experiments; `NotFound` also for another tenant's.
     pub async fn experiment(&self, tenant_id: &TenantId, id: &str) -> Result<Experiment> {
         sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS} FROM experiments WHERE id = ? AND tenant_id = ?"
+            "SELECT {COLUMNS} FROM experiments WHERE id = $1 AND tenant_id = $2"
         )))
         .bind(id)
         .bind(tenant_id)
@@ -345,7 +367,7 @@ impl Store {
     /// An experiment by id alone (the worker side, which is fenced by the lease instead).
     pub async fn experiment_any(&self, id: &str) -> Result<Experiment> {
         sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS} FROM experiments WHERE id = ?"
+            "SELECT {COLUMNS} FROM experiments WHERE id = $1"
         )))
         .bind(id)
         .fetch_optional(&self.pool)
@@ -390,7 +412,7 @@ impl Store {
             Some(t) => {
                 let last = decode_token(t)?;
                 let pos: Option<(i64, i64)> = sqlx::query_as(
-                    "SELECT created_at, rowid FROM experiments WHERE id = ? AND tenant_id = ?",
+                    "SELECT created_at, rowid FROM experiments WHERE id = $1 AND tenant_id = $2",
                 )
                 .bind(&last)
                 .bind(tenant_id)
@@ -403,22 +425,20 @@ impl Store {
         // Keyset paging on (created_at, rowid): stable under inserts, ties in insertion order.
         let mut rows: Vec<Experiment> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
             "SELECT {COLUMNS} FROM experiments
-             WHERE tenant_id = ?1 AND (?2 IS NULL OR state = ?2)
-               AND (created_at < ?3 OR (created_at = ?3 AND rowid < ?4))
-               AND (?6 IS NULL OR instr(lower(name), ?6) > 0)
-             ORDER BY created_at DESC, rowid DESC LIMIT ?5"
+             WHERE tenant_id = $1 AND ($2 IS NULL OR state = $2)
+               AND (created_at < $3 OR (created_at = $3 AND rowid < $4))
+               AND ($6 IS NULL OR {position}(lower(name), lower($6)) > 0)
+             ORDER BY created_at DESC, rowid DESC LIMIT $5",
+            position = self.backend.position()
         )))
         .bind(tenant_id)
         .bind(state.map(|s| s.as_str()))
         .bind(after_ts)
         .bind(after_row)
         .bind(size as i64 + 1)
-        // SQLite's lower() folds ASCII letters only; the needle is folded the same way.
-        .bind(
-            name_contains
-                .filter(|n| !n.is_empty())
-                .map(str::to_ascii_lowercase),
-        )
+        // Name and needle go through the same lower(): ASCII letters on SQLite, the
+        // database's locale on PostgreSQL.
+        .bind(name_contains.filter(|n| !n.is_empty()))
         .fetch_all(&self.pool)
         .await?;
         let next_page_token = if rows.len() > size as usize {

@@ -7,7 +7,7 @@ use std::sync::LazyLock;
 
 use coalition_worker::rl::keys;
 
-use super::{LeaseToken, Store};
+use super::{Backend, LeaseToken, Store};
 use crate::error::{Error, Result};
 
 /// One `(key, step, value)`.
@@ -68,9 +68,9 @@ const EVAL_KEYS: [&str; 3] = [
 
 /// The latest point of each evaluation key (one primary-key seek each). Binds: experiment.
 const LATEST_EVAL_SQL: &str = "SELECT m.key, m.step, m.value FROM metric_points m
-    WHERE m.experiment_id = ?1 AND m.key IN (?2, ?3, ?4)
+    WHERE m.experiment_id = $1 AND m.key IN ($2, $3, $4)
       AND m.step = (SELECT MAX(step) FROM metric_points
-                    WHERE experiment_id = ?1 AND key = m.key)";
+                    WHERE experiment_id = $1 AND key = m.key)";
 
 /// Most points one `ReportMetrics` call may carry.
 pub const MAX_POINTS_PER_BATCH: usize = 10_000;
@@ -85,7 +85,8 @@ fn upsert_sql(rows: usize) -> String {
         if i > 0 {
             s.push(',');
         }
-        s.push_str("(?,?,?,?)");
+        let n = 4 * i;
+        s.push_str(&format!("(${},${},${},${})", n + 1, n + 2, n + 3, n + 4));
     }
     s.push_str(" ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
     s
@@ -93,25 +94,40 @@ fn upsert_sql(rows: usize) -> String {
 
 /// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
 const KEYS_SQL: &str = "WITH RECURSIVE k(key) AS (
-        SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1
+        SELECT MIN(key) FROM metric_points WHERE experiment_id = $1
         UNION ALL
-        SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = ?1 AND key > k.key)
+        SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = $1 AND key > k.key)
         FROM k WHERE k.key IS NOT NULL)
     SELECT key FROM k WHERE key IS NOT NULL";
 
 /// Each bucket `[lo + i·w, lo + (i+1)·w)` keeps the step of its minimum and of its maximum
 /// (SQLite's bare column of a lone `MIN`/`MAX` aggregate is taken from that row); the points
 /// are then read back by primary key. Binds: experiment, key, lo, w, hi.
-const DOWNSAMPLE_SQL: &str = "WITH RECURSIVE b(lo) AS (
-        SELECT ?3 UNION ALL SELECT lo + ?4 FROM b WHERE lo + ?4 <= ?5),
+const DOWNSAMPLE_SQLITE: &str = "WITH RECURSIVE b(lo) AS (
+        SELECT $3 UNION ALL SELECT lo + $4 FROM b WHERE lo + $4 <= $5),
     ext(s) AS (
         SELECT (SELECT step FROM (SELECT step, MIN(value) FROM metric_points
-                WHERE experiment_id = ?1 AND key = ?2 AND step >= b.lo AND step < b.lo + ?4)) FROM b
+                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4)) FROM b
         UNION
         SELECT (SELECT step FROM (SELECT step, MAX(value) FROM metric_points
-                WHERE experiment_id = ?1 AND key = ?2 AND step >= b.lo AND step < b.lo + ?4)) FROM b)
+                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4)) FROM b)
     SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
-    WHERE m.experiment_id = ?1 AND m.key = ?2 AND m.step = ext.s ORDER BY m.step";
+    WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
+
+/// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: each bucket's extreme is
+/// its first row by value (ties: the lowest step, the row SQLite's `MIN`/`MAX` keep).
+const DOWNSAMPLE_POSTGRES: &str = "WITH RECURSIVE b(lo) AS (
+        SELECT $3 UNION ALL SELECT lo + $4 FROM b WHERE lo + $4 <= $5),
+    ext(s) AS (
+        SELECT (SELECT step FROM metric_points
+                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4
+                ORDER BY value, step LIMIT 1) FROM b
+        UNION
+        SELECT (SELECT step FROM metric_points
+                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4
+                ORDER BY value DESC, step LIMIT 1) FROM b)
+    SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
+    WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
@@ -154,8 +170,8 @@ impl Store {
                 ));
             }
         }
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        super::hold_lease(&mut tx, experiment_id, lease_token).await?;
+        let mut tx = self.begin_write().await?;
+        super::hold_lease(&mut tx, self.backend, experiment_id, lease_token).await?;
         for chunk in points.chunks(ROWS_PER_STATEMENT) {
             let sql = if chunk.len() == ROWS_PER_STATEMENT {
                 FULL_UPSERT.clone()
@@ -211,14 +227,14 @@ impl Store {
         for chunk in ids.chunks(500) {
             // Numbered, because the key parameters appear before the ids in the text.
             let marks = (1..=chunk.len())
-                .map(|i| format!("?{i}"))
+                .map(|i| format!("${i}"))
                 .collect::<Vec<_>>()
                 .join(", ");
             let latest = |k: usize| {
                 format!(
-                    "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ?{k}
+                    "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ${k}
                        ORDER BY step DESC LIMIT 1),
-                     (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = ?{k}
+                     (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = ${k}
                        ORDER BY step DESC LIMIT 1)"
                 )
             };
@@ -227,9 +243,11 @@ impl Store {
                 "SELECT e.id,
                     (SELECT MAX(step) FROM checkpoints
                        WHERE experiment_id = e.id AND kind = 'checkpoint'),
-                    EXISTS (SELECT 1 FROM checkpoints WHERE experiment_id = e.id AND kind = 'policy'),
+                    CASE WHEN EXISTS (SELECT 1 FROM checkpoints
+                                      WHERE experiment_id = e.id AND kind = 'policy')
+                         THEN 1 ELSE 0 END,
                     {}, {}, {},
-                    (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ?{}
+                    (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ${}
                        ORDER BY step DESC LIMIT 1)
                  FROM experiments e WHERE e.id IN ({marks})",
                 latest(n + 1),
@@ -240,7 +258,7 @@ impl Store {
             type Row = (
                 String,
                 Option<i64>,
-                bool,
+                i64,
                 Option<i64>,
                 Option<f64>,
                 Option<i64>,
@@ -279,7 +297,7 @@ impl Store {
                     id,
                     Summary {
                         checkpoint_step: ckpt,
-                        has_policy: policy,
+                        has_policy: policy != 0,
                         latest_eval: eval,
                         reported_steps: reported,
                     },
@@ -306,7 +324,7 @@ impl Store {
         from_step: u64,
         to_step: Option<u64>,
     ) -> Result<Vec<Series>> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.begin_read().await?;
         let keys = if keys.is_empty() {
             sqlx::query_scalar(KEYS_SQL)
                 .bind(experiment_id)
@@ -319,7 +337,7 @@ impl Store {
         for key in keys {
             let points: Vec<(i64, f64)> = sqlx::query_as(
                 "SELECT step, value FROM metric_points
-                 WHERE experiment_id = ? AND key = ? AND step >= ? AND step <= ? ORDER BY step",
+                 WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4 ORDER BY step",
             )
             .bind(experiment_id)
             .bind(&key)
@@ -358,11 +376,11 @@ impl Store {
             // MIN/MAX are index seeks; the count stops at max_points + 1.
             let (n, lo, hi): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
                 "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_points
-                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3 LIMIT ?4)),
+                           WHERE experiment_id = $1 AND key = $2 AND step >= $3 LIMIT $4) AS p),
                         (SELECT MIN(step) FROM metric_points
-                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3),
+                           WHERE experiment_id = $1 AND key = $2 AND step >= $3),
                         (SELECT MAX(step) FROM metric_points
-                           WHERE experiment_id = ?1 AND key = ?2 AND step >= ?3)",
+                           WHERE experiment_id = $1 AND key = $2 AND step >= $3)",
             )
             .bind(experiment_id)
             .bind(&key)
@@ -376,19 +394,22 @@ impl Store {
                     let width = ((hi - lo) / buckets + 1).max(1);
                     // One range scan per bucket and extreme, in step order (a GROUP BY on the
                     // bucket expression would sort every point in a temporary B-tree first).
-                    sqlx::query_as(DOWNSAMPLE_SQL)
-                        .bind(experiment_id)
-                        .bind(&key)
-                        .bind(lo)
-                        .bind(width)
-                        .bind(hi)
-                        .fetch_all(&self.pool)
-                        .await?
+                    sqlx::query_as(match self.backend {
+                        Backend::Sqlite => DOWNSAMPLE_SQLITE,
+                        Backend::Postgres => DOWNSAMPLE_POSTGRES,
+                    })
+                    .bind(experiment_id)
+                    .bind(&key)
+                    .bind(lo)
+                    .bind(width)
+                    .bind(hi)
+                    .fetch_all(&self.pool)
+                    .await?
                 }
                 _ => {
                     sqlx::query_as(
                         "SELECT step, value FROM metric_points
-                         WHERE experiment_id = ? AND key = ? AND step >= ? ORDER BY step",
+                         WHERE experiment_id = $1 AND key = $2 AND step >= $3 ORDER BY step",
                     )
                     .bind(experiment_id)
                     .bind(&key)

@@ -1,28 +1,29 @@
-//! The SQLite store: one file `coalition.db` in the data directory, opened through sqlx with
-//! WAL, a busy timeout and foreign keys, migrations embedded and applied at open. Artifacts are
-//! files under the data directory; the database holds their path, size and SHA-256.
+//! The store: the database (SQLite, one file `coalition.db` in the data directory, by default;
+//! or PostgreSQL, shared by several servers; see [`backend`]), migrations embedded and applied
+//! at open, and the artifact files under the artifact root (the data directory, or a directory
+//! every server shares); the database holds their path, size and SHA-256.
 //!
 //! The store has its own types (no protobuf here); every time comes from an injectable
 //! [`Clock`] so the queue can be tested without waiting.
 
 pub mod artifacts;
+pub mod backend;
 pub mod experiments;
 pub mod ids;
 pub mod metrics;
 pub mod tenants;
 
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::Duration;
 
-use sqlx::SqlitePool;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::AnyPool;
 
 use crate::error::{Error, Result};
 
 pub use artifacts::{ArtifactKind, Checkpoint, Dataset};
+pub use backend::Backend;
 pub use experiments::{Experiment, ExperimentState, NewExperiment, Page};
 pub use ids::{LeaseToken, TenantId};
 pub use metrics::{Evaluation, MetricPoint, Series, Summary};
@@ -139,13 +140,15 @@ impl Drop for TmpDir {
 /// experiment `id`. Writes a worker makes for its job (metrics, artifacts) check this in the
 /// same transaction as the write, so a re-leased job never takes a stale worker's rows.
 pub(crate) async fn hold_lease(
-    tx: &mut sqlx::SqliteConnection,
+    tx: &mut sqlx::AnyConnection,
+    backend: Backend,
     id: &str,
     token: &LeaseToken,
 ) -> Result<()> {
-    let held: Option<i64> = sqlx::query_scalar(
-        "SELECT 1 FROM experiments WHERE id = ? AND lease_token = ? AND state = 'running'",
-    )
+    let held: Option<i64> = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+        "SELECT 1 FROM experiments WHERE id = $1 AND lease_token = $2 AND state = 'running'{}",
+        backend.for_share()
+    )))
     .bind(id)
     .bind(token)
     .fetch_optional(tx)
@@ -195,72 +198,132 @@ fn sweep_tmp(root: &Path) {
     }
 }
 
+/// Where a store keeps what: its local data directory, the database, the artifact root.
+#[derive(Debug, Clone, Default)]
+pub struct StoreLocation {
+    /// This process's data directory (`--data`): the SQLite file when no `database` is given,
+    /// and the artifacts when no `artifacts` is given.
+    pub data_dir: PathBuf,
+    /// A database URL (`--database postgres://…`); `None`: SQLite in `data_dir`.
+    pub database: Option<String>,
+    /// The artifact root every server of one database shares (`--artifacts`); `None`:
+    /// `data_dir`.
+    pub artifacts: Option<PathBuf>,
+}
+
+impl StoreLocation {
+    /// The embedded default: SQLite and artifacts in `data_dir`.
+    pub fn local(data_dir: &Path) -> Self {
+        Self {
+            data_dir: data_dir.to_path_buf(),
+            ..Self::default()
+        }
+    }
+}
+
+impl std::fmt::Display for StoreLocation {
+    /// The database without its password, and the artifact root.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let root = self.artifacts.as_ref().unwrap_or(&self.data_dir);
+        match &self.database {
+            None => write!(f, "{}", self.data_dir.join("coalition.db").display())?,
+            Some(url) => match url::Url::parse(url) {
+                Ok(mut u) => {
+                    if u.password().is_some() {
+                        let _ = u.set_password(Some("***"));
+                    }
+                    write!(f, "{u}")?
+                }
+                Err(_) => f.write_str("the --database URL")?,
+            },
+        }
+        write!(f, " (artifacts in {})", root.display())
+    }
+}
+
 /// The database and the artifact directory.
 #[derive(Debug, Clone)]
 pub struct Store {
-    /// Readers (several connections; WAL lets them read while one writes).
-    pool: SqlitePool,
-    /// The one writer connection: writes queue here (async) instead of spinning in SQLite's
-    /// busy handler against each other.
-    writer: SqlitePool,
-    data_dir: PathBuf,
+    /// Readers (on SQLite several connections; WAL lets them read while one writes).
+    pool: AnyPool,
+    /// Writes go here: on SQLite the one writer connection, on PostgreSQL the same pool as
+    /// the readers.
+    writer: AnyPool,
+    backend: Backend,
+    /// The artifact root: `artifacts/`, `datasets/` and `tmp/` live here, and every stored
+    /// artifact path is relative to it.
+    root: PathBuf,
     tmp: Arc<TmpDir>,
     clock: Arc<dyn Clock>,
 }
 
 impl Store {
-    /// Opens (creating if needed) the store in `data_dir` and applies the migrations.
+    /// Opens (creating if needed) the embedded store in `data_dir` and applies the migrations.
     pub async fn open(data_dir: &Path, clock: Arc<dyn Clock>) -> Result<Self> {
-        std::fs::create_dir_all(data_dir)?;
+        Self::open_at(&StoreLocation::local(data_dir), clock).await
+    }
+
+    /// Opens the store `at` names: its database (migrations applied) and its artifact root.
+    pub async fn open_at(at: &StoreLocation, clock: Arc<dyn Clock>) -> Result<Self> {
+        std::fs::create_dir_all(&at.data_dir)?;
+        let root = at.artifacts.clone().unwrap_or_else(|| at.data_dir.clone());
         for sub in ["artifacts", "datasets", "tmp"] {
-            std::fs::create_dir_all(data_dir.join(sub))?;
+            std::fs::create_dir_all(root.join(sub))?;
         }
         // Uploads go to a temp directory of this process only, and only directories whose
         // owner is gone are swept: an admin command (`tenant create --data`) opening the store
-        // beside a running server must not delete that server's uploads in flight.
-        let tmp = Arc::new(TmpDir::create(&data_dir.join("tmp"))?);
-        let db = data_dir.join("coalition.db");
-        let opts = SqliteConnectOptions::from_str("sqlite:")
-            .map_err(Error::Db)?
-            .filename(&db)
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
-            .busy_timeout(Duration::from_secs(10))
-            .foreign_keys(true);
-        let writer = SqlitePoolOptions::new()
-            .max_connections(1)
-            .connect_with(opts.clone())
-            .await?;
-        sqlx::migrate!("../migrations").run(&writer).await?;
-        let pool = SqlitePoolOptions::new()
-            .max_connections(8)
-            .connect_with(opts)
-            .await?;
+        // beside a running server, or another server sharing the artifact root, must not
+        // delete this server's uploads in flight.
+        let tmp = Arc::new(TmpDir::create(&root.join("tmp"))?);
+        let (backend, pools) = match &at.database {
+            None => (
+                Backend::Sqlite,
+                Backend::open_sqlite_file(&at.data_dir.join("coalition.db")).await?,
+            ),
+            Some(url) => match Backend::of_url(url)? {
+                Backend::Sqlite => (Backend::Sqlite, Backend::open_sqlite(url).await?),
+                Backend::Postgres => (Backend::Postgres, Backend::open_postgres(url).await?),
+            },
+        };
         Ok(Self {
-            pool,
-            writer,
-            data_dir: data_dir.to_path_buf(),
+            pool: pools.readers,
+            writer: pools.writer,
+            backend,
+            root,
             tmp,
             clock,
         })
     }
 
     /// The reader pool.
-    pub fn pool(&self) -> &SqlitePool {
+    pub fn pool(&self) -> &AnyPool {
         &self.pool
     }
 
-    /// The single-connection writer pool (every INSERT/UPDATE goes here).
-    pub fn writer(&self) -> &SqlitePool {
+    /// The pool every INSERT/UPDATE goes to (on SQLite its single connection).
+    pub fn writer(&self) -> &AnyPool {
         &self.writer
     }
 
-    /// The data directory.
-    pub fn data_dir(&self) -> &Path {
-        &self.data_dir
+    /// The database this store runs on.
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
+    /// A write transaction (see [`Backend::begin_write`]).
+    pub async fn begin_write(&self) -> Result<sqlx::Transaction<'static, sqlx::Any>> {
+        Ok(self.writer.begin_with(self.backend.begin_write()).await?)
+    }
+
+    /// A read transaction on one snapshot (see [`Backend::begin_read`]).
+    pub async fn begin_read(&self) -> Result<sqlx::Transaction<'static, sqlx::Any>> {
+        Ok(self.pool.begin_with(self.backend.begin_read()).await?)
+    }
+
+    /// The artifact root (stored artifact paths are relative to it).
+    pub fn artifact_root(&self) -> &Path {
+        &self.root
+    }
     /// This process's directory for uploads in progress (under `DATA/tmp/`).
     pub fn tmp_dir(&self) -> &Path {
         &self.tmp.path
@@ -269,7 +332,7 @@ impl Store {
     /// Removes what dead processes left in `DATA/tmp/` (also done at open; the rescuer repeats
     /// it now and then, for leftovers of a crash younger than the lock grace at start).
     pub fn sweep_tmp(&self) {
-        sweep_tmp(&self.data_dir.join("tmp"));
+        sweep_tmp(&self.root.join("tmp"));
     }
 
     /// Now, from the store's clock.

@@ -50,13 +50,13 @@ impl Default for Quotas {
 /// A new API key for tenant `tenant_id`, stored as its SHA-256 (and its first 13 characters,
 /// to tell keys apart); the key itself is returned once.
 async fn insert_key(
-    conn: &mut sqlx::SqliteConnection,
+    conn: &mut sqlx::AnyConnection,
     tenant_id: &TenantId,
     now: i64,
 ) -> Result<String> {
     let key = format!("coal_{}", random_hex(32));
     sqlx::query(
-        "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES (?, ?, ?, ?)",
+        "INSERT INTO api_keys (key_hash, tenant_id, prefix, created_at) VALUES ($1, $2, $3, $4)",
     )
     .bind(sha256_hex(key.as_bytes()))
     .bind(tenant_id)
@@ -75,7 +75,7 @@ impl Store {
         let id = new_id("ten");
         let mut tx = self.writer.begin().await?;
         let res = sqlx::query(
-            "INSERT INTO tenants (id, name, max_running, max_queued, created_at) VALUES (?, ?, ?, ?, ?)",
+            "INSERT INTO tenants (id, name, max_running, max_queued, created_at) VALUES ($1, $2, $3, $4, $5)",
         )
         .bind(&id)
         .bind(name)
@@ -121,7 +121,7 @@ impl Store {
     pub async fn revoke_keys(&self, name: &str) -> Result<(Tenant, u64)> {
         let tenant = self.tenant_by_name(name).await?;
         let n = sqlx::query(
-            "UPDATE api_keys SET revoked_at = ? WHERE tenant_id = ? AND revoked_at IS NULL",
+            "UPDATE api_keys SET revoked_at = $1 WHERE tenant_id = $2 AND revoked_at IS NULL",
         )
         .bind(self.now_ms())
         .bind(&tenant.id)
@@ -139,7 +139,7 @@ impl Store {
         let now = self.now_ms();
         let mut tx = self.writer.begin().await?;
         let revoked = sqlx::query(
-            "UPDATE api_keys SET revoked_at = ? WHERE tenant_id = ? AND revoked_at IS NULL",
+            "UPDATE api_keys SET revoked_at = $1 WHERE tenant_id = $2 AND revoked_at IS NULL",
         )
         .bind(now)
         .bind(&tenant.id)
@@ -157,7 +157,7 @@ impl Store {
         sqlx::query_as::<_, Tenant>(
             "SELECT t.id, t.name, t.max_running, t.max_queued, t.created_at
              FROM api_keys k JOIN tenants t ON t.id = k.tenant_id
-             WHERE k.key_hash = ? AND k.revoked_at IS NULL",
+             WHERE k.key_hash = $1 AND k.revoked_at IS NULL",
         )
         .bind(hash)
         .fetch_optional(&self.pool)
@@ -168,7 +168,7 @@ impl Store {
     /// A tenant by name.
     pub async fn tenant_by_name(&self, name: &str) -> Result<Tenant> {
         sqlx::query_as::<_, Tenant>(
-            "SELECT id, name, max_running, max_queued, created_at FROM tenants WHERE name = ?",
+            "SELECT id, name, max_running, max_queued, created_at FROM tenants WHERE name = $1",
         )
         .bind(name)
         .fetch_optional(&self.pool)

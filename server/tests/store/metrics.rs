@@ -21,9 +21,8 @@ fn pts(
         .collect()
 }
 
-#[tokio::test]
-async fn a_resumed_run_overwrites_points_instead_of_duplicating_them() {
-    let t = spawn_store().await;
+store_test! {
+async fn a_resumed_run_overwrites_points_instead_of_duplicating_them(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
@@ -53,12 +52,11 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them() {
     assert!(
         matches!(nan, Err(Error::InvalidArgument { ref field, .. }) if field == "points[0].value")
     );
-}
+}}
 
-#[tokio::test]
-async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys() {
+store_test! {
+async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
     use coalition_server::store::Evaluation;
-    let t = spawn_store().await;
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
@@ -132,11 +130,10 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys() {
         .await
         .unwrap();
     assert_eq!(sums[&other].reported_steps, Some(512));
-}
+}}
 
-#[tokio::test]
-async fn downsampling_keeps_the_extremes_and_the_point_budget() {
-    let t = spawn_store().await;
+store_test! {
+async fn downsampling_keeps_the_extremes_and_the_point_budget(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
@@ -162,14 +159,13 @@ async fn downsampling_keeps_the_extremes_and_the_point_budget() {
         .await
         .unwrap();
     assert_eq!(short[0].points.len(), 10, "short series are returned whole");
-}
+}}
 
-#[tokio::test]
-async fn an_interrupted_mismatched_or_over_quota_upload_leaves_nothing_behind() {
-    let t = spawn_store().await;
+store_test! {
+async fn an_interrupted_mismatched_or_over_quota_upload_leaves_nothing_behind(t) {
     // Uploads go to this store's own directory under tmp/.
     let tmp = t.store().tmp_dir().to_path_buf();
-    assert!(tmp.starts_with(t.store().data_dir().join("tmp")));
+    assert!(tmp.starts_with(t.store().artifact_root().join("tmp")));
     let count = || std::fs::read_dir(&tmp).unwrap().count();
     let data = b"hello world".to_vec();
     let sha = sha256_hex(&data);
@@ -232,4 +228,4 @@ async fn an_interrupted_mismatched_or_over_quota_upload_leaves_nothing_behind() 
         1,
         "the refused file is removed"
     );
-}
+}}

@@ -3,13 +3,12 @@
 use std::collections::HashSet;
 
 use coalition_server::error::Error;
-use coalition_server::store::{Clock, ExperimentState, new_id, sha256_hex};
+use coalition_server::store::{Backend, Clock, ExperimentState, new_id, sha256_hex};
 
 use super::*;
 
-#[tokio::test]
-async fn claim_prefers_the_tenant_with_fewest_running_then_priority_then_age() {
-    let t = spawn_store().await;
+store_test! {
+async fn claim_prefers_the_tenant_with_fewest_running_then_priority_then_age(t) {
     let a = tenant(&t, "a", 5, 20).await;
     let b = tenant(&t, "b", 5, 20).await;
     let a1 = submit(&t, &a, "a1", 0).await;
@@ -24,11 +23,10 @@ async fn claim_prefers_the_tenant_with_fewest_running_then_priority_then_age() {
     // Both tenants at 0 running: a's best is a3 (priority 5) which beats b1 (priority 0).
     // Then a has 1 running, b 0 → b1; then 1–1 → a1 (older than b2); 2–1 → b2; then a2.
     assert_eq!(order, vec![a3, b1, a1, b2, a2]);
-}
+}}
 
-#[tokio::test]
-async fn claim_respects_the_running_quota_and_create_the_queued_quota() {
-    let t = spawn_store().await;
+store_test! {
+async fn claim_respects_the_running_quota_and_create_the_queued_quota(t) {
     let a = tenant(&t, "a", 1, 2).await;
     submit(&t, &a, "1", 0).await;
     submit(&t, &a, "2", 0).await;
@@ -46,11 +44,10 @@ async fn claim_respects_the_running_quota_and_create_the_queued_quota() {
         .create_experiment(&a, new_exp("3", 0))
         .await
         .unwrap();
-}
+}}
 
-#[tokio::test]
-async fn create_is_idempotent_per_request_id_even_when_the_queue_is_full() {
-    let t = spawn_store().await;
+store_test! {
+async fn create_is_idempotent_per_request_id_even_when_the_queue_is_full(t) {
     let a = tenant(&t, "a", 1, 1).await;
     let b = tenant(&t, "b", 1, 1).await;
     let first = t
@@ -70,11 +67,10 @@ async fn create_is_idempotent_per_request_id_even_when_the_queue_is_full() {
         .await
         .unwrap();
     assert_ne!(other.id, first.id);
-}
+}}
 
-#[tokio::test]
-async fn listing_pages_through_every_experiment_once_newest_first() {
-    let t = spawn_store().await;
+store_test! {
+async fn listing_pages_through_every_experiment_once_newest_first(t) {
     let a = tenant(&t, "a", 1, 100).await;
     let b = tenant(&t, "b", 1, 100).await;
     let mut ids = vec![];
@@ -127,11 +123,10 @@ async fn listing_pages_through_every_experiment_once_newest_first() {
         .await
         .unwrap();
     assert!(queued.experiments.is_empty());
-}
+}}
 
-#[tokio::test]
-async fn a_name_filter_pages_through_every_match_past_the_newest_hundred() {
-    let t = spawn_store().await;
+store_test! {
+async fn a_name_filter_pages_through_every_match_past_the_newest_hundred(t) {
     let a = tenant(&t, "a", 1, 500).await;
     // The matches are the oldest: a filter applied to the newest page alone would miss them.
     let mut want = vec![];
@@ -169,11 +164,10 @@ async fn a_name_filter_pages_through_every_match_past_the_newest_hundred() {
         .unwrap();
     assert_eq!(everything.experiments.len(), 100);
     assert!(everything.next_page_token.is_some());
-}
+}}
 
-#[tokio::test]
-async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempts() {
-    let t = spawn_store().await;
+store_test! {
+async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempts(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     for attempt in 1..=3 {
@@ -209,11 +203,10 @@ async fn an_expired_lease_is_requeued_with_backoff_then_failed_after_max_attempt
         }
         assert_lease_lost(t.queue.heartbeat(&id, &l.token, 10).await);
     }
-}
+}}
 
-#[tokio::test]
-async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
-    let t = spawn_store().await;
+store_test! {
+async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let old = t.queue.claim("w1").await.unwrap().unwrap();
@@ -229,11 +222,10 @@ async fn a_stale_lease_token_is_refused_after_the_job_is_re_leased() {
     assert_lease_lost(t.queue.check_lease(&id, &"lease_forged".into()).await);
     // The current holder is unaffected.
     assert!(!t.queue.heartbeat(&id, &new.token, 1).await.unwrap());
-}
+}}
 
-#[tokio::test]
-async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused() {
-    let t = spawn_store().await;
+store_test! {
+async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused(t) {
     let a = tenant(&t, "a", 2, 10).await;
     let b = tenant(&t, "b", 2, 10).await;
     let q = submit(&t, &a, "q", 0).await;
@@ -264,7 +256,7 @@ async fn cancel_queued_is_immediate_running_is_asked_and_ended_is_refused() {
         other => panic!("expected FailedPrecondition, got {other:?}"),
     }
     assert_running_counts_agree(&t).await;
-}
+}}
 
 /// The `tenants.running` counter the claim reads equals the real number of running jobs.
 async fn assert_running_counts_agree(t: &TestStore) {
@@ -281,9 +273,8 @@ async fn assert_running_counts_agree(t: &TestStore) {
     }
 }
 
-#[tokio::test]
-async fn the_running_counter_follows_claims_finishes_failures_and_the_rescuer() {
-    let t = spawn_store().await;
+store_test! {
+async fn the_running_counter_follows_claims_finishes_failures_and_the_rescuer(t) {
     let a = tenant(&t, "a", 10, 10).await;
     let ids: Vec<String> = submit_many(&t, &a, 4).await;
     let l1 = t.queue.claim("w").await.unwrap().unwrap();
@@ -303,7 +294,7 @@ async fn the_running_counter_follows_claims_finishes_failures_and_the_rescuer() 
     t.queue.rescue().await.unwrap();
     assert_running_counts_agree(&t).await;
     assert_eq!(ids.len(), 4);
-}
+}}
 
 async fn submit_many(t: &TestStore, tenant_id: &TenantId, n: usize) -> Vec<String> {
     let mut v = vec![];
@@ -313,9 +304,8 @@ async fn submit_many(t: &TestStore, tenant_id: &TenantId, n: usize) -> Vec<Strin
     v
 }
 
-#[tokio::test]
-async fn finish_needs_the_policy_and_fail_retries_only_when_retryable() {
-    let t = spawn_store().await;
+store_test! {
+async fn finish_needs_the_policy_and_fail_retries_only_when_retryable(t) {
     let a = tenant(&t, "a", 2, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
@@ -339,11 +329,10 @@ async fn finish_needs_the_policy_and_fail_retries_only_when_retryable() {
     let e = t.store().experiment(&a, &id).await.unwrap();
     assert_eq!(e.error.as_deref(), Some("diverged"));
     assert!(e.finished_at.is_some());
-}
+}}
 
-#[tokio::test]
-async fn concurrent_claimers_never_get_the_same_job() {
-    let t = spawn_store().await;
+store_test! {
+async fn concurrent_claimers_never_get_the_same_job(t) {
     let a = tenant(&t, "a", 1000, 1000).await;
     for i in 0..200 {
         submit(&t, &a, &format!("{i}"), 0).await;
@@ -367,11 +356,10 @@ async fn concurrent_claimers_never_get_the_same_job() {
     assert_eq!(all.len(), 200);
     assert_eq!(unique.len(), 200);
     assert_running_counts_agree(&t).await;
-}
+}}
 
-#[tokio::test]
-async fn api_keys_are_stored_only_as_hashes() {
-    let t = spawn_store().await;
+store_test! {
+async fn api_keys_are_stored_only_as_hashes(t) {
     let k = t
         .store()
         .create_tenant("acme", Default::default())
@@ -390,23 +378,26 @@ async fn api_keys_are_stored_only_as_hashes() {
         .await
         .unwrap();
     assert_eq!(stored, vec![sha256_hex(k.key.as_bytes())]);
-    let db = std::fs::read(t.store().data_dir().join("coalition.db")).unwrap();
-    let wal = std::fs::read(t.store().data_dir().join("coalition.db-wal")).unwrap_or_default();
-    let needle = k.key.as_bytes();
-    for bytes in [db, wal] {
-        assert!(
-            !bytes.windows(needle.len()).any(|w| w == needle),
-            "the key itself is on disk"
-        );
+    // SQLite's file and WAL hold no copy of the key (on PostgreSQL the rows above are all).
+    if t.store().backend() == Backend::Sqlite {
+        let db = std::fs::read(t.store().artifact_root().join("coalition.db")).unwrap();
+        let wal =
+            std::fs::read(t.store().artifact_root().join("coalition.db-wal")).unwrap_or_default();
+        let needle = k.key.as_bytes();
+        for bytes in [db, wal] {
+            assert!(
+                !bytes.windows(needle.len()).any(|w| w == needle),
+                "the key itself is on disk"
+            );
+        }
     }
     assert!(new_id("x").starts_with("x_"));
-}
+}}
 
-/// Issue 13 (3): a worker that keeps heartbeating but never stops (stuck in a long
-/// initialisation) held a cancelled job, and its tenant's running slot, for ever.
-#[tokio::test]
-async fn a_cancel_the_worker_does_not_honour_within_one_lease_revokes_the_lease() {
-    let t = spawn_store().await;
+// Issue 13 (3): a worker that keeps heartbeating but never stops (stuck in a long
+// initialisation) held a cancelled job, and its tenant's running slot, for ever.
+store_test! {
+async fn a_cancel_the_worker_does_not_honour_within_one_lease_revokes_the_lease(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let b = tenant(&t, "b", 1, 10).await;
     let heavy = submit(&t, &a, "heavy", 0).await;
@@ -430,4 +421,4 @@ async fn a_cancel_the_worker_does_not_honour_within_one_lease_revokes_the_lease(
     let next = t.queue.claim("w2").await.unwrap().unwrap();
     assert_eq!(next.experiment.id, other);
     assert_running_counts_agree(&t).await;
-}
+}}
