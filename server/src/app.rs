@@ -108,6 +108,7 @@ impl Application {
             self.rescue_interval,
             stop_rx.clone(),
         ));
+        let listener = tokio::spawn(crate::changes::listen(self.state.clone(), stop_rx.clone()));
         let grpc = tokio::spawn(crate::grpc::serve(
             self.state.clone(),
             self.grpc,
@@ -141,6 +142,7 @@ impl Application {
         shutdown.await;
         let _ = stop_tx.send(true);
         let _ = rescuer.await;
+        let _ = listener.await;
         let _ = tokio::time::timeout(Duration::from_secs(5), grpc).await;
         let _ = tokio::time::timeout(Duration::from_secs(5), http).await;
         self.state.store.close().await;

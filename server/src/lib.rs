@@ -1,4 +1,4 @@
-//! Coalition's server: gRPC API, REST dashboard, SQLite queue, worker supervision and the CLI.
+//! Coalition's server: gRPC API, REST dashboard, queue and store (SQLite or PostgreSQL), worker supervision and the CLI.
 //!
 //! Main design choice: one binary, `coalition`, for everything a user runs; the simulator and
 //! trainer live in the `coalition-worker` library and are reached only through it. Inside the
@@ -7,6 +7,7 @@
 
 pub mod app;
 pub mod bench;
+pub mod changes;
 pub mod cli;
 pub mod client;
 pub mod console;

@@ -9,6 +9,7 @@ use tokio::sync::watch;
 use crate::error::{Error, Result};
 use crate::store::TenantId;
 
+use crate::changes::ChangeFeed;
 use crate::queue::Queue;
 use crate::resources::JobLimits;
 use crate::store::{Store, sha256_hex};
@@ -68,6 +69,8 @@ pub struct AppState {
     pub limits: Limits,
     /// Dataset uploads in flight, per tenant.
     pub uploads: TenantSlots,
+    /// Changes to and from the other servers of the database.
+    pub feed: ChangeFeed,
 }
 
 impl AppState {
@@ -85,12 +88,14 @@ impl AppState {
                 "wait for one to finish",
             ),
             limits,
+            feed: ChangeFeed::default(),
         })
     }
 
-    /// Wakes the watchers of experiment `id` (and no others).
+    /// Wakes the watchers of experiment `id` (and no others), on every server of the database.
     pub fn changed(&self, id: &str) {
         self.watchers.notify(id);
+        self.feed.publish(self, id);
     }
 }
 
@@ -215,6 +220,13 @@ impl Watchers {
     /// Wakes the streams watching `experiment_id`; nothing when nobody watches it.
     pub fn notify(&self, experiment_id: &str) {
         if let Some(tx) = lock(&self.0.signals).get(experiment_id) {
+            tx.send_modify(|v| *v = v.wrapping_add(1));
+        }
+    }
+
+    /// Wakes every open stream (after changes may have been missed).
+    pub fn notify_all(&self) {
+        for tx in lock(&self.0.signals).values() {
             tx.send_modify(|v| *v = v.wrapping_add(1));
         }
     }

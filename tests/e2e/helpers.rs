@@ -210,10 +210,15 @@ impl TestServer {
         data_dir(self.dir.path())
     }
 
-    /// SIGKILLs the server (no clean shutdown) and starts it again on the same data directory.
-    pub fn kill_and_restart(&mut self, opts: ServeOpts) {
+    /// SIGKILLs the server (no clean shutdown).
+    pub fn kill(&mut self) {
         self.child().kill().unwrap();
         self.child().wait().unwrap();
+    }
+
+    /// SIGKILLs the server (no clean shutdown) and starts it again on the same data directory.
+    pub fn kill_and_restart(&mut self, opts: ServeOpts) {
+        self.kill();
         let (child, grpc, http) = start(self.dir.path(), &opts, self.runs);
         self.runs += 1;
         self.host = Host::Process(child);

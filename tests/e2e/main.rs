@@ -10,6 +10,7 @@ mod helpers;
 mod lifecycle;
 mod openapi;
 mod resilience;
+mod scale_out;
 mod tenancy;
 mod tls;
 mod validation;

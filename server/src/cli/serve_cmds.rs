@@ -32,13 +32,15 @@ pub struct ServeArgs {
 /// `coalition worker`
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
-    /// The server's gRPC address.
+    /// The server's gRPC address; several (repeated, or comma-separated) for servers sharing
+    /// one database: a call that cannot reach one goes to the next.
     #[arg(
         long,
         env = "COALITION_SERVER",
-        default_value = "http://127.0.0.1:50051"
+        default_value = "http://127.0.0.1:50051",
+        value_delimiter = ','
     )]
-    pub server: String,
+    pub server: Vec<String>,
     /// CA certificate (PEM) that signed the server's TLS certificate, for an `https://`
     /// server whose certificate the system does not trust (self-signed, private CA).
     #[arg(long, env = "COALITION_TLS_CA")]
@@ -176,7 +178,7 @@ async fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "worker".into());
     let cfg = coalition_worker::job::WorkerConfig {
-        server: a.server,
+        servers: a.server,
         tls: coalition_worker::job::TlsClient {
             ca: a.tls_ca,
             domain: a.tls_domain,

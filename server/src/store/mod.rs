@@ -250,6 +250,8 @@ pub struct Store {
     /// the readers.
     writer: AnyPool,
     backend: Backend,
+    /// The PostgreSQL URL (the change listener opens its own connection); `None` on SQLite.
+    database_url: Option<Arc<str>>,
     /// The artifact root: `artifacts/`, `datasets/` and `tmp/` live here, and every stored
     /// artifact path is relative to it.
     root: PathBuf,
@@ -285,10 +287,14 @@ impl Store {
                 Backend::Postgres => (Backend::Postgres, Backend::open_postgres(url).await?),
             },
         };
+        let database_url = (backend == Backend::Postgres)
+            .then(|| at.database.as_deref().map(Arc::from))
+            .flatten();
         Ok(Self {
             pool: pools.readers,
             writer: pools.writer,
             backend,
+            database_url,
             root,
             tmp,
             clock,
@@ -308,6 +314,11 @@ impl Store {
     /// The database this store runs on.
     pub fn backend(&self) -> Backend {
         self.backend
+    }
+
+    /// The PostgreSQL URL this store runs on; `None` on SQLite.
+    pub fn database_url(&self) -> Option<&str> {
+        self.database_url.as_deref()
     }
 
     /// A write transaction (see [`Backend::begin_write`]).

@@ -1,7 +1,10 @@
-//! The worker's side of the `Workers` gRPC service: a lazily connected channel (it reconnects
-//! by itself) with the worker token on every call.
+//! The worker's side of the `Workers` gRPC service: a lazily connected channel per server (it
+//! reconnects by itself) with the worker token on every call. A worker may know several
+//! servers of one database: a call that cannot reach one goes to the next.
 
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use coalition_proto::v1 as pb;
@@ -24,6 +27,13 @@ impl Interceptor for Bearer {
         req.metadata_mut().insert("authorization", self.0.clone());
         Ok(req)
     }
+}
+
+/// Whether a call failed because its server could not be reached (connection refused, or the
+/// connection broke mid-call: tonic's own transport error), not because the server answered.
+fn unreachable(s: &tonic::Status) -> bool {
+    s.code() == tonic::Code::Unavailable
+        || std::error::Error::source(s).is_some_and(|e| e.is::<tonic::transport::Error>())
 }
 
 /// Points per `ReportMetrics` call.
@@ -49,54 +59,100 @@ impl Held {
     }
 }
 
-/// A `Workers` client.
+type Rpc = WorkersClient<InterceptedService<Channel, Bearer>>;
+
+/// A `Workers` client over one or more servers.
 #[derive(Debug, Clone)]
 pub struct WorkerClient {
-    inner: WorkersClient<InterceptedService<Channel, Bearer>>,
+    /// Each server's address and client, in the order given.
+    servers: Arc<[(String, Rpc)]>,
+    /// The server the last answered call went to; calls start there.
+    current: Arc<AtomicUsize>,
 }
 
 impl WorkerClient {
-    /// A client for `server` (connects on first use, reconnects after failures).
-    pub fn connect(server: &str, token: &str, tls: &TlsClient) -> Result<Self, JobError> {
-        let ep = endpoint(server, tls)
-            .map_err(JobError::Address)?
-            .connect_timeout(Duration::from_secs(3))
-            .tcp_nodelay(true);
-        let value = format!("Bearer {token}")
+    /// A client for `servers` (each connects on first use and reconnects after failures).
+    pub fn connect(servers: &[String], token: &str, tls: &TlsClient) -> Result<Self, JobError> {
+        if servers.is_empty() {
+            return Err(JobError::Address("no server address given".into()));
+        }
+        let value: MetadataValue<_> = format!("Bearer {token}")
             .parse()
             .map_err(|_| JobError::Address("token is not ASCII".into()))?;
-        let inner = WorkersClient::with_interceptor(ep.connect_lazy(), Bearer(value))
-            .max_decoding_message_size(16 << 20)
-            .max_encoding_message_size(16 << 20);
-        Ok(Self { inner })
+        let servers = servers
+            .iter()
+            .map(|addr| {
+                let ep = endpoint(addr, tls)
+                    .map_err(JobError::Address)?
+                    .connect_timeout(Duration::from_secs(3))
+                    .tcp_nodelay(true);
+                let rpc = WorkersClient::with_interceptor(ep.connect_lazy(), Bearer(value.clone()))
+                    .max_decoding_message_size(16 << 20)
+                    .max_encoding_message_size(16 << 20);
+                Ok((addr.clone(), rpc))
+            })
+            .collect::<Result<Vec<_>, JobError>>()?;
+        Ok(Self {
+            servers: servers.into(),
+            current: Arc::new(AtomicUsize::new(0)),
+        })
+    }
+
+    /// Runs `rpc` on the current server and, while the server it went to cannot be reached
+    /// ([`unreachable`]: refused, reset, gone mid-call), on the next, each server once; the one
+    /// that answers becomes the current one. Every server shares one database, so any of them
+    /// can answer any call, and a call repeated after its answer was lost is safe: metric
+    /// points and artifacts overwrite their own step, and a finish or lease the dead server
+    /// did commit shows as a lost lease, or a lease the rescuer takes back.
+    async fn call<T, F>(&self, name: &'static str, rpc: impl Fn(Rpc) -> F) -> Result<T, JobError>
+    where
+        F: Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+    {
+        let n = self.servers.len();
+        let first = self.current.load(Ordering::Relaxed);
+        for k in 0..n {
+            let i = (first + k) % n;
+            let (addr, client) = &self.servers[i];
+            match rpc(client.clone()).await {
+                Ok(r) => {
+                    self.current.store(i, Ordering::Relaxed);
+                    return Ok(r.into_inner());
+                }
+                Err(s) if unreachable(&s) && k + 1 < n => {
+                    tracing::warn!(server = %addr, call = name, error = %s.message(), "server unreachable; trying the next");
+                }
+                Err(s) => return Err(JobError::rpc(name, s)),
+            }
+        }
+        unreachable!("the last server's answer returns")
     }
 
     /// Claims a job, or none.
     pub async fn lease(&self, worker_id: &str) -> Result<Option<pb::Job>, JobError> {
         let r = self
-            .inner
-            .clone()
-            .lease(pb::LeaseRequest {
-                worker_id: worker_id.into(),
+            .call("Lease", |mut c| {
+                let req = pb::LeaseRequest {
+                    worker_id: worker_id.into(),
+                };
+                async move { c.lease(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("Lease", s))?;
-        Ok(r.into_inner().job)
+            .await?;
+        Ok(r.job)
     }
 
     /// Extends the lease; true if a cancel was asked.
     pub async fn heartbeat(&self, lease: &Held, env_steps: u64) -> Result<bool, JobError> {
         let r = self
-            .inner
-            .clone()
-            .heartbeat(pb::HeartbeatRequest {
-                experiment_id: lease.experiment_id.clone(),
-                lease_token: lease.token.clone(),
-                env_steps,
+            .call("Heartbeat", |mut c| {
+                let req = pb::HeartbeatRequest {
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
+                    env_steps,
+                };
+                async move { c.heartbeat(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("Heartbeat", s))?;
-        Ok(r.into_inner().cancel_requested)
+            .await?;
+        Ok(r.cancel_requested)
     }
 
     /// Sends metric points in batches.
@@ -106,15 +162,15 @@ impl WorkerClient {
         points: Vec<pb::MetricPoint>,
     ) -> Result<(), JobError> {
         for chunk in points.chunks(BATCH) {
-            self.inner
-                .clone()
-                .report_metrics(pb::ReportMetricsRequest {
+            self.call("ReportMetrics", |mut c| {
+                let req = pb::ReportMetricsRequest {
                     experiment_id: lease.experiment_id.clone(),
                     lease_token: lease.token.clone(),
                     points: chunk.to_vec(),
-                })
-                .await
-                .map_err(|s| JobError::rpc("ReportMetrics", s))?;
+                };
+                async move { c.report_metrics(req).await }
+            })
+            .await?;
         }
         Ok(())
     }
@@ -136,23 +192,25 @@ impl WorkerClient {
             size_bytes: bytes.len() as u64,
             sha256: transfer::sha256_hex(&bytes),
         };
-        let mut msgs = vec![pb::UploadCheckpointRequest {
-            part: Some(pb::upload_checkpoint_request::Part::Header(header)),
-        }];
-        msgs.extend(
-            bytes
-                .chunks(transfer::CHUNK)
-                .map(|c| pb::UploadCheckpointRequest {
-                    part: Some(pb::upload_checkpoint_request::Part::Data(c.to_vec())),
-                }),
-        );
-        let r = self
-            .inner
-            .clone()
-            .upload_checkpoint(tokio_stream::iter(msgs))
-            .await
-            .map_err(|s| JobError::rpc("UploadCheckpoint", s))?;
-        Ok(r.into_inner())
+        // The messages are made per attempt from the bytes read once.
+        let messages = || {
+            std::iter::once(pb::UploadCheckpointRequest {
+                part: Some(pb::upload_checkpoint_request::Part::Header(header.clone())),
+            })
+            .chain(
+                bytes
+                    .chunks(transfer::CHUNK)
+                    .map(|c| pb::UploadCheckpointRequest {
+                        part: Some(pb::upload_checkpoint_request::Part::Data(c.to_vec())),
+                    }),
+            )
+            .collect::<Vec<_>>()
+        };
+        self.call("UploadCheckpoint", |mut c| {
+            let req = tokio_stream::iter(messages());
+            async move { c.upload_checkpoint(req).await }
+        })
+        .await
     }
 
     /// Downloads a checkpoint of the leased job to `out`, checking size and SHA-256.
@@ -163,16 +221,16 @@ impl WorkerClient {
         out: &Path,
     ) -> Result<(), JobError> {
         let s = self
-            .inner
-            .clone()
-            .download_checkpoint(pb::DownloadCheckpointRequest {
-                experiment_id: lease.experiment_id.clone(),
-                lease_token: lease.token.clone(),
-                checkpoint_id: checkpoint_id.into(),
+            .call("DownloadCheckpoint", |mut c| {
+                let req = pb::DownloadCheckpointRequest {
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
+                    checkpoint_id: checkpoint_id.into(),
+                };
+                async move { c.download_checkpoint(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("DownloadCheckpoint", s))?;
-        transfer::receive("checkpoint", s.into_inner(), out).await
+            .await?;
+        transfer::receive("checkpoint", s, out).await
     }
 
     /// Downloads the job's dataset to `out`, checking size and SHA-256.
@@ -183,16 +241,16 @@ impl WorkerClient {
         out: &Path,
     ) -> Result<(), JobError> {
         let s = self
-            .inner
-            .clone()
-            .download_dataset(pb::DownloadDatasetRequest {
-                experiment_id: lease.experiment_id.clone(),
-                lease_token: lease.token.clone(),
-                dataset_id: dataset_id.into(),
+            .call("DownloadDataset", |mut c| {
+                let req = pb::DownloadDatasetRequest {
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
+                    dataset_id: dataset_id.into(),
+                };
+                async move { c.download_dataset(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("DownloadDataset", s))?;
-        transfer::receive("dataset", s.into_inner(), out).await
+            .await?;
+        transfer::receive("dataset", s, out).await
     }
 
     /// Ends the job.
@@ -202,16 +260,16 @@ impl WorkerClient {
         env_steps: u64,
     ) -> Result<pb::ExperimentState, JobError> {
         let r = self
-            .inner
-            .clone()
-            .finish(pb::FinishRequest {
-                experiment_id: lease.experiment_id.clone(),
-                lease_token: lease.token.clone(),
-                env_steps,
+            .call("Finish", |mut c| {
+                let req = pb::FinishRequest {
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
+                    env_steps,
+                };
+                async move { c.finish(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("Finish", s))?;
-        Ok(r.into_inner().state())
+            .await?;
+        Ok(r.state())
     }
 
     /// Ends the attempt with an error.
@@ -222,16 +280,16 @@ impl WorkerClient {
         retryable: bool,
     ) -> Result<pb::ExperimentState, JobError> {
         let r = self
-            .inner
-            .clone()
-            .fail(pb::FailRequest {
-                experiment_id: lease.experiment_id.clone(),
-                lease_token: lease.token.clone(),
-                error: error.into(),
-                retryable,
+            .call("Fail", |mut c| {
+                let req = pb::FailRequest {
+                    experiment_id: lease.experiment_id.clone(),
+                    lease_token: lease.token.clone(),
+                    error: error.into(),
+                    retryable,
+                };
+                async move { c.fail(req).await }
             })
-            .await
-            .map_err(|s| JobError::rpc("Fail", s))?;
-        Ok(r.into_inner().state())
+            .await?;
+        Ok(r.state())
     }
 }

@@ -65,8 +65,9 @@ impl JobError {
 /// How a worker runs.
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
-    /// The server's gRPC address, e.g. `http://127.0.0.1:50051` (`https://` for TLS).
-    pub server: String,
+    /// The gRPC addresses of the servers of one database, e.g. `http://127.0.0.1:50051`
+    /// (`https://` for TLS): calls go to the first that answers.
+    pub servers: Vec<String>,
     /// How to verify the server's certificate (`https://` only).
     pub tls: TlsClient,
     /// The worker token.
@@ -91,11 +92,11 @@ pub struct WorkerConfig {
 /// Runs jobs until `max_jobs` are done (or forever).
 pub async fn run(cfg: WorkerConfig) -> Result<(), JobError> {
     std::fs::create_dir_all(&cfg.work_dir)?;
-    let client = WorkerClient::connect(&cfg.server, &cfg.token, &cfg.tls)?;
+    let client = WorkerClient::connect(&cfg.servers, &cfg.token, &cfg.tls)?;
     if cfg.exit_with_parent {
         watch_parent();
     }
-    tracing::info!(worker = %cfg.worker_id, server = %cfg.server, "worker started");
+    tracing::info!(worker = %cfg.worker_id, servers = %cfg.servers.join(","), "worker started");
     let mut done = 0u64;
     let mut backoff = cfg.poll_interval;
     loop {
