@@ -1,6 +1,7 @@
-//! `coalition bench service`: the service figures of BENCHMARKS.md, measured in-process on a
-//! fresh data directory over real loopback sockets — queue claims/s with 4 concurrent
-//! claimers, `ReportMetrics` ingest points/s, REST series query latency over 100k points with
+//! `coalition bench service`: the service figures of BENCHMARKS.md, measured in-process over
+//! real loopback sockets, on SQLite in a fresh data directory or on scratch databases of a
+//! PostgreSQL server (`--database`) — queue claims/s with 4 concurrent claimers,
+//! `ReportMetrics` ingest points/s, REST series query latency over 100k points with
 //! down-sampling, and policy download MB/s over gRPC and HTTP.
 
 use std::sync::Arc;
@@ -15,7 +16,8 @@ use crate::client::Client;
 use crate::queue::{Queue, QueueConfig};
 use crate::state::Limits;
 use crate::store::tenants::Quotas;
-use crate::store::{Store, SystemClock, random_hex, sha256_hex};
+use crate::store::{Store, StoreLocation, SystemClock, random_hex, sha256_hex};
+use sqlx::{Connection, Executor};
 
 /// One figure.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -30,6 +32,8 @@ pub struct Figure {
     pub target: Option<f64>,
     /// How it was measured.
     pub detail: String,
+    /// The store's database: `sqlite` or `postgres`.
+    pub backend: &'static str,
 }
 
 impl std::fmt::Display for Figure {
@@ -41,29 +45,89 @@ impl std::fmt::Display for Figure {
             .unwrap_or_default();
         write!(
             f,
-            "{:<32} {:>12.1} {}{target}  — {}",
-            self.name, self.value, self.unit, self.detail
+            "{:<32} {:>12.1} {}{target}  — {} [{}]",
+            self.name, self.value, self.unit, self.detail, self.backend
         )
     }
 }
 
-/// Runs every service benchmark.
-pub async fn run() -> anyhow::Result<Vec<Figure>> {
+/// Runs every service benchmark: on SQLite in a temporary directory, or, given `database` (a
+/// PostgreSQL URL whose user may create databases), on scratch databases created on that
+/// server for the run and dropped after it.
+pub async fn run(database: Option<&str>) -> anyhow::Result<Vec<Figure>> {
     let root = std::env::temp_dir().join(format!("coalition-bench-{}", random_hex(4)));
+    let mut scratch = vec![];
     let out = async {
-        let mut figs = claims(&root.join("queue")).await?;
-        figs.extend(server_figures(&root.join("server")).await?);
+        let queue = location(&root.join("queue"), database, &mut scratch).await?;
+        let mut figs = claims(&queue).await?;
+        let server = location(&root.join("server"), database, &mut scratch).await?;
+        figs.extend(server_figures(&server).await?);
         anyhow::Ok(figs)
     }
     .await;
+    if let Some(url) = database {
+        drop_databases(url, &scratch).await;
+    }
     let _ = std::fs::remove_dir_all(&root);
     out
 }
 
-async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
+/// Where one part of the run keeps its store: `dir` alone (SQLite), or `dir` and a new
+/// database on the server of `database`, whose name is pushed to `scratch`.
+async fn location(
+    dir: &std::path::Path,
+    database: Option<&str>,
+    scratch: &mut Vec<String>,
+) -> anyhow::Result<StoreLocation> {
+    let Some(url) = database else {
+        return Ok(StoreLocation::local(dir));
+    };
+    let name = format!("coalition_bench_{}", random_hex(6));
+    let mut conn = connect(url).await?;
+    conn.execute(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .await
+        .with_context(|| {
+            format!("creating the scratch database {name} (the user needs CREATEDB)")
+        })?;
+    let _ = conn.close().await;
+    scratch.push(name.clone());
+    let mut scratch_url = url::Url::parse(url).context("parsing --database")?;
+    scratch_url.set_path(&name);
+    Ok(StoreLocation {
+        data_dir: dir.to_path_buf(),
+        database: Some(scratch_url.to_string()),
+        artifacts: None,
+    })
+}
+
+async fn connect(url: &str) -> anyhow::Result<sqlx::AnyConnection> {
+    use sqlx::Connection;
+    crate::store::Backend::of_url(url)?;
+    sqlx::any::install_default_drivers();
+    sqlx::AnyConnection::connect(url)
+        .await
+        .with_context(|| format!("connecting to {url}"))
+}
+
+/// Best effort: a database left behind is named in a warning.
+async fn drop_databases(url: &str, names: &[String]) {
+    let Ok(mut conn) = connect(url).await else {
+        eprintln!("coalition: could not drop the scratch databases {names:?}");
+        return;
+    };
+    for name in names {
+        let sql = format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)");
+        if let Err(e) = conn.execute(sqlx::AssertSqlSafe(sql)).await {
+            eprintln!("coalition: scratch database {name} left behind: {e}");
+        }
+    }
+}
+
+async fn claims(at: &StoreLocation) -> anyhow::Result<Vec<Figure>> {
     const JOBS: usize = 20_000;
     const TENANTS: usize = 8;
-    let store = Store::open(dir, Arc::new(SystemClock)).await?;
+    let store = Store::open_at(at, Arc::new(SystemClock)).await?;
+    let backend = store.backend().as_str();
     let mut tenants = vec![];
     for i in 0..TENANTS {
         let k = store
@@ -104,8 +168,20 @@ async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
         let q = queue.clone();
         handles.push(tokio::spawn(async move {
             let mut n = 0u64;
-            while q.claim(&format!("bench-{w}")).await?.is_some() {
-                n += 1;
+            // On PostgreSQL a claim finds nothing while the other claimers hold every tenant
+            // with work (SKIP LOCKED); it ends only when nothing is queued.
+            loop {
+                if q.claim(&format!("bench-{w}")).await?.is_some() {
+                    n += 1;
+                } else if q
+                    .store()
+                    .count_by_state()
+                    .await?
+                    .iter()
+                    .all(|(s, n)| s != "queued" || *n == 0)
+                {
+                    break;
+                }
             }
             anyhow::Ok(n)
         }));
@@ -119,6 +195,7 @@ async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
     store.close().await;
     Ok(vec![Figure {
         name: "queue_claims_per_s",
+        backend,
         value: total as f64 / secs,
         unit: "claims/s",
         target: Some(5_000.0),
@@ -128,10 +205,10 @@ async fn claims(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
     }])
 }
 
-async fn server_figures(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
+async fn server_figures(at: &StoreLocation) -> anyhow::Result<Vec<Figure>> {
     let token = format!("wtok_{}", random_hex(8));
     let cfg = ServerConfig {
-        store: crate::store::StoreLocation::local(dir),
+        store: at.clone(),
         grpc_addr: "127.0.0.1:0".parse()?,
         http_addr: "127.0.0.1:0".parse()?,
         queue: QueueConfig::default(),
@@ -141,6 +218,7 @@ async fn server_figures(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
         tls: None,
     };
     let app = Application::build(cfg).await?;
+    let backend = app.state().store.backend().as_str();
     let (grpc, http) = (
         format!("http://{}", app.grpc_addr()),
         app.http_addr().to_string(),
@@ -155,7 +233,7 @@ async fn server_figures(dir: &std::path::Path) -> anyhow::Result<Vec<Figure>> {
     let server = tokio::spawn(app.run(async move {
         let _ = stop_rx.wait_for(|s| *s).await;
     }));
-    let out = measure(&grpc, &http, &key, &token).await;
+    let out = measure(&grpc, &http, &key, &token, backend).await;
     let _ = stop_tx.send(true);
     let _ = server.await;
     out
@@ -168,7 +246,13 @@ type Workers = pb::workers_client::WorkersClient<
     >,
 >;
 
-async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Result<Vec<Figure>> {
+async fn measure(
+    grpc: &str,
+    http: &str,
+    key: &str,
+    token: &str,
+    backend: &'static str,
+) -> anyhow::Result<Vec<Figure>> {
     let client = Client::connect(grpc, Some(key)).await?;
     let channel = tonic::transport::Endpoint::from_shared(grpc.to_string())?
         .connect()
@@ -218,6 +302,7 @@ async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Resu
     let secs = started.elapsed().as_secs_f64();
     figs.push(Figure {
         name: "report_metrics_points_per_s",
+        backend,
         value: (BATCH * CALLS) as f64 / secs,
         unit: "points/s",
         target: Some(100_000.0),
@@ -241,6 +326,7 @@ async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Resu
     lat.sort_by(f64::total_cmp);
     figs.push(Figure {
         name: "rest_series_p50_ms",
+        backend,
         value: lat[lat.len() / 2],
         unit: "ms",
         target: Some(20.0),
@@ -282,6 +368,7 @@ async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Resu
     let _ = std::fs::remove_file(&out);
     figs.push(Figure {
         name: "policy_download_grpc_mb_per_s",
+        backend,
         value: mb / best,
         unit: "MB/s",
         target: None,
@@ -300,6 +387,7 @@ async fn measure(grpc: &str, http: &str, key: &str, token: &str) -> anyhow::Resu
     }
     figs.push(Figure {
         name: "policy_download_http_mb_per_s",
+        backend,
         value: mb / best,
         unit: "MB/s",
         target: None,

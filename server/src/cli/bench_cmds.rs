@@ -23,6 +23,10 @@ pub enum BenchCommand {
 /// `coalition bench service`
 #[derive(Args, Debug)]
 pub struct BenchServiceArgs {
+    /// A PostgreSQL server to measure instead of SQLite (`postgres://USER@HOST/DB`; the user
+    /// must be allowed to create databases: the run makes scratch ones and drops them).
+    #[arg(long)]
+    pub database: Option<String>,
     /// Print one JSON object per figure.
     #[arg(long)]
     pub json: bool,
@@ -61,7 +65,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Sim(a) => sim_cmds::bench(a),
         BenchCommand::Train(a) => train_cmds::bench(a),
         BenchCommand::Service(a) => {
-            for f in runtime()?.block_on(crate::bench::run())? {
+            for f in runtime()?.block_on(crate::bench::run(a.database.as_deref()))? {
                 if a.json {
                     println!("{}", serde_json::to_string(&f)?);
                 } else {

@@ -1,7 +1,8 @@
 //! Which database the store runs on (SQLite, the embedded default, or PostgreSQL), how it is
 //! opened, and the few places where the two dialects differ. Everything else is one SQL text
-//! for both: `$N` placeholders (SQLite reads `$N` as the N-th argument too), integers 0/1 for
-//! flags, `rowid` (an identity column of that name on PostgreSQL).
+//! for both: `$N` placeholders (SQLite reads `$N` as the N-th argument too; only the metric
+//! upsert's thousand parameters are anonymous `?` there, see `metrics::upsert_sql`), integers
+//! 0/1 for flags, `rowid` (an identity column of that name on PostgreSQL).
 
 use std::path::Path;
 use std::time::Duration;

@@ -79,14 +79,22 @@ pub const MAX_KEY_LEN: usize = 128;
 /// Rows per multi-row INSERT statement (4 parameters each, well under SQLite's limit).
 const ROWS_PER_STATEMENT: usize = 250;
 
-fn upsert_sql(rows: usize) -> String {
+/// The multi-row upsert of `rows` points. SQLite gets anonymous `?` placeholders: it finds a
+/// named one (`$N`) by a linear search of the statement's names for every bind, which made a
+/// 1,000-parameter statement 4–5× slower than the rest of the ingest.
+fn upsert_sql(backend: Backend, rows: usize) -> String {
     let mut s = String::from("INSERT INTO metric_points (experiment_id, key, step, value) VALUES ");
     for i in 0..rows {
         if i > 0 {
             s.push(',');
         }
-        let n = 4 * i;
-        s.push_str(&format!("(${},${},${},${})", n + 1, n + 2, n + 3, n + 4));
+        match backend {
+            Backend::Sqlite => s.push_str("(?,?,?,?)"),
+            Backend::Postgres => {
+                let n = 4 * i;
+                s.push_str(&format!("(${},${},${},${})", n + 1, n + 2, n + 3, n + 4));
+            }
+        }
     }
     s.push_str(" ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
     s
@@ -129,7 +137,11 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH RECURSIVE b(lo) AS (
     SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
     WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
-static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
+/// [`upsert_sql`] of a full chunk, per backend.
+static FULL_UPSERT: [LazyLock<String>; 2] = [
+    LazyLock::new(|| upsert_sql(Backend::Sqlite, ROWS_PER_STATEMENT)),
+    LazyLock::new(|| upsert_sql(Backend::Postgres, ROWS_PER_STATEMENT)),
+];
 
 impl Store {
     /// Stores a batch for a running experiment whose lease is `lease_token`, in one
@@ -174,9 +186,9 @@ impl Store {
         super::hold_lease(&mut tx, self.backend, experiment_id, lease_token).await?;
         for chunk in points.chunks(ROWS_PER_STATEMENT) {
             let sql = if chunk.len() == ROWS_PER_STATEMENT {
-                FULL_UPSERT.clone()
+                FULL_UPSERT[(self.backend == Backend::Postgres) as usize].to_string()
             } else {
-                upsert_sql(chunk.len())
+                upsert_sql(self.backend, chunk.len())
             };
             let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
             for p in chunk {
