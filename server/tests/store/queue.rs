@@ -422,3 +422,37 @@ async fn a_cancel_the_worker_does_not_honour_within_one_lease_revokes_the_lease(
     assert_eq!(next.experiment.id, other);
     assert_running_counts_agree(&t).await;
 }}
+
+// Issue 14: every server runs the rescuer. Two rescuers on one database, side by side, re-queue
+// an expired job once between them, and the attempt count moves once.
+store_test! {
+async fn two_rescuers_on_one_database_requeue_an_expired_job_once(t) {
+    let a = tenant(&t, "a", 2, 10).await;
+    let ids = [submit(&t, &a, "1", 0).await, submit(&t, &a, "2", 0).await];
+    for _ in &ids {
+        t.queue.claim("w").await.unwrap().unwrap();
+    }
+    // A second store and queue on the same database, as a second server would open it.
+    let at = StoreLocation {
+        data_dir: t._dir.path().to_path_buf(),
+        database: t.store().database_url().map(str::to_string),
+        artifacts: None,
+    };
+    let other = Queue::new(
+        Store::open_at(&at, t.clock.clone()).await.unwrap(),
+        t.queue.config().clone(),
+    );
+    t.clock.advance(10_001);
+    let (x, y) = tokio::join!(t.queue.rescue(), other.rescue());
+    let (x, y) = (x.unwrap(), y.unwrap());
+    assert_eq!(x.requeued + y.requeued, 2, "{x:?} {y:?}");
+    let mut rescued: Vec<&String> = x.ids.iter().chain(&y.ids).collect();
+    rescued.sort();
+    assert_eq!(rescued.len(), 2);
+    assert_ne!(rescued[0], rescued[1]);
+    for id in &ids {
+        let e = t.store().experiment(&a, id).await.unwrap();
+        assert_eq!((e.state(), e.attempt), (ExperimentState::Queued, 1));
+    }
+    assert_running_counts_agree(&t).await;
+}}
