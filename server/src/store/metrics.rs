@@ -79,25 +79,52 @@ pub const MAX_KEY_LEN: usize = 128;
 /// Rows per multi-row INSERT statement (4 parameters each, well under SQLite's limit).
 const ROWS_PER_STATEMENT: usize = 250;
 
-/// The multi-row upsert of `rows` points. SQLite gets anonymous `?` placeholders: it finds a
-/// named one (`$N`) by a linear search of the statement's names for every bind, which made a
-/// 1,000-parameter statement 4–5× slower than the rest of the ingest.
-fn upsert_sql(backend: Backend, rows: usize) -> String {
+/// The multi-row upsert of `rows` points on SQLite. Its placeholders are anonymous `?`: SQLite
+/// finds a named one (`$N`) by a linear search of the statement's names for every bind, which
+/// made this 1,000-parameter statement 4–5× slower than the rest of the ingest.
+fn upsert_sql(rows: usize) -> String {
     let mut s = String::from("INSERT INTO metric_points (experiment_id, key, step, value) VALUES ");
     for i in 0..rows {
         if i > 0 {
             s.push(',');
         }
-        match backend {
-            Backend::Sqlite => s.push_str("(?,?,?,?)"),
-            Backend::Postgres => {
-                let n = 4 * i;
-                s.push_str(&format!("(${},${},${},${})", n + 1, n + 2, n + 3, n + 4));
-            }
-        }
+        s.push_str("(?,?,?,?)");
     }
     s.push_str(" ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
     s
+}
+
+/// A whole batch in one statement on PostgreSQL: the points as one JSON array of
+/// `[key, step, value]`, the value as text so that ±inf travel (`Infinity`). Binds:
+/// experiment, points.
+const UPSERT_POSTGRES: &str = "INSERT INTO metric_points (experiment_id, key, step, value)
+    SELECT $1, p->>0, (p->>1)::bigint, (p->>2)::float8 FROM json_array_elements($2::json) AS p
+    ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value";
+
+/// [`UPSERT_POSTGRES`]'s array. A point repeated (same key and step) in one batch is sent once,
+/// the last one, which is what the row holds on SQLite: PostgreSQL refuses to upsert one row
+/// twice in a statement.
+fn points_json(points: &[MetricPoint]) -> String {
+    let last: HashMap<(&str, u64), usize> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ((p.key.as_str(), p.step), i))
+        .collect();
+    let rows: Vec<serde_json::Value> = points
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| last[&(p.key.as_str(), p.step)] == *i)
+        .map(|(_, p)| {
+            // `{:?}` is the shortest text that parses back to the same f64.
+            let value = match p.value {
+                v if v == f64::INFINITY => "Infinity".to_string(),
+                v if v == f64::NEG_INFINITY => "-Infinity".to_string(),
+                v => format!("{v:?}"),
+            };
+            serde_json::json!([p.key, p.step, value])
+        })
+        .collect();
+    serde_json::Value::Array(rows).to_string()
 }
 
 /// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
@@ -137,11 +164,7 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH RECURSIVE b(lo) AS (
     SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
     WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
-/// [`upsert_sql`] of a full chunk, per backend.
-static FULL_UPSERT: [LazyLock<String>; 2] = [
-    LazyLock::new(|| upsert_sql(Backend::Sqlite, ROWS_PER_STATEMENT)),
-    LazyLock::new(|| upsert_sql(Backend::Postgres, ROWS_PER_STATEMENT)),
-];
+static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
 impl Store {
     /// Stores a batch for a running experiment whose lease is `lease_token`, in one
@@ -184,21 +207,32 @@ impl Store {
         }
         let mut tx = self.begin_write().await?;
         super::hold_lease(&mut tx, self.backend, experiment_id, lease_token).await?;
-        for chunk in points.chunks(ROWS_PER_STATEMENT) {
-            let sql = if chunk.len() == ROWS_PER_STATEMENT {
-                FULL_UPSERT[(self.backend == Backend::Postgres) as usize].to_string()
-            } else {
-                upsert_sql(self.backend, chunk.len())
-            };
-            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-            for p in chunk {
-                q = q
+        match self.backend {
+            Backend::Postgres => {
+                sqlx::query(UPSERT_POSTGRES)
                     .bind(experiment_id)
-                    .bind(&p.key)
-                    .bind(p.step as i64)
-                    .bind(p.value);
+                    .bind(points_json(points))
+                    .execute(&mut *tx)
+                    .await?;
             }
-            q.execute(&mut *tx).await?;
+            Backend::Sqlite => {
+                for chunk in points.chunks(ROWS_PER_STATEMENT) {
+                    let sql = if chunk.len() == ROWS_PER_STATEMENT {
+                        FULL_UPSERT.clone()
+                    } else {
+                        upsert_sql(chunk.len())
+                    };
+                    let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+                    for p in chunk {
+                        q = q
+                            .bind(experiment_id)
+                            .bind(&p.key)
+                            .bind(p.step as i64)
+                            .bind(p.value);
+                    }
+                    q.execute(&mut *tx).await?;
+                }
+            }
         }
         tx.commit().await?;
         Ok(points.len())

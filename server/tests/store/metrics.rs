@@ -54,6 +54,24 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them(t) {
     );
 }}
 
+// Issue 14: both backends store every f64 exactly (PostgreSQL's points travel as text), keep
+// ±inf, and keep the last of a point repeated in one batch.
+store_test! {
+async fn values_are_stored_exactly_with_infinities_and_the_last_repeat(t) {
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    let values = [0.1, -0.0, 1e-300, 5e-324, f64::MAX, 1.0 / 3.0, f64::INFINITY, f64::NEG_INFINITY];
+    let mut batch = pts("v", 1..=values.len() as u64, |s| values[s as usize - 1]);
+    batch.extend(pts("v", [2], |_| 42.0));
+    t.store().report_metrics(&id, &l.token, &batch).await.unwrap();
+    let s = t.store().series(&id, &["v".into()], 0, None).await.unwrap();
+    let got: Vec<u64> = s[0].points.iter().map(|p| p.1.to_bits()).collect();
+    let mut want: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
+    want[1] = 42.0f64.to_bits();
+    assert_eq!(got, want);
+}}
+
 store_test! {
 async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
     use coalition_server::store::Evaluation;

@@ -440,7 +440,7 @@ async fn two_rescuers_on_one_database_requeue_an_expired_job_once(t) {
     };
     let other = Queue::new(
         Store::open_at(&at, t.clock.clone()).await.unwrap(),
-        t.queue.config().clone(),
+        *t.queue.config(),
     );
     t.clock.advance(10_001);
     let (x, y) = tokio::join!(t.queue.rescue(), other.rescue());
