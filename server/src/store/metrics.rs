@@ -149,20 +149,21 @@ const DOWNSAMPLE_SQLITE: &str = "WITH RECURSIVE b(lo) AS (
     SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
     WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
-/// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: each bucket's extreme is
-/// its first row by value (ties: the lowest step, the row SQLite's `MIN`/`MAX` keep).
-const DOWNSAMPLE_POSTGRES: &str = "WITH RECURSIVE b(lo) AS (
-        SELECT $3 UNION ALL SELECT lo + $4 FROM b WHERE lo + $4 <= $5),
-    ext(s) AS (
-        SELECT (SELECT step FROM metric_points
-                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4
-                ORDER BY value, step LIMIT 1) FROM b
-        UNION
-        SELECT (SELECT step FROM metric_points
-                WHERE experiment_id = $1 AND key = $2 AND step >= b.lo AND step < b.lo + $4
-                ORDER BY value DESC, step LIMIT 1) FROM b)
-    SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
-    WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
+/// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: one range scan grouped by
+/// bucket, each keeping `min`/`max` of `[value, ±step]` (ties: the lowest step, the row
+/// SQLite's `MIN`/`MAX` keep; steps are exact in a float8 below 2^53). A subquery per bucket,
+/// as on SQLite, is planned as a sequential scan each while the table has no statistics yet
+/// (20 s instead of 0.13 s for 100k points before the first ANALYZE). Binds as there.
+const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
+        SELECT (min(ARRAY[value, step::float8]))[2] AS lo_step,
+               (max(ARRAY[value, -step::float8]))[2] AS hi_step
+        FROM metric_points
+        WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $5
+        GROUP BY (step - $3) / $4)
+    SELECT m.step, m.value FROM metric_points m
+    WHERE m.experiment_id = $1 AND m.key = $2
+      AND m.step IN (SELECT lo_step::bigint FROM ext UNION SELECT (-hi_step)::bigint FROM ext)
+    ORDER BY m.step";
 
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
@@ -438,8 +439,9 @@ impl Store {
                 (Some(lo), Some(hi)) if n as usize > max_points => {
                     let buckets = (max_points / 2).max(1) as i64;
                     let width = ((hi - lo) / buckets + 1).max(1);
-                    // One range scan per bucket and extreme, in step order (a GROUP BY on the
-                    // bucket expression would sort every point in a temporary B-tree first).
+                    // On SQLite one range scan per bucket and extreme, in step order (a GROUP BY
+                    // on the bucket expression would sort every point in a temporary B-tree
+                    // first); on PostgreSQL one hash-grouped scan.
                     sqlx::query_as(match self.backend {
                         Backend::Sqlite => DOWNSAMPLE_SQLITE,
                         Backend::Postgres => DOWNSAMPLE_POSTGRES,
