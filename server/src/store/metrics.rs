@@ -150,20 +150,19 @@ const DOWNSAMPLE_SQLITE: &str = "WITH RECURSIVE b(lo) AS (
     WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
 /// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: one range scan grouped by
-/// bucket, each keeping `min`/`max` of `[value, ±step]` (ties: the lowest step, the row
-/// SQLite's `MIN`/`MAX` keep; steps are exact in a float8 below 2^53). A subquery per bucket,
-/// as on SQLite, is planned as a sequential scan each while the table has no statistics yet
-/// (20 s instead of 0.13 s for 100k points before the first ANALYZE). Binds as there.
+/// bucket, each keeping `min`/`max` of `[value, ±step]` — the extreme's value and step
+/// together (ties: the lowest step, the row SQLite's `MIN`/`MAX` keep; steps are exact in a
+/// float8 below 2^53). No per-bucket subquery and no join back to the table: with the generic
+/// plan of a prepared statement, or before the table's first ANALYZE, PostgreSQL planned
+/// those as a scan each (5–20 s instead of 0.15 s for 100k points). Binds as there.
 const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
-        SELECT (min(ARRAY[value, step::float8]))[2] AS lo_step,
-               (max(ARRAY[value, -step::float8]))[2] AS hi_step
+        SELECT min(ARRAY[value, step::float8]) AS lo, max(ARRAY[value, -step::float8]) AS hi
         FROM metric_points
         WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $5
         GROUP BY (step - $3) / $4)
-    SELECT m.step, m.value FROM metric_points m
-    WHERE m.experiment_id = $1 AND m.key = $2
-      AND m.step IN (SELECT lo_step::bigint FROM ext UNION SELECT (-hi_step)::bigint FROM ext)
-    ORDER BY m.step";
+    SELECT lo[2]::bigint AS step, lo[1] AS value FROM ext
+    UNION SELECT (-hi[2])::bigint, hi[1] FROM ext
+    ORDER BY 1";
 
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
