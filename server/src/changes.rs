@@ -67,20 +67,21 @@ pub async fn listen(state: Arc<AppState>, mut stop: watch::Receiver<bool>) {
         return;
     };
     loop {
-        let mut listener = match PgListener::connect(&url).await {
+        let connected = async {
+            let mut l = PgListener::connect(&url).await?;
+            l.listen(CHANNEL).await?;
+            Ok::<_, sqlx::Error>(l)
+        };
+        let mut listener = match connected.await {
             Ok(l) => l,
             Err(e) => {
-                tracing::warn!(error = %e, "change listener cannot connect; retrying");
+                tracing::warn!(error = %e, "change listener cannot LISTEN; retrying");
                 tokio::select! {
                     _ = tokio::time::sleep(Duration::from_secs(1)) => continue,
                     _ = stopped(&mut stop) => return,
                 }
             }
         };
-        if let Err(e) = listener.listen(CHANNEL).await {
-            tracing::warn!(error = %e, "LISTEN failed; retrying");
-            continue;
-        }
         state.watchers.notify_all();
         loop {
             tokio::select! {
