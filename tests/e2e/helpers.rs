@@ -227,10 +227,14 @@ impl TestServer {
         self.opts = opts;
     }
 
-    /// Creates a tenant with `coalition tenant create` and returns its API key.
+    /// Creates a tenant with `coalition tenant create` on this server's store (its data
+    /// directory, and its `--database` when it has one) and returns its API key.
     pub fn tenant(&self, name: &str, max_running: i64, max_queued: i64) -> String {
+        let database = self.opts.extra.windows(2).find(|w| w[0] == "--database");
         let out = Command::new(BIN)
-            .args(["tenant", "create", name, "--json", "--data"])
+            .args(["tenant", "create", name, "--json"])
+            .args(database.into_iter().flatten())
+            .arg("--data")
             .arg(self.data())
             .args([
                 "--max-running",

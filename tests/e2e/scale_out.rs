@@ -4,8 +4,6 @@
 //! series. Needs `COALITION_TEST_POSTGRES` (see `.ci/postgres`); skipped without it, except
 //! under CI.
 
-use std::process::Command;
-
 use coalition_proto::v1 as pb;
 use sqlx::{Connection, Executor};
 
@@ -49,21 +47,7 @@ async fn two_servers(db: &str) -> (TestServer, TestServer, String, tempfile::Tem
     let a = spawn_server(opts.clone()).await;
     let b = spawn_server(opts).await;
     // The tenant is created once, through the database both servers share.
-    let out = Command::new(BIN)
-        .args(["tenant", "create", "lab", "--json", "--max-running", "3"])
-        .args(["--max-queued", "20", "--database", db, "--data"])
-        .arg(shared.path().join("admin"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let key = serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["key"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let key = a.tenant("lab", 3, 20);
     (a, b, key, shared)
 }
 

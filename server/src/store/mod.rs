@@ -287,9 +287,11 @@ impl Store {
                 Backend::Postgres => (Backend::Postgres, Backend::open_postgres(url).await?),
             },
         };
-        let database_url = (backend == Backend::Postgres)
-            .then(|| at.database.as_deref().map(Arc::from))
-            .flatten();
+        let database_url = at
+            .database
+            .as_deref()
+            .filter(|_| backend == Backend::Postgres)
+            .map(Arc::from);
         Ok(Self {
             pool: pools.readers,
             writer: pools.writer,
