@@ -8,6 +8,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
+use sqlx::postgres::{PgPool, PgPoolOptions};
 use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{AnyPool, ConnectOptions, Executor};
 
@@ -26,6 +27,9 @@ pub enum Backend {
 pub(crate) struct Pools {
     pub readers: AnyPool,
     pub writer: AnyPool,
+    /// On PostgreSQL, the same database through sqlx's own PostgreSQL driver, for what the Any
+    /// driver cannot carry: typed arrays bound in binary (the metric ingest).
+    pub postgres: Option<PgPool>,
 }
 
 impl Backend {
@@ -142,7 +146,11 @@ impl Backend {
         let writer = pool(1).await?;
         sqlx::migrate!("../migrations/sqlite").run(&writer).await?;
         let readers = pool(8).await?;
-        Ok(Pools { readers, writer })
+        Ok(Pools {
+            readers,
+            writer,
+            postgres: None,
+        })
     }
 
     /// Connects to PostgreSQL at `url` and applies its migrations (sqlx takes an advisory lock
@@ -157,9 +165,15 @@ impl Backend {
             .connect_with(opts)
             .await?;
         sqlx::migrate!("../migrations/postgres").run(&pool).await?;
+        let native = PgPoolOptions::new()
+            .max_connections(8)
+            .acquire_timeout(Duration::from_secs(30))
+            .connect(url)
+            .await?;
         Ok(Pools {
             readers: pool.clone(),
             writer: pool,
+            postgres: Some(native),
         })
     }
 }

@@ -94,37 +94,84 @@ fn upsert_sql(rows: usize) -> String {
     s
 }
 
-/// A whole batch in one statement on PostgreSQL: the points as one JSON array of
-/// `[key, step, value]`, the value as text so that ±inf travel (`Infinity`). Binds:
-/// experiment, points.
-const UPSERT_POSTGRES: &str = "INSERT INTO metric_points (experiment_id, key, step, value)
-    SELECT $1, p->>0, (p->>1)::bigint, (p->>2)::float8 FROM json_array_elements($2::json) AS p
-    ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value";
+/// A whole batch in one statement on PostgreSQL, committed on its own: the lease check (the
+/// experiment's row share-locked until the statement commits) and the points as typed arrays,
+/// bound in binary through the native driver (±inf and every f64 bit travel exactly). Returns
+/// 1 if the lease is held, else 0 and nothing is written. This check is also what keeps points
+/// of unknown experiments out: PostgreSQL's `metric_points` has no foreign key (its per-row
+/// check cost 5× the insert; `migrations/postgres/20261218000001_…`). `{}` is [`ON_CONFLICT`]
+/// or nothing.
+/// Binds: experiment, lease token, keys, steps, values.
+const INSERT_POSTGRES: &str = "WITH lease AS (
+        SELECT id FROM experiments
+        WHERE id = $1 AND lease_token = $2 AND state = 'running' FOR SHARE),
+    ins AS (
+        INSERT INTO metric_points (experiment_id, key, step, value)
+        SELECT lease.id, p.key, p.step, p.value
+        FROM lease, unnest($3::text[], $4::int8[], $5::float8[]) AS p(key, step, value) {})
+    SELECT count(*) FROM lease";
 
-/// [`UPSERT_POSTGRES`]'s array. A point repeated (same key and step) in one batch is sent once,
-/// the last one, which is what the row holds on SQLite: PostgreSQL refuses to upsert one row
+/// The upsert clause. A plain INSERT is tried first: the speculative insertion behind
+/// ON CONFLICT costs about twice a plain insert per row (measured in psql, 1,000 rows: 5.5–6 ms
+/// against 3 ms), and points collide only when a resumed run replays the steps after its
+/// checkpoint. Then the batch is sent again with this clause.
+const ON_CONFLICT: &str =
+    "ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value";
+
+static INSERT_ONLY_POSTGRES: LazyLock<String> = LazyLock::new(|| INSERT_POSTGRES.replace("{}", ""));
+static UPSERT_POSTGRES: LazyLock<String> =
+    LazyLock::new(|| INSERT_POSTGRES.replace("{}", ON_CONFLICT));
+
+/// PostgreSQL's `unique_violation`.
+const UNIQUE_VIOLATION: &str = "23505";
+
+/// The last of each `(key, step)` repeated in one batch, in batch order: what the row holds on
+/// SQLite, whose upsert takes the repeats one by one; PostgreSQL refuses to touch one row
 /// twice in a statement.
-fn points_json(points: &[MetricPoint]) -> String {
+fn last_of_each(points: &[MetricPoint]) -> Vec<&MetricPoint> {
     let last: HashMap<(&str, u64), usize> = points
         .iter()
         .enumerate()
         .map(|(i, p)| ((p.key.as_str(), p.step), i))
         .collect();
-    let rows: Vec<serde_json::Value> = points
+    points
         .iter()
         .enumerate()
         .filter(|(i, p)| last[&(p.key.as_str(), p.step)] == *i)
-        .map(|(_, p)| {
-            // `{:?}` is the shortest text that parses back to the same f64.
-            let value = match p.value {
-                v if v == f64::INFINITY => "Infinity".to_string(),
-                v if v == f64::NEG_INFINITY => "-Infinity".to_string(),
-                v => format!("{v:?}"),
-            };
-            serde_json::json!([p.key, p.step, value])
-        })
-        .collect();
-    serde_json::Value::Array(rows).to_string()
+        .map(|(_, p)| p)
+        .collect()
+}
+
+/// Stores `points` on PostgreSQL under the lease (see [`INSERT_POSTGRES`]).
+async fn report_postgres(
+    pg: &sqlx::PgPool,
+    experiment_id: &str,
+    lease_token: &LeaseToken,
+    points: &[MetricPoint],
+) -> Result<()> {
+    let points = last_of_each(points);
+    let keys: Vec<&str> = points.iter().map(|p| p.key.as_str()).collect();
+    let steps: Vec<i64> = points.iter().map(|p| p.step as i64).collect();
+    let values: Vec<f64> = points.iter().map(|p| p.value).collect();
+    let run = |sql: &'static str| {
+        sqlx::query_scalar::<_, i64>(sql)
+            .bind(experiment_id)
+            .bind(lease_token.as_str())
+            .bind(&keys)
+            .bind(&steps)
+            .bind(&values)
+            .fetch_one(pg)
+    };
+    let held = match run(INSERT_ONLY_POSTGRES.as_str()).await {
+        Err(sqlx::Error::Database(e)) if e.code().as_deref() == Some(UNIQUE_VIOLATION) => {
+            run(UPSERT_POSTGRES.as_str()).await?
+        }
+        other => other?,
+    };
+    if held == 0 {
+        return Err(Error::LeaseLost);
+    }
+    Ok(())
 }
 
 /// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
@@ -205,34 +252,27 @@ impl Store {
                 ));
             }
         }
+        if let Some(pg) = &self.postgres {
+            report_postgres(pg, experiment_id, lease_token, points).await?;
+            return Ok(points.len());
+        }
         let mut tx = self.begin_write().await?;
         super::hold_lease(&mut tx, self.backend, experiment_id, lease_token).await?;
-        match self.backend {
-            Backend::Postgres => {
-                sqlx::query(UPSERT_POSTGRES)
+        for chunk in points.chunks(ROWS_PER_STATEMENT) {
+            let sql = if chunk.len() == ROWS_PER_STATEMENT {
+                FULL_UPSERT.clone()
+            } else {
+                upsert_sql(chunk.len())
+            };
+            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for p in chunk {
+                q = q
                     .bind(experiment_id)
-                    .bind(points_json(points))
-                    .execute(&mut *tx)
-                    .await?;
+                    .bind(&p.key)
+                    .bind(p.step as i64)
+                    .bind(p.value);
             }
-            Backend::Sqlite => {
-                for chunk in points.chunks(ROWS_PER_STATEMENT) {
-                    let sql = if chunk.len() == ROWS_PER_STATEMENT {
-                        FULL_UPSERT.clone()
-                    } else {
-                        upsert_sql(chunk.len())
-                    };
-                    let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-                    for p in chunk {
-                        q = q
-                            .bind(experiment_id)
-                            .bind(&p.key)
-                            .bind(p.step as i64)
-                            .bind(p.value);
-                    }
-                    q.execute(&mut *tx).await?;
-                }
-            }
+            q.execute(&mut *tx).await?;
         }
         tx.commit().await?;
         Ok(points.len())

@@ -249,6 +249,8 @@ pub struct Store {
     /// Writes go here: on SQLite the one writer connection, on PostgreSQL the same pool as
     /// the readers.
     writer: AnyPool,
+    /// On PostgreSQL, the native pool beside the Any pools (see `backend::Pools::postgres`).
+    postgres: Option<sqlx::PgPool>,
     backend: Backend,
     /// The PostgreSQL URL (the change listener opens its own connection); `None` on SQLite.
     database_url: Option<Arc<str>>,
@@ -295,6 +297,7 @@ impl Store {
         Ok(Self {
             pool: pools.readers,
             writer: pools.writer,
+            postgres: pools.postgres,
             backend,
             database_url,
             root,
@@ -353,9 +356,12 @@ impl Store {
         self.clock.now_ms()
     }
 
-    /// Closes both pools (checkpointing the WAL).
+    /// Closes the pools (on SQLite checkpointing the WAL).
     pub async fn close(&self) {
         self.pool.close().await;
         self.writer.close().await;
+        if let Some(pg) = &self.postgres {
+            pg.close().await;
+        }
     }
 }

@@ -54,8 +54,8 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them(t) {
     );
 }}
 
-// Issue 14: both backends store every f64 exactly (PostgreSQL's points travel as text), keep
-// ±inf, and keep the last of a point repeated in one batch.
+// Issue 14: both backends store every f64 exactly (PostgreSQL's points travel as binary
+// arrays), keep ±inf, and keep the last of a point repeated in one batch.
 store_test! {
 async fn values_are_stored_exactly_with_infinities_and_the_last_repeat(t) {
     let a = tenant(&t, "a", 1, 10).await;
@@ -70,6 +70,25 @@ async fn values_are_stored_exactly_with_infinities_and_the_last_repeat(t) {
     let mut want: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
     want[1] = 42.0f64.to_bits();
     assert_eq!(got, want);
+}}
+
+// PostgreSQL's metric_points has no foreign key (migrations/postgres/20261218000001_…): the
+// ingest statement's own lease check keeps points of a stale lease out, and the delete trigger
+// removes an experiment's points with it.
+store_test! {
+async fn a_stale_lease_stores_no_points_and_a_delete_removes_them(t) {
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    t.store().report_metrics(&id, &l.token, &pts("r", 1..=3, |s| s as f64)).await.unwrap();
+    t.queue.fail(&id, &l.token, "boom", false).await.unwrap();
+    assert_lease_lost(t.store().report_metrics(&id, &l.token, &pts("r", 4..=5, |s| s as f64)).await);
+    let count = || {
+        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM metric_points").fetch_one(t.store().pool())
+    };
+    assert_eq!(count().await.unwrap(), 3);
+    t.store().delete_experiment(&a, &id).await.unwrap();
+    assert_eq!(count().await.unwrap(), 0);
 }}
 
 store_test! {
