@@ -15,7 +15,9 @@ use super::gaussian;
 use super::metrics::keys;
 use super::optim::AdamW;
 use super::policy::Policy;
+use super::ppo::{mean_over, shard_ranges, sum_grads};
 use super::rng::Rng;
+use crate::threads::Threads;
 
 /// `−mean ln N(a_E; μ, σ)`, shapes `mean, expert_actions: [B, A]`, `log_std: [A]`.
 pub fn bc_loss(
@@ -109,27 +111,121 @@ pub(crate) fn update(
 /// policy mean to `rows` before the first rollout, with an AdamW of its own that is thrown
 /// away afterwards (PPO's starts fresh, as without a warm start). log σ keeps its initial
 /// value, so PPO still explores around the demonstrator's behaviour. Returns the last MSE.
+///
+/// Each minibatch is cut into `shards` gradient shards, each fetching its rows and running its
+/// passes on its own thread (as PPO's and D's minibatches are): the warm start runs before the
+/// first rollout, and on one thread it was a quarter of `specs/quick.toml`'s two-thread
+/// training time. The result depends on the shard count only; one shard is the plain step.
 pub(crate) fn pretrain(
     policy: &Policy,
     rows: BcRows<'_>,
     cfg: &BcConfig,
-    adam_eps: f64,
-    max_grad_norm: f64,
+    (adam_eps, max_grad_norm): (f64, f64),
     rng: &mut Rng,
+    (shards, threads): (usize, &Threads),
 ) -> Result<f64, TrainError> {
     let b = cfg.batch_size.min(rows.expert.len());
+    let (d, a) = (rows.expert.obs_dim, rows.expert.act_dim);
     let vars = policy.net.vars();
     let mut opt = AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0);
+    let ranges = shard_ranges(b, shards);
     let mut mse = 0.0;
     for _ in 0..cfg.pretrain_updates {
         if crate::interrupt::requested() {
             return Err(TrainError::Interrupted);
         }
-        let (xo, xa, _) = batch(&rows, rng, b)?;
-        let loss = (policy.net.forward(&xo)? - xa)?.sqr()?.mean_all()?;
-        mse = check_finite(keys::BC_PRETRAIN_MSE, loss.to_scalar::<f32>()? as f64, 0)?;
-        let grads = loss.backward()?;
-        opt.step(&policy.net.vars(), &grads, Some(max_grad_norm))?;
+        let idx = rows.draw(rng, b);
+        let steps = threads.map(ranges.clone(), |r| {
+            let (xo, xa) = rows.rows(&idx[r.clone()]);
+            let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
+            let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
+            let loss = mean_over(&(policy.net.forward(&xo)? - xa)?.sqr()?, b * a)?;
+            Ok::<_, candle_core::Error>((loss.backward()?, loss.to_scalar::<f32>()? as f64))
+        });
+        let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
+        let loss: f64 = steps.iter().map(|s| s.1).sum();
+        mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
+        let mut grads = steps.remove(0).0;
+        sum_grads(
+            &mut grads,
+            steps.into_iter().map(|s| s.0).collect(),
+            &vars,
+            threads,
+        )?;
+        opt.step_on(&vars, &grads, Some(max_grad_norm), threads)?;
     }
     Ok(mse)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::expert::ExpertData;
+    use crate::rl::normalizer::ObsNormalizer;
+
+    /// The warm start cut into two gradient shards on two threads takes its whole minibatch's
+    /// steps, up to float summation order.
+    #[test]
+    fn a_sharded_warm_start_is_the_whole_minibatchs() {
+        let (d, a, m) = (7, 3, 300);
+        let mut data = Rng::new(3);
+        let obs = (0..m * d).map(|_| data.normal()).collect();
+        let act = (0..m * a).map(|_| data.normal().clamp(-1.0, 1.0)).collect();
+        let expert = ExpertData::new(obs, act, d, a).unwrap();
+        let norm = ObsNormalizer::new(d, 10.0);
+        let rows = BcRows {
+            expert: &expert,
+            dagger: None,
+            norm: &norm,
+        };
+        let cfg = BcConfig {
+            batch_size: 64,
+            pretrain_updates: 5,
+            ..BcConfig::default()
+        };
+        let fit = |shards: usize, threads: usize| {
+            let policy = Policy::new(d, &[16, 16], a, -0.5, &mut Rng::new(5)).unwrap();
+            let threads = Threads::new(threads).unwrap();
+            // ε = 1 keeps Adam's step ≈ g / (|g| + 1), smooth in the gradient (see the PPO test).
+            let mse = pretrain(
+                &policy,
+                rows,
+                &cfg,
+                (1.0, 0.5),
+                &mut Rng::new(9),
+                (shards, &threads),
+            )
+            .unwrap();
+            let params: Vec<f32> = policy
+                .net
+                .vars()
+                .iter()
+                .flat_map(|v| {
+                    v.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap()
+                })
+                .collect();
+            (params, mse)
+        };
+        let (whole, mse1) = fit(1, 1);
+        let (sharded, mse2) = fit(2, 2);
+        let worst = whole
+            .iter()
+            .zip(&sharded)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "parameters differ by {worst}");
+        assert!(
+            (mse1 - mse2).abs() < 1e-6 * mse1.max(1.0),
+            "{mse1} vs {mse2}"
+        );
+        assert_eq!(
+            fit(2, 1),
+            (sharded, mse2),
+            "two shards on one thread and on two"
+        );
+    }
 }

@@ -8,8 +8,9 @@ use coalition_worker::threads::Threads;
 use crate::checkpoint::comparable;
 use crate::learning_sim::{expert, small};
 
-/// IADRL with DAgger labels (the demonstrators run world by world too), 3 worlds × 2
-/// coalitions on random targets, an evaluation inside; its metrics and exported policy file.
+/// IADRL with a BC warm start and DAgger labels (the demonstrators run world by world too),
+/// 3 worlds × 2 coalitions on random targets, an evaluation inside; its metrics and exported
+/// policy file.
 fn run(threads: usize, shards: usize) -> (Vec<(u64, String, u64)>, Vec<u8>) {
     let mut cfg = small(Algorithm::Iadrl, TargetSelection::default(), 150);
     cfg.num_worlds = 3;
@@ -17,6 +18,7 @@ fn run(threads: usize, shards: usize) -> (Vec<(u64, String, u64)>, Vec<u8>) {
     cfg.ppo.rollout_steps = 96;
     cfg.bc.regularization = 1.0;
     cfg.bc.dagger_rows = 2_000;
+    cfg.bc.pretrain_updates = 20;
     cfg.eval_interval = 2;
     cfg.eval_episodes = 2;
     cfg.budget_env_steps = 96 * 6 * 4;

@@ -231,14 +231,15 @@ impl Trainer {
         }
         if it == 0 && self.cfg.bc.pretrain_updates > 0 && alg.trains_on_reward() {
             let timer = Instant::now();
+            let shards = self.shards();
             let rows = bc_rows(&self.expert, &self.dagger, &self.obs_norm)?;
             let mse = bc::pretrain(
                 &self.policy,
                 rows,
                 &self.cfg.bc,
-                self.cfg.ppo.adam_eps,
-                self.cfg.ppo.max_grad_norm,
+                (self.cfg.ppo.adam_eps, self.cfg.ppo.max_grad_norm),
                 &mut self.rng,
+                (shards, &self.threads),
             )?;
             metrics.push((keys::BC_PRETRAIN_MSE.into(), mse));
             metrics.push(seconds_since(keys::TIME_BC_PRETRAIN, timer));
