@@ -67,10 +67,15 @@ const EVAL_KEYS: [&str; 3] = [
 ];
 
 /// The latest point of each evaluation key (one primary-key seek each). Binds: experiment.
+///
+/// Every first or last step here and below is `ORDER BY … LIMIT 1`, not `MIN`/`MAX`: on a
+/// PostgreSQL table not yet analysed (points just written) the planner estimated one matching
+/// row and kept `MAX(step)` as an aggregate over every point of the series (100,000 heap
+/// fetches, 25 ms each for MIN and MAX) instead of one index seek.
 const LATEST_EVAL_SQL: &str = "SELECT m.key, m.step, m.value FROM metric_points m
     WHERE m.experiment_id = $1 AND m.key IN ($2, $3, $4)
-      AND m.step = (SELECT MAX(step) FROM metric_points
-                    WHERE experiment_id = $1 AND key = m.key)";
+      AND m.step = (SELECT step FROM metric_points
+                    WHERE experiment_id = $1 AND key = m.key ORDER BY step DESC LIMIT 1)";
 
 /// Most points one `ReportMetrics` call may carry.
 pub const MAX_POINTS_PER_BATCH: usize = 10_000;
@@ -176,9 +181,10 @@ async fn report_postgres(
 
 /// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
 const KEYS_SQL: &str = "WITH RECURSIVE k(key) AS (
-        SELECT MIN(key) FROM metric_points WHERE experiment_id = $1
+        SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 ORDER BY key LIMIT 1)
         UNION ALL
-        SELECT (SELECT MIN(key) FROM metric_points WHERE experiment_id = $1 AND key > k.key)
+        SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 AND key > k.key
+                ORDER BY key LIMIT 1)
         FROM k WHERE k.key IS NOT NULL)
     SELECT key FROM k WHERE key IS NOT NULL";
 
@@ -459,14 +465,16 @@ impl Store {
         let keys = self.resolve_keys(experiment_id, keys).await?;
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
-            // MIN/MAX are index seeks; the count stops at max_points + 1.
+            // The first and last steps are index seeks; the count stops at max_points + 1.
             let (n, lo, hi): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
                 "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_points
                            WHERE experiment_id = $1 AND key = $2 AND step >= $3 LIMIT $4) AS p),
-                        (SELECT MIN(step) FROM metric_points
-                           WHERE experiment_id = $1 AND key = $2 AND step >= $3),
-                        (SELECT MAX(step) FROM metric_points
-                           WHERE experiment_id = $1 AND key = $2 AND step >= $3)",
+                        (SELECT step FROM metric_points
+                           WHERE experiment_id = $1 AND key = $2 AND step >= $3
+                           ORDER BY step LIMIT 1),
+                        (SELECT step FROM metric_points
+                           WHERE experiment_id = $1 AND key = $2 AND step >= $3
+                           ORDER BY step DESC LIMIT 1)",
             )
             .bind(experiment_id)
             .bind(&key)
