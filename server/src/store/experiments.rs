@@ -237,6 +237,11 @@ impl Store {
         .fetch_one(&mut *tx)
         .await?;
         if queued >= max_queued {
+            // Rolled back here, not by dropping the transaction: the pool sends a dropped
+            // transaction's ROLLBACK in the background after the connection's release, and
+            // until then PostgreSQL's claim skipped this tenant's still-locked row (a store
+            // test's claim right after a refused create found nothing, once in CI).
+            tx.rollback().await?;
             return Err(Error::ResourceExhausted(format!(
                 "quota: at most {max_queued} queued experiments per tenant ({queued} queued)"
             )));
@@ -265,7 +270,7 @@ impl Store {
         match res {
             Ok(_) => {}
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
-                drop(tx);
+                tx.rollback().await?;
                 return self
                     .experiment_by_request(tenant_id, &new.request_id)
                     .await?
