@@ -104,28 +104,33 @@ fn upsert_sql(rows: usize) -> String {
 /// bound in binary through the native driver (±inf and every f64 bit travel exactly). Returns
 /// 1 if the lease is held, else 0 and nothing is written. This check is also what keeps points
 /// of unknown experiments out: PostgreSQL's `metric_points` has no foreign key (its per-row
-/// check cost 5× the insert; `migrations/postgres/20261218000001_…`). `{}` is [`ON_CONFLICT`]
-/// or nothing.
+/// check cost 5× the insert; `migrations/postgres/20261218000001_…`).
 /// Binds: experiment, lease token, keys, steps, values.
-const INSERT_POSTGRES: &str = "WITH lease AS (
-        SELECT id FROM experiments
-        WHERE id = $1 AND lease_token = $2 AND state = 'running' FOR SHARE),
-    ins AS (
-        INSERT INTO metric_points (experiment_id, key, step, value)
-        SELECT lease.id, p.key, p.step, p.value
-        FROM lease, unnest($3::text[], $4::int8[], $5::float8[]) AS p(key, step, value) {})
-    SELECT count(*) FROM lease";
+macro_rules! insert_postgres {
+    ($on_conflict:literal) => {
+        concat!(
+            "WITH lease AS (
+                SELECT id FROM experiments
+                WHERE id = $1 AND lease_token = $2 AND state = 'running' FOR SHARE),
+            ins AS (
+                INSERT INTO metric_points (experiment_id, key, step, value)
+                SELECT lease.id, p.key, p.step, p.value
+                FROM lease, unnest($3::text[], $4::int8[], $5::float8[]) AS p(key, step, value) ",
+            $on_conflict,
+            ")
+            SELECT count(*) FROM lease"
+        )
+    };
+}
 
-/// The upsert clause. A plain INSERT is tried first: the speculative insertion behind
-/// ON CONFLICT costs about twice a plain insert per row (measured in psql, 1,000 rows: 5.5–6 ms
-/// against 3 ms), and points collide only when a resumed run replays the steps after its
-/// checkpoint. Then the batch is sent again with this clause.
-const ON_CONFLICT: &str =
-    "ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value";
-
-static INSERT_ONLY_POSTGRES: LazyLock<String> = LazyLock::new(|| INSERT_POSTGRES.replace("{}", ""));
-static UPSERT_POSTGRES: LazyLock<String> =
-    LazyLock::new(|| INSERT_POSTGRES.replace("{}", ON_CONFLICT));
+/// `insert_postgres!` without an upsert clause: tried first, since the speculative insertion
+/// behind ON CONFLICT costs about twice a plain insert per row (measured in psql, 1,000 rows:
+/// 5.5–6 ms against 3 ms), and points collide only when a resumed run replays the steps after
+/// its checkpoint.
+const INSERT_ONLY_POSTGRES: &str = insert_postgres!("");
+/// `insert_postgres!` as an upsert, sent when the plain insert met a duplicate.
+const UPSERT_POSTGRES: &str =
+    insert_postgres!("ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
 
 /// PostgreSQL's `unique_violation`.
 const UNIQUE_VIOLATION: &str = "23505";
@@ -147,7 +152,7 @@ fn last_of_each(points: &[MetricPoint]) -> Vec<&MetricPoint> {
         .collect()
 }
 
-/// Stores `points` on PostgreSQL under the lease (see [`INSERT_POSTGRES`]).
+/// Stores `points` on PostgreSQL under the lease (see `insert_postgres!`).
 async fn report_postgres(
     pg: &sqlx::PgPool,
     experiment_id: &str,
@@ -167,9 +172,9 @@ async fn report_postgres(
             .bind(&values)
             .fetch_one(pg)
     };
-    let held = match run(INSERT_ONLY_POSTGRES.as_str()).await {
+    let held = match run(INSERT_ONLY_POSTGRES).await {
         Err(sqlx::Error::Database(e)) if e.code().as_deref() == Some(UNIQUE_VIOLATION) => {
-            run(UPSERT_POSTGRES.as_str()).await?
+            run(UPSERT_POSTGRES).await?
         }
         other => other?,
     };
