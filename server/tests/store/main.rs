@@ -31,6 +31,7 @@ macro_rules! store_test {
 
 mod metrics;
 mod queue;
+mod sqlite_build;
 mod tmp;
 
 use std::sync::Arc;
