@@ -162,6 +162,14 @@ impl Backend {
         let pool = AnyPoolOptions::new()
             .max_connections(16)
             .acquire_timeout(Duration::from_secs(30))
+            // Metric series are read as float8 text (`store::metrics`), exact only with this
+            // at 1 or more: PostgreSQL's default, here whatever the server's configuration.
+            .after_connect(|conn, _| {
+                Box::pin(async move {
+                    conn.execute("SET extra_float_digits = 1").await?;
+                    Ok(())
+                })
+            })
             .connect_with(opts)
             .await?;
         sqlx::migrate!("../migrations/postgres").run(&pool).await?;

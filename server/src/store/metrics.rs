@@ -222,6 +222,38 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
     UNION SELECT (-hi[2])::bigint, hi[1] FROM ext
     ORDER BY 1";
 
+/// One key's points in `[$3, $4]` as one row of two comma-separated lists, steps and values in
+/// step order; NULLs when there is none. A row per point costs sqlx a message between its
+/// SQLite thread and the caller's for every row (≈ 3 µs each, 40 % of `bench load`'s time
+/// went to GetMetrics' 1,000-point histories); the texts read back to the same f64 bits:
+/// `%!.17g` is SQLite's shortest round-trip form (`Inf`/`-Inf` for ±inf), and PostgreSQL's
+/// float8 text is the shortest round-trip one since 12 (`extra_float_digits` ≥ 1, which the
+/// pool sets). Binds: experiment, key, from, to.
+const RANGE_SQLITE: &str = "SELECT group_concat(step, ',' ORDER BY step),
+        group_concat(printf('%!.17g', value), ',' ORDER BY step)
+    FROM metric_points WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4";
+const RANGE_POSTGRES: &str = "SELECT string_agg(step::text, ',' ORDER BY step),
+        string_agg(value::text, ',' ORDER BY step)
+    FROM metric_points WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4";
+
+/// The points of a [`RANGE_SQLITE`] / [`RANGE_POSTGRES`] row.
+fn parse_range(steps: Option<String>, values: Option<String>) -> Result<Vec<(u64, f64)>> {
+    let (Some(steps), Some(values)) = (steps, values) else {
+        return Ok(Vec::new());
+    };
+    let bad = |what: &str| Error::Internal(format!("a stored metric {what} does not parse"));
+    steps
+        .split(',')
+        .zip(values.split(','))
+        .map(|(s, v)| {
+            Ok((
+                s.parse::<u64>().map_err(|_| bad("step"))?,
+                v.parse::<f64>().map_err(|_| bad("value"))?,
+            ))
+        })
+        .collect()
+}
+
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
 
 impl Store {
@@ -432,19 +464,16 @@ impl Store {
         };
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
-            let points: Vec<(i64, f64)> = sqlx::query_as(
-                "SELECT step, value FROM metric_points
-                 WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4 ORDER BY step",
-            )
-            .bind(experiment_id)
-            .bind(&key)
-            .bind(clamp(from_step))
-            .bind(to_step.map(clamp).unwrap_or(i64::MAX))
-            .fetch_all(&mut *tx)
-            .await?;
+            let (steps, values) = sqlx::query_as(self.range_sql())
+                .bind(experiment_id)
+                .bind(&key)
+                .bind(clamp(from_step))
+                .bind(to_step.map(clamp).unwrap_or(i64::MAX))
+                .fetch_one(&mut *tx)
+                .await?;
             out.push(Series {
                 key,
-                points: points.into_iter().map(|(s, v)| (s as u64, v)).collect(),
+                points: parse_range(steps, values)?,
             });
         }
         tx.commit().await?;
@@ -487,7 +516,7 @@ impl Store {
             .bind(max_points as i64 + 1)
             .fetch_one(&self.pool)
             .await?;
-            let points: Vec<(i64, f64)> = match (lo, hi) {
+            let points: Vec<(u64, f64)> = match (lo, hi) {
                 (Some(lo), Some(hi)) if n as usize > max_points => {
                     let buckets = (max_points / 2).max(1) as i64;
                     let width = ((hi - lo) / buckets + 1).max(1);
@@ -505,25 +534,31 @@ impl Store {
                     .bind(hi)
                     .fetch_all(&self.pool)
                     .await?
+                    .into_iter()
+                    .map(|(s, v): (i64, f64)| (s as u64, v))
+                    .collect()
                 }
                 _ => {
-                    sqlx::query_as(
-                        "SELECT step, value FROM metric_points
-                         WHERE experiment_id = $1 AND key = $2 AND step >= $3 ORDER BY step",
-                    )
-                    .bind(experiment_id)
-                    .bind(&key)
-                    .bind(clamp(since_step))
-                    .fetch_all(&self.pool)
-                    .await?
+                    let (steps, values) = sqlx::query_as(self.range_sql())
+                        .bind(experiment_id)
+                        .bind(&key)
+                        .bind(clamp(since_step))
+                        .bind(i64::MAX)
+                        .fetch_one(&self.pool)
+                        .await?;
+                    parse_range(steps, values)?
                 }
             };
-            out.push(Series {
-                key,
-                points: points.into_iter().map(|(s, v)| (s as u64, v)).collect(),
-            });
+            out.push(Series { key, points });
         }
         Ok(out)
+    }
+
+    fn range_sql(&self) -> &'static str {
+        match self.backend {
+            Backend::Sqlite => RANGE_SQLITE,
+            Backend::Postgres => RANGE_POSTGRES,
+        }
     }
 
     async fn resolve_keys(&self, experiment_id: &str, keys: &[String]) -> Result<Vec<String>> {

@@ -266,3 +266,74 @@ async fn an_interrupted_mismatched_or_over_quota_upload_leaves_nothing_behind(t)
         "the refused file is removed"
     );
 }}
+
+store_test! {
+async fn series_gives_one_series_per_key_in_the_callers_order(t) {
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    let mut batch = pts("b/late", [10, 20], |s| s as f64);
+    batch.extend(pts("a/early", [1, 2, 3], |s| -(s as f64)));
+    batch.extend(pts("c", 1..=30, |s| s as f64 / 2.0));
+    t.store().report_metrics(&id, &l.token, &batch).await.unwrap();
+
+    // Every key, sorted; one with no point in the range is there, empty.
+    let all = t.store().series(&id, &[], 2, Some(9)).await.unwrap();
+    let keys: Vec<&str> = all.iter().map(|s| s.key.as_str()).collect();
+    assert_eq!(keys, ["a/early", "b/late", "c"]);
+    assert_eq!(all[0].points, vec![(2, -2.0), (3, -3.0)]);
+    assert!(all[1].points.is_empty());
+    assert_eq!(all[2].points.len(), 8);
+
+    // Named keys: the caller's order, a repeat repeated, an unknown key empty.
+    let named: Vec<String> = ["c", "nope", "b/late", "c"].map(String::from).to_vec();
+    let got = t.store().series(&id, &named, 15, None).await.unwrap();
+    let keys: Vec<&str> = got.iter().map(|s| s.key.as_str()).collect();
+    assert_eq!(keys, ["c", "nope", "b/late", "c"]);
+    assert_eq!(got[0].points.first(), Some(&(15, 7.5)));
+    assert_eq!(got[0].points.len(), 16);
+    assert!(got[1].points.is_empty());
+    assert_eq!(got[2].points, vec![(20, 20.0)]);
+    assert_eq!(got[3], got[0]);
+
+    // An experiment without points: no series at all, or the named ones empty.
+    let other = submit(&t, &a, "2", 0).await;
+    assert!(t.store().series(&other, &[], 0, None).await.unwrap().is_empty());
+    let empty = t.store().series(&other, &named[..1], 0, None).await.unwrap();
+    assert_eq!(empty, vec![coalition_server::store::Series { key: "c".into(), points: vec![] }]);
+}}
+
+// Series are read back as text on both backends (one row per key, not per point): every
+// finite f64 and ±inf must come back with its bits, whatever they are. (Not −0: SQLite stores
+// an integral REAL as an integer, and −0 has always read back as +0 there.)
+store_test! {
+async fn random_bit_patterns_come_back_bit_for_bit(t) {
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    let mut values = vec![
+        0.0, 42.0, 1e20, 0.1, 1.0 / 3.0, f64::MIN_POSITIVE, 5e-324, -5e-324, f64::MAX,
+        f64::MIN, f64::EPSILON, f64::INFINITY, f64::NEG_INFINITY, 9_007_199_254_740_993.0,
+    ];
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    while values.len() < 20_000 {
+        // xorshift64*: every exponent and mantissa, subnormals included.
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        let v = f64::from_bits(x.wrapping_mul(0x2545_F491_4F6C_DD1D));
+        if !v.is_nan() && v != 0.0 {
+            values.push(v);
+        }
+    }
+    for (i, chunk) in values.chunks(1_000).enumerate() {
+        let first = (i * 1_000) as u64;
+        let batch = pts("v", first..first + chunk.len() as u64, |s| chunk[(s - first) as usize]);
+        t.store().report_metrics(&id, &l.token, &batch).await.unwrap();
+    }
+    let s = t.store().series(&id, &["v".into()], 0, None).await.unwrap();
+    assert_eq!(s[0].points.len(), values.len());
+    for ((step, got), want) in s[0].points.iter().zip(&values) {
+        assert_eq!(got.to_bits(), want.to_bits(), "step {step}: {got:e} for {want:e}");
+    }
+}}
