@@ -184,14 +184,25 @@ async fn report_postgres(
     Ok(())
 }
 
-/// An experiment's distinct keys by skip-scan over the primary key (one seek per key).
-const KEYS_SQL: &str = "WITH RECURSIVE k(key) AS (
-        SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 ORDER BY key LIMIT 1)
-        UNION ALL
-        SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 AND key > k.key
-                ORDER BY key LIMIT 1)
-        FROM k WHERE k.key IS NOT NULL)
-    SELECT key FROM k WHERE key IS NOT NULL";
+/// An experiment's distinct keys by skip-scan over the primary key (one seek per key), as the
+/// table `k(key)` ending in one NULL row; bind 1: the experiment.
+macro_rules! keys_cte {
+    () => {
+        "RECURSIVE k(key) AS (
+            SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 ORDER BY key LIMIT 1)
+            UNION ALL
+            SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 AND key > k.key
+                    ORDER BY key LIMIT 1)
+            FROM k WHERE k.key IS NOT NULL)"
+    };
+}
+
+/// The experiment's distinct keys, sorted; bind 1: the experiment.
+const KEYS_SQL: &str = concat!(
+    "WITH ",
+    keys_cte!(),
+    " SELECT key FROM k WHERE key IS NOT NULL"
+);
 
 /// Each bucket `[lo + i·w, lo + (i+1)·w)` keeps the step of its minimum and of its maximum
 /// (SQLite's bare column of a lone `MIN`/`MAX` aggregate is taken from that row); the points
@@ -222,33 +233,57 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
     UNION SELECT (-hi[2])::bigint, hi[1] FROM ext
     ORDER BY 1";
 
-/// One key's points in `[$3, $4]` as one row of two comma-separated lists, steps and values in
-/// step order; NULLs when there is none. A row per point costs sqlx a message between its
-/// SQLite thread and the caller's for every row (≈ 3 µs each, 40 % of `bench load`'s time
-/// went to GetMetrics' 1,000-point histories); the texts read back to the same f64 bits:
-/// `%!.17g` is SQLite's shortest round-trip form (`Inf`/`-Inf` for ±inf), and PostgreSQL's
-/// float8 text is the shortest round-trip one since 12 (`extra_float_digits` ≥ 1, which the
-/// pool sets). Binds: experiment, key, from, to.
-const RANGE_SQLITE: &str = "SELECT group_concat(step, ',' ORDER BY step),
-        group_concat(printf('%!.17g', value), ',' ORDER BY step)
-    FROM metric_points WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4";
-const RANGE_POSTGRES: &str = "SELECT string_agg(step::text, ',' ORDER BY step),
-        string_agg(value::text, ',' ORDER BY step)
-    FROM metric_points WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $4";
+/// The points of the key `k.key` in `[$2, $3]` as one text, `step:value` pairs joined by
+/// commas in step order (NULL when there is none), so a series is one row, not a row per
+/// point: sqlx passes every row from its SQLite thread to the caller's (≈ 3 µs each; 40 % of
+/// `bench load`'s time went to GetMetrics' 1,000-point histories). The values read back to
+/// the same f64 bits: `%!.17g` is SQLite's shortest round-trip form (`Inf`/`-Inf` for ±inf),
+/// and PostgreSQL's float8 text is the shortest round-trip one since 12 (`extra_float_digits`
+/// ≥ 1, which the pool sets). Bind 1: the experiment.
+macro_rules! points_sqlite {
+    () => {
+        "(SELECT group_concat(step || ':' || printf('%!.17g', value), ',' ORDER BY step)
+          FROM metric_points WHERE experiment_id = $1 AND key = k.key AND step >= $2 AND step <= $3)"
+    };
+}
+macro_rules! points_postgres {
+    () => {
+        "(SELECT string_agg(step::text || ':' || value::text, ',' ORDER BY step)
+          FROM metric_points WHERE experiment_id = $1 AND key = k.key AND step >= $2 AND step <= $3)"
+    };
+}
 
-/// The points of a [`RANGE_SQLITE`] / [`RANGE_POSTGRES`] row.
-fn parse_range(steps: Option<String>, values: Option<String>) -> Result<Vec<(u64, f64)>> {
-    let (Some(steps), Some(values)) = (steps, values) else {
+/// Every key's points in one statement (one snapshot): `(key, points)` rows, one per key.
+const ALL_SERIES_SQLITE: &str = concat!(
+    "WITH ",
+    keys_cte!(),
+    " SELECT k.key, ",
+    points_sqlite!(),
+    " FROM k WHERE k.key IS NOT NULL"
+);
+const ALL_SERIES_POSTGRES: &str = concat!(
+    "WITH ",
+    keys_cte!(),
+    " SELECT k.key, ",
+    points_postgres!(),
+    " FROM k WHERE k.key IS NOT NULL"
+);
+
+/// Named keys per statement (binds 4…): a request naming more reads them in one transaction.
+const KEYS_PER_STATEMENT: usize = 200;
+
+/// The points of a `points_*!` text.
+fn parse_points(text: Option<String>) -> Result<Vec<(u64, f64)>> {
+    let Some(text) = text else {
         return Ok(Vec::new());
     };
-    let bad = |what: &str| Error::Internal(format!("a stored metric {what} does not parse"));
-    steps
-        .split(',')
-        .zip(values.split(','))
-        .map(|(s, v)| {
+    let bad = || Error::Internal("a stored metric point does not parse".into());
+    text.split(',')
+        .map(|pair| {
+            let (step, value) = pair.split_once(':').ok_or_else(bad)?;
             Ok((
-                s.parse::<u64>().map_err(|_| bad("step"))?,
-                v.parse::<f64>().map_err(|_| bad("value"))?,
+                step.parse::<u64>().map_err(|_| bad())?,
+                value.parse::<f64>().map_err(|_| bad())?,
             ))
         })
         .collect()
@@ -444,8 +479,9 @@ impl Store {
             .await?)
     }
 
-    /// Full history of `keys` (all keys when empty) over `[from_step, to_step]`, read in one
-    /// transaction so that every key is seen at the same commit.
+    /// Full history of `keys` (all keys when empty, sorted) over `[from_step, to_step]`, one
+    /// series per key even when it has none there; every key seen at the same commit (one
+    /// statement, or one transaction when more than [`KEYS_PER_STATEMENT`] are named).
     pub async fn series(
         &self,
         experiment_id: &str,
@@ -453,31 +489,92 @@ impl Store {
         from_step: u64,
         to_step: Option<u64>,
     ) -> Result<Vec<Series>> {
-        let mut tx = self.begin_read().await?;
-        let keys = if keys.is_empty() {
-            sqlx::query_scalar(KEYS_SQL)
+        let (from, to) = (clamp(from_step), to_step.map(clamp).unwrap_or(i64::MAX));
+        if keys.is_empty() {
+            let sql = match self.backend {
+                Backend::Sqlite => ALL_SERIES_SQLITE,
+                Backend::Postgres => ALL_SERIES_POSTGRES,
+            };
+            let rows: Vec<(String, Option<String>)> = sqlx::query_as(sql)
                 .bind(experiment_id)
-                .fetch_all(&mut *tx)
-                .await?
-        } else {
-            keys.to_vec()
-        };
-        let mut out = Vec::with_capacity(keys.len());
-        for key in keys {
-            let (steps, values) = sqlx::query_as(self.range_sql())
-                .bind(experiment_id)
-                .bind(&key)
-                .bind(clamp(from_step))
-                .bind(to_step.map(clamp).unwrap_or(i64::MAX))
-                .fetch_one(&mut *tx)
+                .bind(from)
+                .bind(to)
+                .fetch_all(&self.pool)
                 .await?;
-            out.push(Series {
-                key,
-                points: parse_range(steps, values)?,
-            });
+            let mut out = rows
+                .into_iter()
+                .map(|(key, points)| {
+                    Ok(Series {
+                        key,
+                        points: parse_points(points)?,
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            out.sort_by(|a, b| a.key.cmp(&b.key));
+            return Ok(out);
         }
-        tx.commit().await?;
-        Ok(out)
+        let mut distinct: Vec<&str> = keys.iter().map(String::as_str).collect();
+        distinct.sort_unstable();
+        distinct.dedup();
+        let mut found = HashMap::with_capacity(distinct.len());
+        if distinct.len() <= KEYS_PER_STATEMENT {
+            self.named_series(
+                &mut *self.pool.acquire().await?,
+                experiment_id,
+                &distinct,
+                from,
+                to,
+                &mut found,
+            )
+            .await?;
+        } else {
+            let mut tx = self.begin_read().await?;
+            for chunk in distinct.chunks(KEYS_PER_STATEMENT) {
+                self.named_series(&mut *tx, experiment_id, chunk, from, to, &mut found)
+                    .await?;
+            }
+            tx.commit().await?;
+        }
+        // The caller's order and repeats.
+        Ok(keys
+            .iter()
+            .map(|key| Series {
+                key: key.clone(),
+                points: found.get(key.as_str()).cloned().unwrap_or_default(),
+            })
+            .collect())
+    }
+
+    /// The points of `keys` in `[from, to]` into `found`, in one statement on `conn`.
+    async fn named_series(
+        &self,
+        conn: &mut sqlx::AnyConnection,
+        experiment_id: &str,
+        keys: &[&str],
+        from: i64,
+        to: i64,
+        found: &mut HashMap<String, Vec<(u64, f64)>>,
+    ) -> Result<()> {
+        let values: Vec<String> = (0..keys.len()).map(|i| format!("(${})", i + 4)).collect();
+        let points = match self.backend {
+            Backend::Sqlite => points_sqlite!(),
+            Backend::Postgres => points_postgres!(),
+        };
+        let sql = format!(
+            "WITH k(key) AS (VALUES {}) SELECT k.key, {points} FROM k",
+            values.join(", ")
+        );
+        let mut q = sqlx::query_as::<_, (String, Option<String>)>(sqlx::AssertSqlSafe(sql))
+            .bind(experiment_id)
+            .bind(from)
+            .bind(to);
+        for key in keys {
+            q = q.bind(*key);
+        }
+        for (key, points) in q.fetch_all(conn).await? {
+            found.insert(key, parse_points(points)?);
+        }
+        Ok(())
     }
 
     /// History of `keys` from `since_step`, at most `max_points` points per key: longer series
@@ -539,26 +636,23 @@ impl Store {
                     .collect()
                 }
                 _ => {
-                    let (steps, values) = sqlx::query_as(self.range_sql())
-                        .bind(experiment_id)
-                        .bind(&key)
-                        .bind(clamp(since_step))
-                        .bind(i64::MAX)
-                        .fetch_one(&self.pool)
-                        .await?;
-                    parse_range(steps, values)?
+                    let mut found = HashMap::with_capacity(1);
+                    let conn = &mut *self.pool.acquire().await?;
+                    self.named_series(
+                        conn,
+                        experiment_id,
+                        &[&key],
+                        clamp(since_step),
+                        i64::MAX,
+                        &mut found,
+                    )
+                    .await?;
+                    found.remove(&key).unwrap_or_default()
                 }
             };
             out.push(Series { key, points });
         }
         Ok(out)
-    }
-
-    fn range_sql(&self) -> &'static str {
-        match self.backend {
-            Backend::Sqlite => RANGE_SQLITE,
-            Backend::Postgres => RANGE_POSTGRES,
-        }
     }
 
     async fn resolve_keys(&self, experiment_id: &str, keys: &[String]) -> Result<Vec<String>> {

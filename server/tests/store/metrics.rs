@@ -296,6 +296,17 @@ async fn series_gives_one_series_per_key_in_the_callers_order(t) {
     assert_eq!(got[2].points, vec![(20, 20.0)]);
     assert_eq!(got[3], got[0]);
 
+    // More keys than one statement takes: read in one transaction, the same answer.
+    let mut many: Vec<String> = (0..450).map(|i| format!("k{i:03}")).collect();
+    many.insert(300, "c".into());
+    many.insert(7, "a/early".into());
+    let got = t.store().series(&id, &many, 0, None).await.unwrap();
+    assert_eq!(got.len(), 452);
+    assert!(got.iter().zip(&many).all(|(s, k)| &s.key == k));
+    assert_eq!(got[7].points.len(), 3);
+    assert_eq!(got[301].points.len(), 30);
+    assert_eq!(got.iter().filter(|s| !s.points.is_empty()).count(), 2);
+
     // An experiment without points: no series at all, or the named ones empty.
     let other = submit(&t, &a, "2", 0).await;
     assert!(t.store().series(&other, &[], 0, None).await.unwrap().is_empty());
