@@ -530,7 +530,7 @@ impl Store {
         } else {
             let mut tx = self.begin_read().await?;
             for chunk in distinct.chunks(KEYS_PER_STATEMENT) {
-                self.named_series(&mut *tx, experiment_id, chunk, from, to, &mut found)
+                self.named_series(&mut tx, experiment_id, chunk, from, to, &mut found)
                     .await?;
             }
             tx.commit().await?;
