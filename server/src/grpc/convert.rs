@@ -43,38 +43,40 @@ pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Expe
         .ok_or_else(|| crate::error::Error::Internal("experiment vanished".into()))
 }
 
-/// The protobuf form of many experiments (a list page): their summaries in one statement,
-/// their specs from the cache.
+/// The protobuf form of many experiments: their summaries in one statement, their specs from
+/// the cache.
 pub async fn experiments(store: &Store, es: &[store::Experiment]) -> Result<Vec<pb::Experiment>> {
     let ids: Vec<String> = es.iter().map(|e| e.id.clone()).collect();
     let mut summaries = store.summaries(&ids).await?;
     Ok(es
         .iter()
-        .map(|e| {
-            let sum = summaries.remove(&e.id).unwrap_or_default();
-            pb::Experiment {
-                id: e.id.clone(),
-                name: e.name.clone(),
-                state: state_to_pb(e.state()) as i32,
-                spec: spec_of(e),
-                spec_toml: e.spec_toml.clone(),
-                priority: e.priority as i32,
-                tags: e.tags(),
-                attempt: e.attempt as u32,
-                max_attempts: e.max_attempts as u32,
-                env_steps: e.env_steps as u64,
-                budget_env_steps: e.budget_env_steps as u64,
-                error: e.error.clone().unwrap_or_default(),
-                cancel_requested: e.cancel_requested,
-                created_unix_ms: e.created_at,
-                started_unix_ms: e.started_at.unwrap_or(0),
-                finished_unix_ms: e.finished_at.unwrap_or(0),
-                checkpoint_step: sum.checkpoint_step.unwrap_or(0) as u64,
-                has_policy: sum.has_policy,
-                latest_eval: sum.latest_eval.map(evaluation),
-            }
-        })
+        .map(|e| experiment_with(e, summaries.remove(&e.id).unwrap_or_default()))
         .collect())
+}
+
+/// The protobuf form of an experiment whose summary was read with it.
+pub fn experiment_with(e: &store::Experiment, sum: store::Summary) -> pb::Experiment {
+    pb::Experiment {
+        id: e.id.clone(),
+        name: e.name.clone(),
+        state: state_to_pb(e.state()) as i32,
+        spec: spec_of(e),
+        spec_toml: e.spec_toml.clone(),
+        priority: e.priority as i32,
+        tags: e.tags(),
+        attempt: e.attempt as u32,
+        max_attempts: e.max_attempts as u32,
+        env_steps: e.env_steps as u64,
+        budget_env_steps: e.budget_env_steps as u64,
+        error: e.error.clone().unwrap_or_default(),
+        cancel_requested: e.cancel_requested,
+        created_unix_ms: e.created_at,
+        started_unix_ms: e.started_at.unwrap_or(0),
+        finished_unix_ms: e.finished_at.unwrap_or(0),
+        checkpoint_step: sum.checkpoint_step.unwrap_or(0) as u64,
+        has_policy: sum.has_policy,
+        latest_eval: sum.latest_eval.map(evaluation),
+    }
 }
 
 /// Parsed specs by experiment id. A spec never changes after CreateExperiment, and parsing

@@ -322,12 +322,12 @@ impl Experiments for ExperimentsService {
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let out: Result<_> = async {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
-            let e = self
+            let (e, summary) = self
                 .state
                 .store
-                .experiment(&tenant.id, &req.get_ref().id)
+                .experiment_with_summary(&tenant.id, &req.get_ref().id)
                 .await?;
-            convert::experiment(&self.state.store, &e).await
+            Ok(convert::experiment_with(&e, summary))
         }
         .await;
         Ok(Response::new(out?))
@@ -347,7 +347,12 @@ impl Experiments for ExperimentsService {
                 .store
                 .list_experiments(&tenant.id, state, r.page_size, Some(&r.page_token))
                 .await?;
-            let experiments = convert::experiments(&self.state.store, &page.experiments).await?;
+            let experiments = page
+                .experiments
+                .iter()
+                .zip(page.summaries)
+                .map(|(e, sum)| convert::experiment_with(e, sum))
+                .collect();
             Ok(pb::ListExperimentsResponse {
                 experiments,
                 next_page_token: page.next_page_token.unwrap_or_default(),

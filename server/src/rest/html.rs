@@ -245,9 +245,13 @@ pub async fn index(
             .store
             .list_experiments_named(&t.id, state, Some(q), LIST_PAGE, lq.page.as_deref())
             .await?;
+        let summaries: std::collections::HashMap<String, crate::store::Summary> = page
+            .experiments
+            .iter()
+            .map(|e| e.id.clone())
+            .zip(page.summaries)
+            .collect();
         let experiments = page.experiments;
-        let ids: Vec<String> = experiments.iter().map(|e| e.id.clone()).collect();
-        let summaries = s.store.summaries(&ids).await?;
         let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
         body.push_str(&filter_form(state, q));
         if experiments.is_empty() {

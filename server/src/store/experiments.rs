@@ -7,6 +7,7 @@ use std::str::FromStr;
 use sqlx::FromRow;
 
 use super::TenantId;
+use super::metrics::{SUMMARY_COLUMNS, Summary};
 use super::{Store, new_id};
 use crate::error::{Error, Result};
 
@@ -183,6 +184,8 @@ impl Experiment {
 pub struct Page {
     /// The experiments, newest first.
     pub experiments: Vec<Experiment>,
+    /// Their summaries, in the same order.
+    pub summaries: Vec<Summary>,
     /// Token of the next page, if there is one.
     pub next_page_token: Option<String>,
 }
@@ -369,6 +372,24 @@ impl Store {
         .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))
     }
 
+    /// [`experiment`](Self::experiment) with its summary, in one statement (GetExperiment).
+    pub async fn experiment_with_summary(
+        &self,
+        tenant_id: &TenantId,
+        id: &str,
+    ) -> Result<(Experiment, Summary)> {
+        let row = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
+            *SUMMARY_COLUMNS
+        )))
+        .bind(id)
+        .bind(tenant_id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
+        Ok((Experiment::from_row(&row)?, Summary::from_row(&row)?))
+    }
+
     /// An experiment by id alone (the worker side, which is fenced by the lease instead).
     pub async fn experiment_any(&self, id: &str) -> Result<Experiment> {
         sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(format!(
@@ -428,13 +449,14 @@ impl Store {
             None => (i64::MAX, i64::MAX),
         };
         // Keyset paging on (created_at, rowid): stable under inserts, ties in insertion order.
-        let mut rows: Vec<Experiment> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS} FROM experiments
+        let rows = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "SELECT {COLUMNS}, {summary} FROM experiments e
              WHERE tenant_id = $1 AND ($2 IS NULL OR state = $2)
                AND (created_at < $3 OR (created_at = $3 AND rowid < $4))
                AND ($6 IS NULL OR {position}(lower(name), lower($6)) > 0)
              ORDER BY created_at DESC, rowid DESC LIMIT $5",
-            position = self.backend.position()
+            position = self.backend.position(),
+            summary = *SUMMARY_COLUMNS,
         )))
         .bind(tenant_id)
         .bind(state.map(|s| s.as_str()))
@@ -446,14 +468,18 @@ impl Store {
         .bind(name_contains.filter(|n| !n.is_empty()))
         .fetch_all(&self.pool)
         .await?;
-        let next_page_token = if rows.len() > size as usize {
-            rows.truncate(size as usize);
-            rows.last().map(|r| encode_token(&r.id))
-        } else {
-            None
-        };
+        let mut experiments = Vec::with_capacity(rows.len());
+        let mut summaries = Vec::with_capacity(rows.len());
+        for row in rows.iter().take(size as usize) {
+            experiments.push(Experiment::from_row(row)?);
+            summaries.push(Summary::from_row(row)?);
+        }
+        let next_page_token = (rows.len() > size as usize)
+            .then(|| experiments.last().map(|r| encode_token(&r.id)))
+            .flatten();
         Ok(Page {
-            experiments: rows,
+            experiments,
+            summaries,
             next_page_token,
         })
     }

@@ -5,6 +5,9 @@
 use std::collections::HashMap;
 use std::sync::LazyLock;
 
+use sqlx::Row;
+use sqlx::any::AnyRow;
+
 use coalition_worker::rl::keys;
 
 use super::{Backend, LeaseToken, Store};
@@ -65,6 +68,67 @@ const EVAL_KEYS: [&str; 3] = [
     keys::EVAL_RETURN,
     keys::EVAL_LENGTH,
 ];
+
+/// An experiment's [`Summary`] as columns of a SELECT over `experiments e` (named `s_…`; the
+/// keys are our own constants, written into the text): one primary-key seek each, so a
+/// GetExperiment or a list page reads its summaries in the statement that reads its rows.
+pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
+    let latest = |i: usize, key: &str| {
+        format!(
+            "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
+               ORDER BY step DESC LIMIT 1) AS s_eval{i}_step,
+             (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
+               ORDER BY step DESC LIMIT 1) AS s_eval{i}_value"
+        )
+    };
+    format!(
+        "(SELECT MAX(step) FROM checkpoints
+            WHERE experiment_id = e.id AND kind = 'checkpoint') AS s_checkpoint,
+         CASE WHEN EXISTS (SELECT 1 FROM checkpoints
+                           WHERE experiment_id = e.id AND kind = 'policy')
+              THEN 1 ELSE 0 END AS s_policy,
+         {}, {}, {},
+         (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{}'
+            ORDER BY step DESC LIMIT 1) AS s_reported",
+        latest(0, EVAL_KEYS[0]),
+        latest(1, EVAL_KEYS[1]),
+        latest(2, EVAL_KEYS[2]),
+        keys::SPS
+    )
+});
+
+impl Summary {
+    /// The [`SUMMARY_COLUMNS`] of a row.
+    pub(crate) fn from_row(row: &AnyRow) -> Result<Summary> {
+        let eval = |i: usize| -> Result<(Option<i64>, Option<f64>)> {
+            Ok((
+                row.try_get(format!("s_eval{i}_step").as_str())?,
+                row.try_get(format!("s_eval{i}_value").as_str())?,
+            ))
+        };
+        // The trainer writes the three keys at one step; anything else is not one evaluation
+        // (as in `latest_evaluation`).
+        let latest_eval = match (eval(0)?, eval(1)?, eval(2)?) {
+            ((Some(s0), Some(c)), (Some(s1), Some(r)), (Some(s2), Some(l)))
+                if s0 == s1 && s0 == s2 =>
+            {
+                Some(Evaluation {
+                    step: s0 as u64,
+                    completion_rate: c,
+                    mean_return: r,
+                    mean_steps: l,
+                })
+            }
+            _ => None,
+        };
+        Ok(Summary {
+            checkpoint_step: row.try_get("s_checkpoint")?,
+            has_policy: row.try_get::<i64, _>("s_policy")? != 0,
+            latest_eval,
+            reported_steps: row.try_get("s_reported")?,
+        })
+    }
+}
 
 /// The latest point of each evaluation key (one primary-key seek each). Binds: experiment.
 ///
@@ -389,83 +453,20 @@ impl Store {
         let mut out = HashMap::with_capacity(ids.len());
         // SQLite allows 32766 parameters; pages are at most 100 ids, GetExperiment one.
         for chunk in ids.chunks(500) {
-            // Numbered, because the key parameters appear before the ids in the text.
             let marks = (1..=chunk.len())
                 .map(|i| format!("${i}"))
                 .collect::<Vec<_>>()
                 .join(", ");
-            let latest = |k: usize| {
-                format!(
-                    "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ${k}
-                       ORDER BY step DESC LIMIT 1),
-                     (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = ${k}
-                       ORDER BY step DESC LIMIT 1)"
-                )
-            };
-            let n = chunk.len();
             let sql = format!(
-                "SELECT e.id,
-                    (SELECT MAX(step) FROM checkpoints
-                       WHERE experiment_id = e.id AND kind = 'checkpoint'),
-                    CASE WHEN EXISTS (SELECT 1 FROM checkpoints
-                                      WHERE experiment_id = e.id AND kind = 'policy')
-                         THEN 1 ELSE 0 END,
-                    {}, {}, {},
-                    (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = ${}
-                       ORDER BY step DESC LIMIT 1)
-                 FROM experiments e WHERE e.id IN ({marks})",
-                latest(n + 1),
-                latest(n + 2),
-                latest(n + 3),
-                n + 4
+                "SELECT e.id, {} FROM experiments e WHERE e.id IN ({marks})",
+                *SUMMARY_COLUMNS
             );
-            type Row = (
-                String,
-                Option<i64>,
-                i64,
-                Option<i64>,
-                Option<f64>,
-                Option<i64>,
-                Option<f64>,
-                Option<i64>,
-                Option<f64>,
-                Option<i64>,
-            );
-            let mut q = sqlx::query_as::<_, Row>(sqlx::AssertSqlSafe(sql));
+            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
             for id in chunk {
                 q = q.bind(id);
             }
-            for k in EVAL_KEYS {
-                q = q.bind(k);
-            }
-            q = q.bind(keys::SPS);
-            for (id, ckpt, policy, s0, v0, s1, v1, s2, v2, reported) in
-                q.fetch_all(&self.pool).await?
-            {
-                // The trainer writes the three keys at one step; anything else is not one
-                // evaluation (as in `latest_evaluation`).
-                let eval = match (s0, v0, s1, v1, s2, v2) {
-                    (Some(s0), Some(c), Some(s1), Some(r), Some(s2), Some(l))
-                        if s0 == s1 && s0 == s2 =>
-                    {
-                        Some(Evaluation {
-                            step: s0 as u64,
-                            completion_rate: c,
-                            mean_return: r,
-                            mean_steps: l,
-                        })
-                    }
-                    _ => None,
-                };
-                out.insert(
-                    id,
-                    Summary {
-                        checkpoint_step: ckpt,
-                        has_policy: policy != 0,
-                        latest_eval: eval,
-                        reported_steps: reported,
-                    },
-                );
+            for row in q.fetch_all(&self.pool).await? {
+                out.insert(row.try_get("id")?, Summary::from_row(&row)?);
             }
         }
         Ok(out)

@@ -167,6 +167,13 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
         .await
         .unwrap();
     assert_eq!(sums[&other].reported_steps, Some(512));
+    // GetExperiment and list pages read the same summary with their rows.
+    let (e, sum) = t.store().experiment_with_summary(&b, &other).await.unwrap();
+    assert_eq!((e.id.as_str(), &sum), (other.as_str(), &sums[&other]));
+    let page = t.store().list_experiments(&b, None, 10, None).await.unwrap();
+    assert_eq!(page.summaries, vec![sums[&other].clone()]);
+    let page = t.store().list_experiments(&a, None, 10, None).await.unwrap();
+    assert_eq!(page.summaries[0].latest_eval, None, "half-written evaluation");
 }}
 
 store_test! {
