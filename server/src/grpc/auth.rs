@@ -4,7 +4,7 @@ use tonic::metadata::MetadataMap;
 
 use crate::error::{Error, Result};
 use crate::state::AppState;
-use crate::store::{Tenant, sha256_hex};
+use crate::store::{self, Tenant, sha256_hex};
 
 /// The bearer token of `authorization: Bearer <token>`.
 pub fn bearer(md: &MetadataMap) -> Result<&str> {
@@ -22,6 +22,16 @@ pub fn bearer(md: &MetadataMap) -> Result<&str> {
 /// The tenant the request's API key belongs to.
 pub async fn tenant(state: &AppState, md: &MetadataMap) -> Result<Tenant> {
     state.store.authenticate(bearer(md)?).await
+}
+
+/// The caller's tenant and its experiment `id` with the experiment's summary, in one statement
+/// (Unauthenticated before NotFound, as [`tenant`] then `Store::experiment`).
+pub async fn experiment(
+    state: &AppState,
+    md: &MetadataMap,
+    id: &str,
+) -> Result<(Tenant, store::Experiment, store::Summary)> {
+    state.store.authenticated_experiment(bearer(md)?, id).await
 }
 
 /// Checks the worker token.

@@ -217,13 +217,16 @@ async fn watch_loop(
     let mut seen = std::collections::HashSet::new();
     loop {
         changes.borrow_and_update();
-        let e = state.store.experiment(tenant_id, &r.id).await?;
+        let (e, summary) = state
+            .store
+            .experiment_with_summary(tenant_id, &r.id)
+            .await?;
         // The contract (experiments.proto): the experiment is sent first, then its history.
         // Later rounds send it after their metrics and checkpoints, so the terminal state is
         // the stream's last event.
         if last.is_none() {
             last = Some((e.state.clone(), e.env_steps, e.attempt, e.cancel_requested));
-            let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
+            let ev = Event::Experiment(convert::experiment_with(&e, summary.clone()));
             if tx
                 .send(Ok(pb::WatchEvent { event: Some(ev) }))
                 .await
@@ -283,7 +286,7 @@ async fn watch_loop(
         let now = (e.state.clone(), e.env_steps, e.attempt, e.cancel_requested);
         if last.as_ref() != Some(&now) {
             last = Some(now);
-            let ev = Event::Experiment(convert::experiment(&state.store, &e).await?);
+            let ev = Event::Experiment(convert::experiment_with(&e, summary.clone()));
             if tx
                 .send(Ok(pb::WatchEvent { event: Some(ev) }))
                 .await
@@ -321,12 +324,8 @@ impl Experiments for ExperimentsService {
         req: Request<pb::GetExperimentRequest>,
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let out: Result<_> = async {
-            let tenant = auth::tenant(&self.state, req.metadata()).await?;
-            let (e, summary) = self
-                .state
-                .store
-                .experiment_with_summary(&tenant.id, &req.get_ref().id)
-                .await?;
+            let (_, e, summary) =
+                auth::experiment(&self.state, req.metadata(), &req.get_ref().id).await?;
             Ok(convert::experiment_with(&e, summary))
         }
         .await;
@@ -415,9 +414,8 @@ impl Experiments for ExperimentsService {
         req: Request<pb::GetMetricsRequest>,
     ) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
         let out: Result<_> = async {
-            let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
-            let e = self.state.store.experiment(&tenant.id, &r.id).await?;
+            let (_, e, _) = auth::experiment(&self.state, req.metadata(), &r.id).await?;
             let to = (r.to_step > 0).then_some(r.to_step);
             let series = self
                 .state

@@ -3,11 +3,14 @@
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::LazyLock;
 
-use sqlx::FromRow;
+use sqlx::{FromRow, Row};
 
 use super::TenantId;
 use super::metrics::{SUMMARY_COLUMNS, Summary};
+use super::sha256_hex;
+use super::tenants::Tenant;
 use super::{Store, new_id};
 use crate::error::{Error, Result};
 
@@ -166,6 +169,21 @@ impl From<Flag> for bool {
 
 /// Every column, in [`Experiment`]'s order.
 pub(crate) const COLUMNS: &str = "id, tenant_id, request_id, name, spec_toml, dataset_id, priority, tags_json, state, attempt, max_attempts, lease_token, lease_expires_at, worker_id, cancel_requested, env_steps, budget_env_steps, error, scheduled_at, created_at, started_at, finished_at, updated_at";
+
+/// [`Store::authenticated_experiment`]'s statement. Binds: the key's hash, the experiment id.
+static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<String> = LazyLock::new(|| {
+    let experiment: Vec<String> = COLUMNS.split(", ").map(|c| format!("e.{c}")).collect();
+    format!(
+        "SELECT t.id AS t_id, t.name AS t_name, t.max_running AS t_max_running,
+                t.max_queued AS t_max_queued, t.created_at AS t_created_at,
+                {}, {}
+         FROM api_keys k JOIN tenants t ON t.id = k.tenant_id
+         LEFT JOIN experiments e ON e.id = $2 AND e.tenant_id = t.id
+         WHERE k.key_hash = $1 AND k.revoked_at IS NULL",
+        experiment.join(", "),
+        *SUMMARY_COLUMNS
+    )
+});
 
 impl Experiment {
     /// The parsed state.
@@ -388,6 +406,38 @@ impl Store {
         .await?
         .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
         Ok((Experiment::from_row(&row)?, Summary::from_row(&row)?))
+    }
+
+    /// The tenant of API key `key` and its experiment `id` with the experiment's summary, in
+    /// one statement: [`authenticate`](Self::authenticate) then
+    /// [`experiment_with_summary`](Self::experiment_with_summary), with their errors
+    /// (Unauthenticated before NotFound), for the calls that name one experiment.
+    pub async fn authenticated_experiment(
+        &self,
+        key: &str,
+        id: &str,
+    ) -> Result<(Tenant, Experiment, Summary)> {
+        let row = sqlx::query(sqlx::AssertSqlSafe(AUTHENTICATED_EXPERIMENT_SQL.as_str()))
+            .bind(sha256_hex(key.as_bytes()))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| Error::Unauthenticated("unknown or revoked API key".into()))?;
+        let tenant = Tenant {
+            id: row.try_get("t_id")?,
+            name: row.try_get("t_name")?,
+            max_running: row.try_get("t_max_running")?,
+            max_queued: row.try_get("t_max_queued")?,
+            created_at: row.try_get("t_created_at")?,
+        };
+        if row.try_get::<Option<String>, _>("id")?.is_none() {
+            return Err(Error::NotFound(format!("experiment `{id}`")));
+        }
+        Ok((
+            tenant,
+            Experiment::from_row(&row)?,
+            Summary::from_row(&row)?,
+        ))
     }
 
     /// An experiment by id alone (the worker side, which is fenced by the lease instead).

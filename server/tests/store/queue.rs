@@ -456,3 +456,27 @@ async fn two_rescuers_on_one_database_requeue_an_expired_job_once(t) {
     }
     assert_running_counts_agree(&t).await;
 }}
+
+// The one-statement lookup GetExperiment and GetMetrics use answers as `authenticate` then
+// `experiment_with_summary` would, errors in that order.
+store_test! {
+async fn an_authenticated_experiment_lookup_checks_the_key_then_the_owner(t) {
+    let a = t.store().create_tenant("a", Quotas::default()).await.unwrap();
+    let b = t.store().create_tenant("b", Quotas::default()).await.unwrap();
+    let id = submit(&t, &a.tenant.id, "1", 0).await;
+    let (tenant, e, summary) = t.store().authenticated_experiment(&a.key, &id).await.unwrap();
+    assert_eq!((tenant, e.id.as_str()), (a.tenant.clone(), id.as_str()));
+    let (_, sum) = t.store().experiment_with_summary(&a.tenant.id, &id).await.unwrap();
+    assert_eq!(summary, sum);
+    for (key, exp) in [("coal_nope", id.as_str()), ("coal_nope", "exp_missing")] {
+        let err = t.store().authenticated_experiment(key, exp).await.unwrap_err();
+        assert!(matches!(err, Error::Unauthenticated(_)), "{err:?}");
+    }
+    for (key, exp) in [(&b.key, id.as_str()), (&a.key, "exp_missing")] {
+        let err = t.store().authenticated_experiment(key, exp).await.unwrap_err();
+        assert!(matches!(err, Error::NotFound(_)), "{err:?}");
+    }
+    t.store().revoke_keys("a").await.unwrap();
+    let err = t.store().authenticated_experiment(&a.key, &id).await.unwrap_err();
+    assert!(matches!(err, Error::Unauthenticated(_)), "{err:?}");
+}}
