@@ -54,23 +54,15 @@ pub struct EvaluationJson {
 }
 
 impl ExperimentJson {
-    /// The JSON form of `e`, with its latest evaluation read from the store, and its spec
-    /// when `with_spec`.
-    async fn load(
-        store: &store::Store,
-        e: &store::Experiment,
-        with_spec: bool,
-    ) -> crate::error::Result<Self> {
-        let latest_eval = store
-            .latest_evaluation(&e.id)
-            .await?
-            .map(|v| EvaluationJson {
-                step: v.step,
-                completion_rate: v.completion_rate,
-                mean_return: v.mean_return,
-                mean_steps: v.mean_steps,
-            });
-        Ok(Self {
+    /// The JSON form of `e` with its latest evaluation, and its spec when `with_spec`.
+    fn new(e: &store::Experiment, latest_eval: Option<store::Evaluation>, with_spec: bool) -> Self {
+        let latest_eval = latest_eval.map(|v| EvaluationJson {
+            step: v.step,
+            completion_rate: v.completion_rate,
+            mean_return: v.mean_return,
+            mean_steps: v.mean_steps,
+        });
+        Self {
             id: e.id.clone(),
             name: e.name.clone(),
             state: e.state.clone(),
@@ -89,7 +81,7 @@ impl ExperimentJson {
             dataset_id: e.dataset_id.clone(),
             spec_toml: with_spec.then(|| e.spec_toml.clone()),
             latest_eval,
-        })
+        }
     }
 }
 
@@ -214,10 +206,13 @@ pub async fn list_experiments(
         .store
         .list_experiments(&t.id, state, page_size, q.text("page_token"))
         .await?;
-    let mut list = Vec::with_capacity(page.experiments.len());
-    for e in &page.experiments {
-        list.push(ExperimentJson::load(&s.store, e, with_spec).await?);
-    }
+    // Each page row came with its summary (one statement for the page).
+    let list: Vec<ExperimentJson> = page
+        .experiments
+        .iter()
+        .zip(page.summaries)
+        .map(|(e, sum)| ExperimentJson::new(e, sum.latest_eval, with_spec))
+        .collect();
     json_with_etag(
         &headers,
         &serde_json::json!({"experiments": list, "next_page_token": page.next_page_token}),
@@ -241,7 +236,10 @@ pub async fn get_experiment(
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
     let e = own_experiment(&s, &headers, &id).await?;
-    json_with_etag(&headers, &ExperimentJson::load(&s.store, &e, true).await?)
+    json_with_etag(
+        &headers,
+        &ExperimentJson::new(&e, s.store.latest_evaluation(&e.id).await?, true),
+    )
 }
 
 /// One series as JSON.
