@@ -74,7 +74,10 @@ const EVAL_KEYS: [&str; 3] = [
 /// GetExperiment or a list page reads its summaries in the statement that reads its rows.
 pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
     let latest = |i: usize, key: &str| {
-        debug_assert!(key.chars().all(|c| c.is_ascii_alphanumeric() || "/_".contains(c)));
+        debug_assert!(
+            key.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "/_".contains(c))
+        );
         format!(
             "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
                ORDER BY step DESC LIMIT 1) AS s_eval{i}_step,
