@@ -24,14 +24,19 @@ pub async fn tenant(state: &AppState, md: &MetadataMap) -> Result<Tenant> {
     state.store.authenticate(bearer(md)?).await
 }
 
-/// The caller's tenant and its experiment `id` with the experiment's summary, in one statement
-/// (Unauthenticated before NotFound, as [`tenant`] then `Store::experiment`).
+/// The caller's tenant and its experiment `id`, with the experiment's summary when
+/// `with_summary`, in one statement (Unauthenticated before NotFound, as [`tenant`] then
+/// `Store::experiment`).
 pub async fn experiment(
     state: &AppState,
     md: &MetadataMap,
     id: &str,
+    with_summary: bool,
 ) -> Result<(Tenant, store::Experiment, store::Summary)> {
-    state.store.authenticated_experiment(bearer(md)?, id).await
+    state
+        .store
+        .authenticated_experiment(bearer(md)?, id, with_summary)
+        .await
 }
 
 /// Checks the worker token.

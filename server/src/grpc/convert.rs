@@ -36,22 +36,13 @@ pub fn state_from_pb(v: i32) -> Result<Option<ExperimentState>> {
     })
 }
 
-/// The protobuf form of an experiment, with its artifact summary.
+/// The protobuf form of an experiment, with its artifact summary read from the store.
 pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Experiment> {
-    let mut v = experiments(store, std::slice::from_ref(e)).await?;
-    v.pop()
-        .ok_or_else(|| crate::error::Error::Internal("experiment vanished".into()))
-}
-
-/// The protobuf form of many experiments: their summaries in one statement, their specs from
-/// the cache.
-pub async fn experiments(store: &Store, es: &[store::Experiment]) -> Result<Vec<pb::Experiment>> {
-    let ids: Vec<String> = es.iter().map(|e| e.id.clone()).collect();
-    let mut summaries = store.summaries(&ids).await?;
-    Ok(es
-        .iter()
-        .map(|e| experiment_with(e, summaries.remove(&e.id).unwrap_or_default()))
-        .collect())
+    let mut summaries = store.summaries(std::slice::from_ref(&e.id)).await?;
+    Ok(experiment_with(
+        e,
+        summaries.remove(&e.id).unwrap_or_default(),
+    ))
 }
 
 /// The protobuf form of an experiment whose summary was read with it.

@@ -325,7 +325,7 @@ impl Experiments for ExperimentsService {
     ) -> std::result::Result<Response<pb::Experiment>, Status> {
         let out: Result<_> = async {
             let (_, e, summary) =
-                auth::experiment(&self.state, req.metadata(), &req.get_ref().id).await?;
+                auth::experiment(&self.state, req.metadata(), &req.get_ref().id, true).await?;
             Ok(convert::experiment_with(&e, summary))
         }
         .await;
@@ -415,7 +415,7 @@ impl Experiments for ExperimentsService {
     ) -> std::result::Result<Response<pb::GetMetricsResponse>, Status> {
         let out: Result<_> = async {
             let r = req.get_ref();
-            let (_, e, _) = auth::experiment(&self.state, req.metadata(), &r.id).await?;
+            let (_, e, _) = auth::experiment(&self.state, req.metadata(), &r.id, false).await?;
             let to = (r.to_step > 0).then_some(r.to_step);
             let series = self
                 .state

@@ -235,10 +235,11 @@ pub async fn get_experiment(
     headers: HeaderMap,
     Path(id): Path<String>,
 ) -> ApiResult<Response> {
-    let e = own_experiment(&s, &headers, &id).await?;
+    let t = auth::tenant(&s, &headers).await?;
+    let (e, summary) = s.store.experiment_with_summary(&t.id, &id).await?;
     json_with_etag(
         &headers,
-        &ExperimentJson::new(&e, s.store.latest_evaluation(&e.id).await?, true),
+        &ExperimentJson::new(&e, summary.latest_eval, true),
     )
 }
 

@@ -10,7 +10,7 @@ use sqlx::{FromRow, Row};
 use super::TenantId;
 use super::metrics::{SUMMARY_COLUMNS, Summary};
 use super::sha256_hex;
-use super::tenants::Tenant;
+use super::tenants::{Tenant, unknown_key};
 use super::{Store, new_id};
 use crate::error::{Error, Result};
 
@@ -170,20 +170,35 @@ impl From<Flag> for bool {
 /// Every column, in [`Experiment`]'s order.
 pub(crate) const COLUMNS: &str = "id, tenant_id, request_id, name, spec_toml, dataset_id, priority, tags_json, state, attempt, max_attempts, lease_token, lease_expires_at, worker_id, cancel_requested, env_steps, budget_env_steps, error, scheduled_at, created_at, started_at, finished_at, updated_at";
 
-/// [`Store::authenticated_experiment`]'s statement. Binds: the key's hash, the experiment id.
-static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<String> = LazyLock::new(|| {
-    let experiment: Vec<String> = COLUMNS.split(", ").map(|c| format!("e.{c}")).collect();
+/// [`Store::experiment_with_summary`]'s statement. Binds: the experiment id, the tenant.
+static EXPERIMENT_WITH_SUMMARY_SQL: LazyLock<String> = LazyLock::new(|| {
     format!(
-        "SELECT t.id AS t_id, t.name AS t_name, t.max_running AS t_max_running,
-                t.max_queued AS t_max_queued, t.created_at AS t_created_at,
-                {}, {}
-         FROM api_keys k JOIN tenants t ON t.id = k.tenant_id
-         LEFT JOIN experiments e ON e.id = $2 AND e.tenant_id = t.id
-         WHERE k.key_hash = $1 AND k.revoked_at IS NULL",
-        experiment.join(", "),
+        "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
         *SUMMARY_COLUMNS
     )
 });
+
+/// [`Store::authenticated_experiment`]'s statement, with or without the summary columns.
+/// Binds: the key's hash, the experiment id.
+fn authenticated_experiment_sql(summary: bool) -> String {
+    let experiment: Vec<String> = COLUMNS.split(", ").map(|c| format!("e.{c}")).collect();
+    let summary = if summary {
+        format!(", {}", *SUMMARY_COLUMNS)
+    } else {
+        String::new()
+    };
+    format!(
+        "SELECT t.id AS t_id, t.name AS t_name, t.max_running AS t_max_running,
+                t.max_queued AS t_max_queued, t.created_at AS t_created_at,
+                {}{summary}
+         FROM api_keys k JOIN tenants t ON t.id = k.tenant_id
+         LEFT JOIN experiments e ON e.id = $2 AND e.tenant_id = t.id
+         WHERE k.key_hash = $1 AND k.revoked_at IS NULL",
+        experiment.join(", ")
+    )
+}
+static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[String; 2]> =
+    LazyLock::new(|| [false, true].map(authenticated_experiment_sql));
 
 impl Experiment {
     /// The parsed state.
@@ -396,33 +411,32 @@ impl Store {
         tenant_id: &TenantId,
         id: &str,
     ) -> Result<(Experiment, Summary)> {
-        let row = sqlx::query(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
-            *SUMMARY_COLUMNS
-        )))
-        .bind(id)
-        .bind(tenant_id)
-        .fetch_optional(&self.pool)
-        .await?
-        .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
+        let row = sqlx::query(sqlx::AssertSqlSafe(EXPERIMENT_WITH_SUMMARY_SQL.as_str()))
+            .bind(id)
+            .bind(tenant_id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
         Ok((Experiment::from_row(&row)?, Summary::from_row(&row)?))
     }
 
-    /// The tenant of API key `key` and its experiment `id` with the experiment's summary, in
-    /// one statement: [`authenticate`](Self::authenticate) then
-    /// [`experiment_with_summary`](Self::experiment_with_summary), with their errors
+    /// The tenant of API key `key` and its experiment `id`, with the experiment's summary when
+    /// `with_summary` (else the default), in one statement: [`authenticate`](Self::authenticate)
+    /// then [`experiment_with_summary`](Self::experiment_with_summary), with their errors
     /// (Unauthenticated before NotFound), for the calls that name one experiment.
     pub async fn authenticated_experiment(
         &self,
         key: &str,
         id: &str,
+        with_summary: bool,
     ) -> Result<(Tenant, Experiment, Summary)> {
-        let row = sqlx::query(sqlx::AssertSqlSafe(AUTHENTICATED_EXPERIMENT_SQL.as_str()))
+        let sql = &AUTHENTICATED_EXPERIMENT_SQL[usize::from(with_summary)];
+        let row = sqlx::query(sqlx::AssertSqlSafe(sql.as_str()))
             .bind(sha256_hex(key.as_bytes()))
             .bind(id)
             .fetch_optional(&self.pool)
             .await?
-            .ok_or_else(|| Error::Unauthenticated("unknown or revoked API key".into()))?;
+            .ok_or_else(unknown_key)?;
         let tenant = Tenant {
             id: row.try_get("t_id")?,
             name: row.try_get("t_name")?,
@@ -433,11 +447,12 @@ impl Store {
         if row.try_get::<Option<String>, _>("id")?.is_none() {
             return Err(Error::NotFound(format!("experiment `{id}`")));
         }
-        Ok((
-            tenant,
-            Experiment::from_row(&row)?,
-            Summary::from_row(&row)?,
-        ))
+        let summary = if with_summary {
+            Summary::from_row(&row)?
+        } else {
+            Summary::default()
+        };
+        Ok((tenant, Experiment::from_row(&row)?, summary))
     }
 
     /// An experiment by id alone (the worker side, which is fenced by the lease instead).

@@ -162,7 +162,7 @@ impl Store {
         .bind(hash)
         .fetch_optional(&self.pool)
         .await?
-        .ok_or_else(|| Error::Unauthenticated("unknown or revoked API key".into()))
+        .ok_or_else(unknown_key)
     }
 
     /// A tenant by name.
@@ -175,4 +175,10 @@ impl Store {
         .await?
         .ok_or_else(|| Error::NotFound(format!("tenant `{name}`")))
     }
+}
+
+/// What an API key that matches no live key gets (authentication's one answer, whichever
+/// statement looked it up).
+pub(crate) fn unknown_key() -> Error {
+    Error::Unauthenticated("unknown or revoked API key".into())
 }

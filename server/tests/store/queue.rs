@@ -464,19 +464,34 @@ async fn an_authenticated_experiment_lookup_checks_the_key_then_the_owner(t) {
     let a = t.store().create_tenant("a", Quotas::default()).await.unwrap();
     let b = t.store().create_tenant("b", Quotas::default()).await.unwrap();
     let id = submit(&t, &a.tenant.id, "1", 0).await;
-    let (tenant, e, summary) = t.store().authenticated_experiment(&a.key, &id).await.unwrap();
-    assert_eq!((tenant, e.id.as_str()), (a.tenant.clone(), id.as_str()));
+    // An evaluation, so the summary is not the default.
+    let lease = t.queue.claim("w").await.unwrap().unwrap();
+    let eval: Vec<coalition_server::store::MetricPoint> =
+        ["eval/completion_rate", "eval/episodic_return", "eval/episodic_length"]
+            .map(|key| coalition_server::store::MetricPoint { key: key.into(), step: 5, value: 0.5 })
+            .to_vec();
+    t.store().report_metrics(&id, &lease.token, &eval).await.unwrap();
     let (_, sum) = t.store().experiment_with_summary(&a.tenant.id, &id).await.unwrap();
-    assert_eq!(summary, sum);
-    for (key, exp) in [("coal_nope", id.as_str()), ("coal_nope", "exp_missing")] {
-        let err = t.store().authenticated_experiment(key, exp).await.unwrap_err();
-        assert!(matches!(err, Error::Unauthenticated(_)), "{err:?}");
-    }
-    for (key, exp) in [(&b.key, id.as_str()), (&a.key, "exp_missing")] {
-        let err = t.store().authenticated_experiment(key, exp).await.unwrap_err();
-        assert!(matches!(err, Error::NotFound(_)), "{err:?}");
+    assert_eq!(sum.latest_eval.map(|v| v.step), Some(5));
+    for with_summary in [true, false] {
+        let (tenant, e, summary) = t
+            .store()
+            .authenticated_experiment(&a.key, &id, with_summary)
+            .await
+            .unwrap();
+        assert_eq!((tenant, e.id.as_str()), (a.tenant.clone(), id.as_str()));
+        let want = if with_summary { sum.clone() } else { Default::default() };
+        assert_eq!(summary, want);
+        for (key, exp) in [("coal_nope", id.as_str()), ("coal_nope", "exp_missing")] {
+            let err = t.store().authenticated_experiment(key, exp, with_summary).await.unwrap_err();
+            assert!(matches!(err, Error::Unauthenticated(_)), "{err:?}");
+        }
+        for (key, exp) in [(&b.key, id.as_str()), (&a.key, "exp_missing")] {
+            let err = t.store().authenticated_experiment(key, exp, with_summary).await.unwrap_err();
+            assert!(matches!(err, Error::NotFound(_)), "{err:?}");
+        }
     }
     t.store().revoke_keys("a").await.unwrap();
-    let err = t.store().authenticated_experiment(&a.key, &id).await.unwrap_err();
+    let err = t.store().authenticated_experiment(&a.key, &id, true).await.unwrap_err();
     assert!(matches!(err, Error::Unauthenticated(_)), "{err:?}");
 }}
