@@ -1,5 +1,5 @@
 //! `coalition bench load`: a load generator for the public API. N clients, each on its own
-//! gRPC channel (its own HTTP/2 connection), call a mix of ListExperiments (page 20),
+//! gRPC channel (its own HTTP/2 connection), call a mix of ListExperiments (page 20, summary view),
 //! GetExperiment, GetMetrics, WatchExperiment (open, first event, close) and CreateExperiment
 //! back to back for S seconds; it prints calls/s, p50/p99 latency per call and the errors.
 //! Optionally W watch streams of a second tenant stay open on an experiment that changes 20
@@ -350,8 +350,10 @@ async fn one_call(
             c.get_experiment(pb::GetExperimentRequest { id }).await?;
         }
         Op::List => {
+            // A dashboard's table: the summary view, no specs.
             c.list_experiments(pb::ListExperimentsRequest {
                 page_size: 20,
+                view: pb::ExperimentView::Summary as i32,
                 ..Default::default()
             })
             .await?;

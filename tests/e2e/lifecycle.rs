@@ -420,6 +420,7 @@ async fn create_is_idempotent_and_listing_pages_through_everything() {
                 page_size: 10,
                 page_token: token.clone(),
                 state: pb::ExperimentState::Queued as i32,
+                ..Default::default()
             })
             .await
             .unwrap()

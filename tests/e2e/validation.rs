@@ -221,6 +221,58 @@ async fn bad_request_fields_are_refused_naming_the_field() {
             .map_err(Into::into),
     );
     assert!(st.message().contains("`page_token`"));
+    let st = client_code(
+        c.raw
+            .clone()
+            .list_experiments(pb::ListExperimentsRequest {
+                view: 7,
+                ..Default::default()
+            })
+            .await
+            .map(|r| r.into_inner())
+            .map_err(Into::into),
+    );
+    assert_eq!(st.code(), tonic::Code::InvalidArgument);
+    assert!(st.message().contains("`view`"), "{}", st.message());
+}
+
+#[tokio::test]
+async fn the_summary_view_of_a_list_leaves_out_the_spec_and_only_the_spec() {
+    let s = spawn_app().await;
+    let c = s.client(&s.tenant("view", 1, 10)).await;
+    let id = c
+        .create(create_req("one", tiny_spec("viewed", 1, 32, 0)))
+        .await
+        .unwrap()
+        .id;
+    let list = |view: pb::ExperimentView| {
+        let mut raw = c.raw.clone();
+        async move {
+            let mut page = raw
+                .list_experiments(pb::ListExperimentsRequest {
+                    view: view as i32,
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            assert_eq!(page.experiments.len(), 1);
+            page.experiments.remove(0)
+        }
+    };
+    let full = c.get(&id).await.unwrap();
+    assert!(full.spec.is_some() && !full.spec_toml.is_empty());
+    assert_eq!(list(pb::ExperimentView::Unspecified).await, full);
+    assert_eq!(list(pb::ExperimentView::Full).await, full);
+    let summary = list(pb::ExperimentView::Summary).await;
+    assert_eq!(
+        summary,
+        pb::Experiment {
+            spec: None,
+            spec_toml: String::new(),
+            ..full
+        }
+    );
 }
 
 #[tokio::test]

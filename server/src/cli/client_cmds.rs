@@ -286,6 +286,8 @@ async fn list(a: ListArgs) -> anyhow::Result<()> {
                 page_size: 100,
                 page_token: token.clone(),
                 state: state as i32,
+                // A line per experiment shows no spec.
+                view: pb::ExperimentView::Summary as i32,
             })
             .await
             .map_err(ClientError::from)?

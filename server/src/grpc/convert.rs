@@ -36,6 +36,14 @@ pub fn state_from_pb(v: i32) -> Result<Option<ExperimentState>> {
     })
 }
 
+/// Whether a list's `view` includes each experiment's spec (UNSPECIFIED: FULL, so yes).
+pub fn view_has_spec(v: i32) -> Result<bool> {
+    let view = pb::ExperimentView::try_from(v).map_err(|_| {
+        crate::error::Error::invalid("view", format!("is not a known view (got {v})"))
+    })?;
+    Ok(view != pb::ExperimentView::Summary)
+}
+
 /// The protobuf form of an experiment, with its artifact summary read from the store.
 pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Experiment> {
     let mut summaries = store.summaries(std::slice::from_ref(&e.id)).await?;
@@ -47,12 +55,25 @@ pub async fn experiment(store: &Store, e: &store::Experiment) -> Result<pb::Expe
 
 /// The protobuf form of an experiment whose summary was read with it.
 pub fn experiment_with(e: &store::Experiment, sum: store::Summary) -> pb::Experiment {
+    experiment_in_view(e, sum, true)
+}
+
+/// [`experiment_with`], its spec (`spec`, `spec_toml`) left empty unless `with_spec`.
+pub fn experiment_in_view(
+    e: &store::Experiment,
+    sum: store::Summary,
+    with_spec: bool,
+) -> pb::Experiment {
     pb::Experiment {
         id: e.id.clone(),
         name: e.name.clone(),
         state: state_to_pb(e.state()) as i32,
-        spec: spec_of(e),
-        spec_toml: e.spec_toml.clone(),
+        spec: with_spec.then(|| spec_of(e)).flatten(),
+        spec_toml: if with_spec {
+            e.spec_toml.clone()
+        } else {
+            String::new()
+        },
         priority: e.priority as i32,
         tags: e.tags(),
         attempt: e.attempt as u32,

@@ -341,6 +341,7 @@ impl Experiments for ExperimentsService {
             let tenant = auth::tenant(&self.state, req.metadata()).await?;
             let r = req.get_ref();
             let state = convert::state_from_pb(r.state)?;
+            let with_spec = convert::view_has_spec(r.view)?;
             let page = self
                 .state
                 .store
@@ -350,7 +351,7 @@ impl Experiments for ExperimentsService {
                 .experiments
                 .iter()
                 .zip(page.summaries)
-                .map(|(e, sum)| convert::experiment_with(e, sum))
+                .map(|(e, sum)| convert::experiment_in_view(e, sum, with_spec))
                 .collect();
             Ok(pb::ListExperimentsResponse {
                 experiments,
