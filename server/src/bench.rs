@@ -1,7 +1,8 @@
 //! `coalition bench service`: the service figures of BENCHMARKS.md, measured in-process over
 //! real loopback sockets, on SQLite in a fresh data directory or on scratch databases of a
 //! PostgreSQL server (`--database`) — queue claims/s with 4 concurrent claimers,
-//! `ReportMetrics` ingest points/s, REST series query latency over 100k points with
+//! `ReportMetrics` ingest points/s (one worker's sequential calls, and 4 workers reporting at
+//! once), REST series query latency over 100k points with
 //! down-sampling, and policy download MB/s over gRPC and HTTP.
 
 use std::sync::Arc;
@@ -228,7 +229,14 @@ async fn server_figures(at: &StoreLocation) -> anyhow::Result<Vec<Figure>> {
     let key = app
         .state()
         .store
-        .create_tenant("bench", Quotas::default())
+        .create_tenant(
+            "bench",
+            Quotas {
+                // The bench's experiment and the concurrent ingest's.
+                max_running: 1 + INGEST_WORKERS as i64,
+                ..Quotas::default()
+            },
+        )
         .await?
         .key;
     let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
@@ -310,6 +318,8 @@ async fn measure(
         target: Some(100_000.0),
         detail: format!("{CALLS} sequential ReportMetrics calls of {BATCH} points over loopback gRPC, one transaction each"),
     });
+
+    figs.push(concurrent_ingest(&client, grpc, token, backend).await?);
 
     // REST series query over the 100k points, down-sampled to 1,000.
     let path = format!(
@@ -396,6 +406,86 @@ async fn measure(
         detail: format!("{mb:.0} MB policy, GET …/policy into memory; best of 3"),
     });
     Ok(figs)
+}
+
+/// Workers of the concurrent ingest figure.
+const INGEST_WORKERS: usize = 4;
+
+/// `INGEST_WORKERS` workers, each on its own channel and leased experiment, reporting 25 calls
+/// of 1,000 points at once: what a store takes from a fleet rather than from one worker, whose
+/// calls wait for each other's round trips.
+async fn concurrent_ingest(
+    client: &Client,
+    grpc: &str,
+    token: &str,
+    backend: &'static str,
+) -> anyhow::Result<Figure> {
+    const BATCH: usize = 1_000;
+    const CALLS: usize = 25;
+    let mut jobs = vec![];
+    for i in 0..INGEST_WORKERS {
+        client
+            .create(pb::CreateExperimentRequest {
+                request_id: format!("bench-ingest-{i}"),
+                spec: Some(pb::ExperimentSpec::default()),
+                ..Default::default()
+            })
+            .await?;
+        let channel = tonic::transport::Endpoint::from_shared(grpc.to_string())?
+            .connect()
+            .await?;
+        let mut w: Workers = pb::workers_client::WorkersClient::with_interceptor(
+            channel,
+            crate::client::Bearer::new(token)?,
+        );
+        let job = w
+            .lease(pb::LeaseRequest {
+                worker_id: format!("bench-ingest-{i}"),
+            })
+            .await?
+            .into_inner()
+            .job
+            .context("an ingest experiment was not leased")?;
+        jobs.push((w, job));
+    }
+    let started = Instant::now();
+    let tasks: Vec<_> = jobs
+        .into_iter()
+        .map(|(mut w, job)| {
+            tokio::spawn(async move {
+                for c in 0..CALLS {
+                    let points = (0..BATCH)
+                        .map(|i| pb::MetricPoint {
+                            key: "bench/series".into(),
+                            step: (c * BATCH + i) as u64,
+                            value: ((c * BATCH + i) as f64 * 0.001).cos(),
+                        })
+                        .collect();
+                    w.report_metrics(pb::ReportMetricsRequest {
+                        experiment_id: job.experiment_id.clone(),
+                        lease_token: job.lease_token.clone(),
+                        points,
+                    })
+                    .await?;
+                }
+                anyhow::Ok(())
+            })
+        })
+        .collect();
+    for t in tasks {
+        t.await??;
+    }
+    let secs = started.elapsed().as_secs_f64();
+    Ok(Figure {
+        name: "report_metrics_concurrent_points_per_s",
+        backend,
+        value: (INGEST_WORKERS * CALLS * BATCH) as f64 / secs,
+        unit: "points/s",
+        target: None,
+        detail: format!(
+            "{INGEST_WORKERS} workers at once, each {CALLS} sequential ReportMetrics calls of {BATCH} points into its own experiment, own channel"
+        ),
+    })
 }
 
 /// A safetensors file of one F32 tensor, `bytes` long in all.
