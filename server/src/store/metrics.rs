@@ -302,7 +302,8 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
     ORDER BY 1";
 
 /// The points of the key `k.key` in `[$2, $3]` as one text, `step:value` pairs joined by
-/// commas in step order (NULL when there is none), so a series is one row, not a row per
+/// commas in the scan's order, step order on the primary key ([`parse_points`] makes sure;
+/// NULL when there is none), so a series is one row, not a row per
 /// point: sqlx passes every row from its SQLite thread to the caller's (≈ 3 µs each; 40 % of
 /// `bench load`'s time went to GetMetrics' 1,000-point histories). The values read back to
 /// the same f64 bits: `%!.17g` is SQLite's shortest round-trip form (`Inf`/`-Inf` for ±inf),
@@ -310,13 +311,13 @@ const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
 /// ≥ 1, which the pool sets). Bind 1: the experiment.
 macro_rules! points_sqlite {
     () => {
-        "(SELECT group_concat(step || ':' || printf('%!.17g', value), ',' ORDER BY step)
+        "(SELECT group_concat(step || ':' || printf('%!.17g', value), ',')
           FROM metric_points WHERE experiment_id = $1 AND key = k.key AND step >= $2 AND step <= $3)"
     };
 }
 macro_rules! points_postgres {
     () => {
-        "(SELECT string_agg(step::text || ':' || value::text, ',' ORDER BY step)
+        "(SELECT string_agg(step::text || ':' || value::text, ',')
           FROM metric_points WHERE experiment_id = $1 AND key = k.key AND step >= $2 AND step <= $3)"
     };
 }
@@ -340,13 +341,18 @@ const ALL_SERIES_POSTGRES: &str = concat!(
 /// Named keys per statement (binds 4…): a request naming more reads them in one transaction.
 const KEYS_PER_STATEMENT: usize = 200;
 
-/// The points of a `points_*!` text.
+/// The points of a `points_*!` text, in step order.
+///
+/// The aggregate has no `ORDER BY step`: SQLite sorts for one even when the primary-key scan
+/// already yields the steps in order (a 250-point series took 109 µs with it, 63 without), so
+/// the order is checked here and restored if a plan ever delivers another.
 fn parse_points(text: Option<String>) -> Result<Vec<(u64, f64)>> {
     let Some(text) = text else {
         return Ok(Vec::new());
     };
     let bad = || Error::Internal("a stored metric point does not parse".into());
-    text.split(',')
+    let mut points = text
+        .split(',')
         .map(|pair| {
             let (step, value) = pair.split_once(':').ok_or_else(bad)?;
             Ok((
@@ -354,7 +360,11 @@ fn parse_points(text: Option<String>) -> Result<Vec<(u64, f64)>> {
                 value.parse::<f64>().map_err(|_| bad())?,
             ))
         })
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    if !points.is_sorted_by_key(|p| p.0) {
+        points.sort_unstable_by_key(|p| p.0);
+    }
+    Ok(points)
 }
 
 static FULL_UPSERT: LazyLock<String> = LazyLock::new(|| upsert_sql(ROWS_PER_STATEMENT));
@@ -671,4 +681,20 @@ impl Store {
 
 fn clamp(step: u64) -> i64 {
     step.min(i64::MAX as u64) as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_points;
+
+    #[test]
+    fn points_come_back_in_step_order_whatever_the_text_order() {
+        let text = Some("64:0.5,0:-1,128:Inf,32:1e-300".to_string());
+        assert_eq!(
+            parse_points(text).unwrap(),
+            vec![(0, -1.0), (32, 1e-300), (64, 0.5), (128, f64::INFINITY)]
+        );
+        assert_eq!(parse_points(None).unwrap(), vec![]);
+        assert!(parse_points(Some("1:x".into())).is_err());
+    }
 }
