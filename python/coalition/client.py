@@ -37,6 +37,7 @@ def _load_schema() -> tuple[types.SimpleNamespace, descriptor_pool.DescriptorPoo
 
 pb, _pool = _load_schema()
 _STATE = _pool.FindEnumTypeByName("coalition.v1.ExperimentState")
+_VIEW = _pool.FindEnumTypeByName("coalition.v1.ExperimentView")
 _ENDED = {"succeeded", "failed", "cancelled"}
 
 
@@ -117,8 +118,10 @@ class Client:
         """The experiment (`pb.Experiment`: state, env steps, latest evaluation, spec, …)."""
         return self._call("GetExperiment", pb.GetExperimentRequest(id=experiment_id), pb.Experiment)
 
-    def list(self, state: str | None = None) -> list[Any]:
-        """Every experiment of the tenant (newest first), optionally of one state (`running`, …)."""
+    def list(self, state: str | None = None, *, spec: bool = True) -> list[Any]:
+        """Every experiment of the tenant (newest first), optionally of one state (`running`, …);
+        `spec=False` leaves each one's spec out (`spec` unset, `spec_toml` empty): a table's rows,
+        a fraction of the bytes."""
         number = 0
         if state:
             value = _STATE.values_by_name.get(f"EXPERIMENT_STATE_{state.upper()}")
@@ -126,11 +129,12 @@ class Client:
                 valid = sorted(v.name.removeprefix("EXPERIMENT_STATE_").lower() for v in _STATE.values if v.number)
                 raise ValueError(f"state: one of {', '.join(valid)} (got {state!r})")
             number = value.number
+        view = _VIEW.values_by_name["EXPERIMENT_VIEW_FULL" if spec else "EXPERIMENT_VIEW_SUMMARY"].number
         out, token = [], ""
         while True:
             page = self._call(
                 "ListExperiments",
-                pb.ListExperimentsRequest(page_size=100, page_token=token, state=number),
+                pb.ListExperimentsRequest(page_size=100, page_token=token, state=number, view=view),
                 pb.ListExperimentsResponse,
             )
             out.extend(page.experiments)

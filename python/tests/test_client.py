@@ -26,6 +26,10 @@ def test_a_toml_spec_trains_to_a_policy_that_acts(server, tmp_path):
         assert coalition.state_name(done) == "succeeded", done.error
         assert done.env_steps == 2 * 16 * 256
         assert e.id in [x.id for x in c.list(state="succeeded")]
+        (full,) = [x for x in c.list() if x.id == e.id]
+        (row,) = [x for x in c.list(spec=False) if x.id == e.id]
+        assert full.spec_toml and full.HasField("spec")
+        assert not row.spec_toml and not row.HasField("spec") and row.env_steps == full.env_steps
 
         m = c.metrics(e.id, keys=["charts/completion_rate"])
         series = m["charts/completion_rate"]

@@ -1,7 +1,8 @@
 //! `coalition bench load`: a load generator for the public API. N clients, each on its own
-//! gRPC channel (its own HTTP/2 connection), call a mix of ListExperiments (page 20, summary view),
-//! GetExperiment, GetMetrics, WatchExperiment (open, first event, close) and CreateExperiment
-//! back to back for S seconds; it prints calls/s, p50/p99 latency per call and the errors.
+//! gRPC channel (its own HTTP/2 connection), call a mix of ListExperiments (page 20, summary
+//! view), GetExperiment, GetMetrics, WatchExperiment (open, first event, close) and
+//! CreateExperiment back to back for S seconds; it prints calls/s, p50/p99 latency per call
+//! and the errors.
 //! Optionally W watch streams of a second tenant stay open on an experiment that changes 20
 //! times a second, to measure what idle-but-woken streams cost everyone else.
 //!
