@@ -291,21 +291,13 @@ async fn measure(
     let mut figs = vec![];
 
     // Ingest: 100 calls of 1,000 points (MLflow's batch limit) into one key.
-    const BATCH: usize = 1_000;
     const CALLS: usize = 100;
     let started = Instant::now();
     for c in 0..CALLS {
-        let points = (0..BATCH)
-            .map(|i| pb::MetricPoint {
-                key: "bench/series".into(),
-                step: (c * BATCH + i) as u64,
-                value: ((c * BATCH + i) as f64 * 0.001).sin(),
-            })
-            .collect();
         w.report_metrics(pb::ReportMetricsRequest {
             experiment_id: e.id.clone(),
             lease_token: job.lease_token.clone(),
-            points,
+            points: ingest_batch(c),
         })
         .await?;
     }
@@ -408,6 +400,20 @@ async fn measure(
     Ok(figs)
 }
 
+/// Points per ingest call (MLflow's batch limit).
+const BATCH: usize = 1_000;
+
+/// The `c`-th ingest call's points: one key, steps `c·BATCH …`.
+fn ingest_batch(c: usize) -> Vec<pb::MetricPoint> {
+    (0..BATCH)
+        .map(|i| pb::MetricPoint {
+            key: "bench/series".into(),
+            step: (c * BATCH + i) as u64,
+            value: ((c * BATCH + i) as f64 * 0.001).sin(),
+        })
+        .collect()
+}
+
 /// Workers of the concurrent ingest figure.
 const INGEST_WORKERS: usize = 4;
 
@@ -420,7 +426,6 @@ async fn concurrent_ingest(
     token: &str,
     backend: &'static str,
 ) -> anyhow::Result<Figure> {
-    const BATCH: usize = 1_000;
     const CALLS: usize = 25;
     let mut jobs = vec![];
     for i in 0..INGEST_WORKERS {
@@ -454,17 +459,10 @@ async fn concurrent_ingest(
         .map(|(mut w, job)| {
             tokio::spawn(async move {
                 for c in 0..CALLS {
-                    let points = (0..BATCH)
-                        .map(|i| pb::MetricPoint {
-                            key: "bench/series".into(),
-                            step: (c * BATCH + i) as u64,
-                            value: ((c * BATCH + i) as f64 * 0.001).cos(),
-                        })
-                        .collect();
                     w.report_metrics(pb::ReportMetricsRequest {
                         experiment_id: job.experiment_id.clone(),
                         lease_token: job.lease_token.clone(),
-                        points,
+                        points: ingest_batch(c),
                     })
                     .await?;
                 }
