@@ -159,9 +159,9 @@ fn duration(ms: i64) -> String {
 
 /// Env steps done as the metric stream has them (the latest iteration's report), or as the
 /// last heartbeat left them in the row, whichever is further.
-fn live_steps(e: &Experiment, summary: Option<&Summary>) -> i64 {
+fn live_steps(e: &Experiment, summary: &Summary) -> i64 {
     summary
-        .and_then(|m| m.reported_steps)
+        .reported_steps
         .map_or(e.env_steps, |r| r.max(e.env_steps))
 }
 
@@ -245,13 +245,7 @@ pub async fn index(
             .store
             .list_experiments_named(&t.id, state, Some(q), LIST_PAGE, lq.page.as_deref())
             .await?;
-        let summaries: std::collections::HashMap<String, crate::store::Summary> = page
-            .experiments
-            .iter()
-            .map(|e| e.id.clone())
-            .zip(page.summaries)
-            .collect();
-        let experiments = page.experiments;
+        let experiments = &page.experiments;
         let mut body = format!("<h1>Experiments of {}</h1>", esc(&t.name));
         body.push_str(&filter_form(state, q));
         if experiments.is_empty() {
@@ -267,16 +261,16 @@ pub async fn index(
              <th>eval return</th><th>eval steps</th><th>created (UTC)</th><th>duration</th><th>attempt</th><th>tags</th><th>id</th></tr>",
         );
         let mut live = false;
-        for e in &experiments {
+        for (e, summary) in experiments.iter().zip(&page.summaries) {
             live |= !e.state().is_terminal();
-            let eval = match summaries.get(&e.id).and_then(|m| m.latest_eval.as_ref()) {
+            let eval = match &summary.latest_eval {
                 Some(v) => format!(
                     "<td>{:.2}</td><td>{:.1}</td><td>{:.0}</td>",
                     v.completion_rate, v.mean_return, v.mean_steps
                 ),
                 None => "<td>–</td><td>–</td><td>–</td>".into(),
             };
-            let done = fraction(live_steps(e, summaries.get(&e.id)), e.budget_env_steps);
+            let done = fraction(live_steps(e, summary), e.budget_env_steps);
             let took = e
                 .started_at
                 .map_or("–".into(), |st| duration(e.finished_at.unwrap_or(e.updated_at) - st));
@@ -319,8 +313,8 @@ pub async fn experiment(
         Ok(t) => t,
         Err(r) => return r,
     };
-    let e = match s.store.experiment(&t.id, &id).await {
-        Ok(e) => e,
+    let (e, summary) = match s.store.experiment_with_summary(&t.id, &id).await {
+        Ok(v) => v,
         Err(e) => return ApiError(e).into_response(),
     };
     let keys: Vec<String> = DEFAULT_KEYS.iter().map(|k| k.to_string()).collect();
@@ -328,11 +322,7 @@ pub async fn experiment(
         Ok(v) => v,
         Err(e) => return ApiError(e).into_response(),
     };
-    let summary = match s.store.summaries(std::slice::from_ref(&e.id)).await {
-        Ok(mut m) => m.remove(&e.id),
-        Err(e) => return ApiError(e).into_response(),
-    };
-    let steps = live_steps(&e, summary.as_ref());
+    let steps = live_steps(&e, &summary);
     let mut body = format!(
         "<h1>{}</h1><p>state <b>{}</b> · attempt {}/{} · {} / {} env steps {}</p>",
         esc(&e.name),
@@ -373,16 +363,16 @@ pub async fn experiment(
     // cancelled run may have none yet; the link would lead to a JSON 404).
     // An ended run without one (cancelled, failed) offers the policy of its latest checkpoint.
     let policy = match (&summary, e.state().is_terminal()) {
-        (Some(m), _) if m.has_policy => format!(
+        (m, _) if m.has_policy => format!(
             "<a href=\"/api/v1/experiments/{id}/policy\">download policy</a> \
              (<a href=\"/api/v1/experiments/{id}/policy?format=onnx\">ONNX</a>) · ",
             id = esc(&e.id)
         ),
         (
-            Some(Summary {
+            Summary {
                 checkpoint_step: Some(step),
                 ..
-            }),
+            },
             true,
         ) => format!(
             "<a href=\"/api/v1/experiments/{id}/policy?from=checkpoint\">download the policy of the latest checkpoint</a> \

@@ -11,7 +11,7 @@ use super::TenantId;
 use super::metrics::{SUMMARY_COLUMNS, Summary};
 use super::sha256_hex;
 use super::tenants::{Tenant, unknown_key};
-use super::{Store, new_id};
+use super::{Backend, Store, new_id};
 use crate::error::{Error, Result};
 
 /// An experiment's lifecycle state (the transition table is in [`crate::queue`]).
@@ -199,6 +199,24 @@ fn authenticated_experiment_sql(summary: bool) -> String {
 }
 static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[String; 2]> =
     LazyLock::new(|| [false, true].map(authenticated_experiment_sql));
+
+/// [`Store::list_experiments_named`]'s statement, for SQLite then PostgreSQL (their one
+/// difference: the substring function). Keyset paging on (created_at, rowid): stable under
+/// inserts, ties in insertion order. Binds: tenant, state or NULL, the position after which
+/// the page starts (created_at, rowid), the page size + 1, the name filter or NULL.
+static LIST_SQL: LazyLock<[String; 2]> = LazyLock::new(|| {
+    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+        format!(
+            "SELECT {COLUMNS}, {summary} FROM experiments e
+             WHERE tenant_id = $1 AND ($2 IS NULL OR state = $2)
+               AND (created_at < $3 OR (created_at = $3 AND rowid < $4))
+               AND ($6 IS NULL OR {position}(lower(name), lower($6)) > 0)
+             ORDER BY created_at DESC, rowid DESC LIMIT $5",
+            position = backend.position(),
+            summary = *SUMMARY_COLUMNS,
+        )
+    })
+});
 
 impl Experiment {
     /// The parsed state.
@@ -513,16 +531,9 @@ impl Store {
             }
             None => (i64::MAX, i64::MAX),
         };
-        // Keyset paging on (created_at, rowid): stable under inserts, ties in insertion order.
-        let rows = sqlx::query(sqlx::AssertSqlSafe(format!(
-            "SELECT {COLUMNS}, {summary} FROM experiments e
-             WHERE tenant_id = $1 AND ($2 IS NULL OR state = $2)
-               AND (created_at < $3 OR (created_at = $3 AND rowid < $4))
-               AND ($6 IS NULL OR {position}(lower(name), lower($6)) > 0)
-             ORDER BY created_at DESC, rowid DESC LIMIT $5",
-            position = self.backend.position(),
-            summary = *SUMMARY_COLUMNS,
-        )))
+        let rows = sqlx::query(sqlx::AssertSqlSafe(
+            LIST_SQL[usize::from(self.backend == Backend::Postgres)].as_str(),
+        ))
         .bind(tenant_id)
         .bind(state.map(|s| s.as_str()))
         .bind(after_ts)

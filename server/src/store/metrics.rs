@@ -72,6 +72,11 @@ const EVAL_KEYS: [&str; 3] = [
 /// An experiment's [`Summary`] as columns of a SELECT over `experiments e` (named `s_…`; the
 /// keys are our own constants, written into the text): one primary-key seek each, so a
 /// GetExperiment or a list page reads its summaries in the statement that reads its rows.
+///
+/// Every first or last step here and below is `ORDER BY … LIMIT 1`, not `MIN`/`MAX`: on a
+/// PostgreSQL table not yet analysed (points just written) the planner estimated one matching
+/// row and kept `MAX(step)` as an aggregate over every point of the series (100,000 heap
+/// fetches, 25 ms each for MIN and MAX) instead of one index seek.
 pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
     let latest = |i: usize, key: &str| {
         debug_assert!(
@@ -80,9 +85,10 @@ pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
         );
         format!(
             "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
-               ORDER BY step DESC LIMIT 1) AS s_eval{i}_step,
+               ORDER BY step DESC LIMIT 1) AS {},
              (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
-               ORDER BY step DESC LIMIT 1) AS s_eval{i}_value"
+               ORDER BY step DESC LIMIT 1) AS {}",
+            EVAL_COLUMNS[i].0, EVAL_COLUMNS[i].1
         )
     };
     format!(
@@ -101,17 +107,22 @@ pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
     )
 });
 
+/// The step and value columns of each evaluation key in [`SUMMARY_COLUMNS`].
+const EVAL_COLUMNS: [(&str, &str); 3] = [
+    ("s_eval0_step", "s_eval0_value"),
+    ("s_eval1_step", "s_eval1_value"),
+    ("s_eval2_step", "s_eval2_value"),
+];
+
 impl Summary {
     /// The [`SUMMARY_COLUMNS`] of a row.
     pub(crate) fn from_row(row: &AnyRow) -> Result<Summary> {
         let eval = |i: usize| -> Result<(Option<i64>, Option<f64>)> {
-            Ok((
-                row.try_get(format!("s_eval{i}_step").as_str())?,
-                row.try_get(format!("s_eval{i}_value").as_str())?,
-            ))
+            let (step, value) = EVAL_COLUMNS[i];
+            Ok((row.try_get(step)?, row.try_get(value)?))
         };
         // The trainer writes the three keys at one step; anything else is not one evaluation
-        // (as in `latest_evaluation`).
+        // (a half-written one, or keys of different evaluations).
         let latest_eval = match (eval(0)?, eval(1)?, eval(2)?) {
             ((Some(s0), Some(c)), (Some(s1), Some(r)), (Some(s2), Some(l)))
                 if s0 == s1 && s0 == s2 =>
@@ -133,17 +144,6 @@ impl Summary {
         })
     }
 }
-
-/// The latest point of each evaluation key (one primary-key seek each). Binds: experiment.
-///
-/// Every first or last step here and below is `ORDER BY … LIMIT 1`, not `MIN`/`MAX`: on a
-/// PostgreSQL table not yet analysed (points just written) the planner estimated one matching
-/// row and kept `MAX(step)` as an aggregate over every point of the series (100,000 heap
-/// fetches, 25 ms each for MIN and MAX) instead of one index seek.
-const LATEST_EVAL_SQL: &str = "SELECT m.key, m.step, m.value FROM metric_points m
-    WHERE m.experiment_id = $1 AND m.key IN ($2, $3, $4)
-      AND m.step = (SELECT step FROM metric_points
-                    WHERE experiment_id = $1 AND key = m.key ORDER BY step DESC LIMIT 1)";
 
 /// Most points one `ReportMetrics` call may carry.
 pub const MAX_POINTS_PER_BATCH: usize = 10_000;
@@ -432,32 +432,6 @@ impl Store {
         }
         tx.commit().await?;
         Ok(points.len())
-    }
-
-    /// The latest evaluation of an experiment; `None` before its first one.
-    pub async fn latest_evaluation(&self, experiment_id: &str) -> Result<Option<Evaluation>> {
-        let rows: Vec<(String, i64, f64)> = sqlx::query_as(LATEST_EVAL_SQL)
-            .bind(experiment_id)
-            .bind(EVAL_KEYS[0])
-            .bind(EVAL_KEYS[1])
-            .bind(EVAL_KEYS[2])
-            .fetch_all(&self.pool)
-            .await?;
-        let value = |k: &str| rows.iter().find(|r| r.0 == k).map(|r| (r.1, r.2));
-        // The trainer writes the three keys at one step; anything else is not one evaluation.
-        let (Some((step, completion_rate)), Some((s1, mean_return)), Some((s2, mean_steps))) = (
-            value(EVAL_KEYS[0]),
-            value(EVAL_KEYS[1]),
-            value(EVAL_KEYS[2]),
-        ) else {
-            return Ok(None);
-        };
-        Ok((step == s1 && step == s2).then_some(Evaluation {
-            step: step as u64,
-            completion_rate,
-            mean_return,
-            mean_steps,
-        }))
     }
 
     /// What list views show of each experiment besides its row — latest checkpoint step,

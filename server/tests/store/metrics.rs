@@ -97,7 +97,13 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
     let a = tenant(&t, "a", 1, 10).await;
     let id = submit(&t, &a, "1", 0).await;
     let l = t.queue.claim("w").await.unwrap().unwrap();
-    assert_eq!(t.store().latest_evaluation(&id).await.unwrap(), None);
+    // The evaluation list views and GetExperiment show: the summary's.
+    let store = t.store();
+    let latest = |id: String| async move {
+        let mut sums = store.summaries(std::slice::from_ref(&id)).await.unwrap();
+        sums.remove(&id).unwrap().latest_eval
+    };
+    assert_eq!(latest(id.clone()).await, None);
     let mut batch = pts("charts/episodic_return", 1..=30, |s| s as f64);
     for (k, f) in [
         ("eval/completion_rate", 0.01),
@@ -111,7 +117,7 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
         .await
         .unwrap();
     assert_eq!(
-        t.store().latest_evaluation(&id).await.unwrap(),
+        latest(id.clone()).await,
         Some(Evaluation {
             step: 20,
             completion_rate: 0.2,
@@ -124,8 +130,8 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
         .report_metrics(&id, &l.token, &pts("eval/completion_rate", [30], |_| 1.0))
         .await
         .unwrap();
-    assert_eq!(t.store().latest_evaluation(&id).await.unwrap(), None);
-    // The list views' one-statement summaries agree, for several experiments at once.
+    assert_eq!(latest(id.clone()).await, None);
+    // Several experiments' summaries at once, in one statement.
     let b = tenant(&t, "b", 1, 10).await;
     let other = submit(&t, &b, "2", 0).await;
     let l2 = t.queue.claim("w2").await.unwrap().unwrap();
@@ -150,9 +156,13 @@ async fn the_latest_evaluation_is_the_last_step_with_all_three_eval_keys(t) {
     assert_eq!(sums[&id].latest_eval, None, "half-written evaluation");
     assert_eq!(
         sums[&other].latest_eval,
-        t.store().latest_evaluation(&other).await.unwrap()
+        Some(Evaluation {
+            step: 5,
+            completion_rate: 0.5,
+            mean_return: 0.5,
+            mean_steps: 0.5
+        })
     );
-    assert_eq!(sums[&other].latest_eval.unwrap().step, 5);
     assert_eq!(sums[&other].checkpoint_step, None);
     assert!(!sums[&other].has_policy);
     // The steps the metric stream has reached (its throughput points), ahead of heartbeats.
