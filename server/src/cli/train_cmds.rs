@@ -132,9 +132,10 @@ pub struct BenchTrainArgs {
     /// Print one JSON object per figure.
     #[arg(long)]
     pub json: bool,
-    /// Only the PPO update figure (skip the throughput runs).
-    #[arg(long)]
-    pub update_only: bool,
+    /// Only these figures (repeat the flag for several; default: all). The throughput runs
+    /// take minutes.
+    #[arg(long = "figure", value_enum)]
+    pub figures: Vec<BenchFigure>,
     /// Compute threads (default: the machine's cores).
     #[arg(long, default_value_t = machine_threads())]
     pub threads: usize,
@@ -250,9 +251,31 @@ fn eval(a: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A figure of `coalition bench train`, named as in its JSON objects' `figure`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+#[value(rename_all = "snake_case")]
+pub enum BenchFigure {
+    /// The PPO minibatch update against PyTorch's.
+    PpoUpdate,
+    /// `specs/quick.toml` to 95 % training completion, with its phases.
+    TimeToCompletion,
+    /// Env steps/s of PPO and IADRL at the paper's and the quick sizes.
+    TrainThroughput,
+}
+
 pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     let threads = Threads::new(args.threads).map_err(anyhow::Error::msg)?;
-    lab::bench::bench(&threads, args.update_only, &mut |v| emit(&args, v))
+    let figures = if args.figures.is_empty() {
+        lab::bench::Figures::ALL
+    } else {
+        let has = |f| args.figures.contains(&f);
+        lab::bench::Figures {
+            ppo_update: has(BenchFigure::PpoUpdate),
+            time_to_completion: has(BenchFigure::TimeToCompletion),
+            train_throughput: has(BenchFigure::TrainThroughput),
+        }
+    };
+    lab::bench::bench(&threads, figures, &mut |v| emit(&args, v))
 }
 
 fn emit(args: &BenchTrainArgs, v: &serde_json::Value) {

@@ -56,22 +56,43 @@ const THROUGHPUT_ITERATIONS: usize = 5;
 const COMPLETION_TARGET: f64 = 0.95;
 const COMPLETION_WINDOW: usize = 5;
 
-/// Wall-clock seconds (recording τ_E included) and env steps until the training completion
-/// rate, averaged over the last `COMPLETION_WINDOW` iterations with episodes, first reaches
-/// `COMPLETION_TARGET`; `None` if the budget runs out first. No evaluation inside the timing.
+/// How long a time-to-completion run took, and where the time went.
+struct Completion {
+    /// Wall-clock seconds, recording τ_E included.
+    seconds: f64,
+    env_steps: u64,
+    iterations: u64,
+    /// Seconds recording or loading τ_E.
+    expert_s: f64,
+    /// Every `timers/…` metric summed over the iterations (the BC warm start, rollouts,
+    /// DAgger probes, D and policy updates), so that a figure says which phase did not scale.
+    phases: std::collections::BTreeMap<String, f64>,
+}
+
+/// Runs `base` until its training completion rate, averaged over the last
+/// `COMPLETION_WINDOW` iterations with episodes, first reaches `COMPLETION_TARGET`; `None` if
+/// the budget runs out first. No evaluation inside the timing.
 fn time_to_completion(
     base: &ExperimentConfig,
     threads: &Threads,
-) -> anyhow::Result<Option<(f64, u64)>> {
+) -> anyhow::Result<Option<Completion>> {
     let mut cfg = base.clone();
     cfg.eval_interval = 0;
     let start = std::time::Instant::now();
     let expert = rl::data::load_expert(&cfg)?;
+    let expert_s = start.elapsed().as_secs_f64();
     let mut t = Trainer::for_sim(cfg, expert)?;
     t.set_threads(threads.clone());
     let mut recent = std::collections::VecDeque::new();
+    let mut phases = std::collections::BTreeMap::new();
     while !t.is_done() {
-        let s = t.run_iteration(&mut rl::NullSink)?;
+        let mut sink = rl::VecSink::default();
+        let s = t.run_iteration(&mut sink)?;
+        for (_, key, v) in sink.records {
+            if let Some(phase) = key.strip_prefix("timers/") {
+                *phases.entry(phase.to_string()).or_default() += v;
+            }
+        }
         if s.episodes.episodes == 0 {
             continue;
         }
@@ -81,7 +102,13 @@ fn time_to_completion(
         }
         let mean = recent.iter().sum::<f64>() / recent.len() as f64;
         if recent.len() == COMPLETION_WINDOW && mean >= COMPLETION_TARGET {
-            return Ok(Some((start.elapsed().as_secs_f64(), s.env_steps)));
+            return Ok(Some(Completion {
+                seconds: start.elapsed().as_secs_f64(),
+                env_steps: s.env_steps,
+                iterations: t.iteration(),
+                expert_s,
+                phases,
+            }));
         }
     }
     Ok(None)
@@ -102,11 +129,49 @@ pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
     c
 }
 
-/// Runs the benchmark on `threads`, handing each figure to `emit` as soon as it is measured
-/// (the throughput runs take minutes); `update_only` stops after the PPO update figure.
+/// Which figures a `bench train` run measures (the throughput runs take minutes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Figures {
+    /// `ppo_update`: the PPO minibatch update against PyTorch's.
+    pub ppo_update: bool,
+    /// `time_to_completion`: `specs/quick.toml` to 95 % training completion.
+    pub time_to_completion: bool,
+    /// `train_throughput`: env steps/s of PPO and IADRL at the paper's and the quick sizes.
+    pub train_throughput: bool,
+}
+
+impl Figures {
+    /// Every figure.
+    pub const ALL: Self = Self {
+        ppo_update: true,
+        time_to_completion: true,
+        train_throughput: true,
+    };
+}
+
+/// Runs the benchmark's `figures` on `threads`, handing each figure to `emit` as soon as it
+/// is measured.
 pub fn bench(
     threads: &Threads,
-    update_only: bool,
+    figures: Figures,
+    emit: &mut dyn FnMut(&serde_json::Value),
+) -> anyhow::Result<()> {
+    if figures.ppo_update {
+        ppo_update_figure(threads, emit)?;
+    }
+    let quick_text = include_str!("../../../specs/quick.toml");
+    let quick_spec = ExperimentConfig::from_toml_str(quick_text)?;
+    if figures.time_to_completion {
+        completion_figure(&quick_spec, threads, emit)?;
+    }
+    if figures.train_throughput {
+        throughput_figures(&quick_spec, threads, emit)?;
+    }
+    Ok(())
+}
+
+fn ppo_update_figure(
+    threads: &Threads,
     emit: &mut dyn FnMut(&serde_json::Value),
 ) -> anyhow::Result<()> {
     let obs = crate::sim::ObsLayout::from_config(&Default::default()).dim();
@@ -131,26 +196,38 @@ pub fn bench(
         }
     }
     emit(&fig);
-    if update_only {
-        return Ok(());
-    }
+    Ok(())
+}
 
-    let quick_text = include_str!("../../../specs/quick.toml");
-    let quick_spec = ExperimentConfig::from_toml_str(quick_text)?;
+fn completion_figure(
+    quick_spec: &ExperimentConfig,
+    threads: &Threads,
+    emit: &mut dyn FnMut(&serde_json::Value),
+) -> anyhow::Result<()> {
     let mut fig = serde_json::json!({
         "figure": "time_to_completion", "spec": "specs/quick.toml",
         "algorithm": quick_spec.algorithm.name(), "coalitions": quick_spec.env.coalitions,
         "target_completion": COMPLETION_TARGET, "window_iterations": COMPLETION_WINDOW, "threads": threads.count(),
     });
-    match time_to_completion(&quick_spec, threads)? {
-        Some((secs, steps)) => {
-            fig["seconds"] = serde_json::json!(secs);
-            fig["env_steps"] = serde_json::json!(steps);
+    match time_to_completion(quick_spec, threads)? {
+        Some(c) => {
+            fig["seconds"] = serde_json::json!(c.seconds);
+            fig["env_steps"] = serde_json::json!(c.env_steps);
+            fig["iterations"] = serde_json::json!(c.iterations);
+            fig["expert_s"] = serde_json::json!(c.expert_s);
+            fig["phases_s"] = serde_json::json!(c.phases);
         }
         None => fig["reached"] = serde_json::json!(false),
     }
     emit(&fig);
+    Ok(())
+}
 
+fn throughput_figures(
+    quick_spec: &ExperimentConfig,
+    threads: &Threads,
+    emit: &mut dyn FnMut(&serde_json::Value),
+) -> anyhow::Result<()> {
     let mut algos = vec![rl::Algorithm::Ppo];
     if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
         algos.push(rl::Algorithm::Iadrl);
@@ -176,7 +253,7 @@ pub fn bench(
         }));
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
-        let quick = throughput_config(&for_algorithm(&quick_spec, alg));
+        let quick = throughput_config(&for_algorithm(quick_spec, alg));
         let sps = throughput(&quick, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
             "figure": "train_throughput", "spec": "specs/quick.toml",
