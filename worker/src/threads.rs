@@ -7,6 +7,7 @@
 //! update took 22.5 ms on one thread and 27.4 ms on two). Splitting the work above the
 //! matmuls keeps each thread on whole, cache-sized problems.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Once};
 
 use rayon::prelude::*;
@@ -99,6 +100,16 @@ impl Threads {
         }
     }
 
+    /// `f(i)` on every thread at once, `i` = 0..[`count`](Self::count), each on its own thread
+    /// (the caller's is one of them), so that the calls may wait for each other at a
+    /// [`SpinBarrier`]; returns when all have. Without a pool, `f(0)` on the caller.
+    pub fn team<R: Send>(&self, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+        match &self.pool {
+            Some(pool) => pool.broadcast(|ctx| f(ctx.index())),
+            None => vec![f(0)],
+        }
+    }
+
     /// `f` of every item, the results in the items' order; on the pool when there is one.
     pub fn map<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
         match &self.pool {
@@ -106,6 +117,53 @@ impl Threads {
                 pool.install(|| items.into_par_iter().map(f).collect())
             }
             _ => items.into_iter().map(f).collect(),
+        }
+    }
+}
+
+/// A barrier for the threads of a [`Threads::team`] that spins instead of sleeping: a team
+/// meets at it thousands of times a second (a minibatch step each), and a thread woken from
+/// sleep by the kernel took tens of microseconds a time — on a busy host more than the shard
+/// it was woken for. After a while of spinning it yields, so that more threads than cores
+/// still progress.
+#[derive(Debug)]
+pub struct SpinBarrier {
+    threads: usize,
+    arrived: AtomicUsize,
+    generation: AtomicUsize,
+}
+
+/// About 50 µs of `spin_loop` on this decade's cores: longer than a warm start's serial part
+/// between two crossings (the optimiser step), shorter than a scheduler tick.
+const SPINS_BEFORE_YIELDING: u32 = 2_000;
+
+impl SpinBarrier {
+    /// A barrier for `threads` threads.
+    pub fn new(threads: usize) -> Self {
+        Self {
+            threads: threads.max(1),
+            arrived: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
+        }
+    }
+
+    /// Returns once all `threads` have called it (each call is one crossing; the barrier is
+    /// reused for the next). Everything a thread wrote before is visible to all after.
+    pub fn wait(&self) {
+        let generation = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.threads {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::Release);
+            return;
+        }
+        let mut spins = 0u32;
+        while self.generation.load(Ordering::Acquire) == generation {
+            if spins < SPINS_BEFORE_YIELDING {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
         }
     }
 }
@@ -139,6 +197,28 @@ mod tests {
             let t = Threads::new(n).unwrap();
             assert_eq!(t.count(), n);
             assert_eq!(t.map(items.clone(), |x| x * x), expect);
+        }
+    }
+
+    #[test]
+    fn a_team_meets_at_its_barrier_in_step() {
+        for n in [1, 2, 3] {
+            let t = Threads::new(n).unwrap();
+            let barrier = SpinBarrier::new(n);
+            let counter = AtomicUsize::new(0);
+            // Every round, each thread adds one and then, past the barrier, sees all n.
+            let seen = t.team(|_| {
+                (0..200)
+                    .map(|round| {
+                        counter.fetch_add(1, Ordering::SeqCst);
+                        barrier.wait();
+                        let c = counter.load(Ordering::SeqCst);
+                        barrier.wait();
+                        c == n * (round + 1)
+                    })
+                    .all(|ok| ok)
+            });
+            assert_eq!(seen, vec![true; n], "{n} threads");
         }
     }
 

@@ -6,6 +6,9 @@
 //! which fits both the mean and the state-independent log-std, so that BC's own rollouts are
 //! no noisier than its fit. The reported action error is `mean ‖clip(μ(o)) − a_E‖² / A`.
 
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use candle_core::{Device, Tensor};
 
 use super::config::BcConfig;
@@ -17,7 +20,7 @@ use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{mean_over, shard_ranges, sum_grads};
 use super::rng::Rng;
-use crate::threads::Threads;
+use crate::threads::{SpinBarrier, Threads};
 
 /// `−mean ln N(a_E; μ, σ)`, shapes `mean, expert_actions: [B, A]`, `log_std: [A]`.
 pub fn bc_loss(
@@ -116,6 +119,13 @@ pub(crate) fn update(
 /// passes on its own thread (as PPO's and D's minibatches are): the warm start runs before the
 /// first rollout, and on one thread it was a quarter of `specs/quick.toml`'s two-thread
 /// training time. The result depends on the shard count only; one shard is the plain step.
+///
+/// The threads work as one team for all the updates, meeting at a spinning barrier twice an
+/// update (rows drawn; gradients in), and the first sums the shards' gradients and steps
+/// AdamW while the others wait for the next rows. Handed to the pool as three parallel
+/// sections an update, the 2 × 64 networks of `specs/quick.toml` spent more time waking the
+/// other thread than computing its shard: on a busy host the warm start took longer on two
+/// threads than on one.
 pub(crate) fn pretrain(
     policy: &Policy,
     rows: BcRows<'_>,
@@ -127,33 +137,93 @@ pub(crate) fn pretrain(
     let b = cfg.batch_size.min(rows.expert.len());
     let (d, a) = (rows.expert.obs_dim, rows.expert.act_dim);
     let vars = policy.net.vars();
-    let mut opt = AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0);
     let ranges = shard_ranges(b, shards);
-    let mut mse = 0.0;
-    for _ in 0..cfg.pretrain_updates {
-        if crate::interrupt::requested() {
-            return Err(TrainError::Interrupted);
+    let team = threads.count();
+    let barrier = SpinBarrier::new(team);
+    // Written by the first thread before a barrier, read by all after it.
+    let drawn: Mutex<Vec<usize>> = Mutex::new(Vec::new());
+    let stop = AtomicBool::new(false);
+    let grads: Vec<Mutex<Option<ShardGrad>>> = ranges.iter().map(|_| Mutex::new(None)).collect();
+    let shard = |r: &std::ops::Range<usize>, idx: &[usize]| -> candle_core::Result<_> {
+        let (xo, xa) = rows.rows(&idx[r.clone()]);
+        let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
+        let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
+        let loss = mean_over(&(policy.net.forward(&xo)? - xa)?.sqr()?, b * a)?;
+        Ok((loss.backward()?, loss.to_scalar::<f32>()? as f64))
+    };
+    // The first thread takes the RNG and the optimiser for the whole warm start.
+    let lead = Mutex::new(Some((
+        rng,
+        AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0),
+    )));
+    let ends = threads.team(|i| -> Result<f64, TrainError> {
+        let mut own = if i == 0 {
+            lead.lock().expect("warm start lead").take()
+        } else {
+            None
+        };
+        let mut mse = 0.0;
+        let mut failed = Ok(());
+        for _ in 0..cfg.pretrain_updates {
+            if let Some((rng, _)) = own.as_mut() {
+                if crate::interrupt::requested() {
+                    failed = Err(TrainError::Interrupted);
+                    stop.store(true, Ordering::Relaxed);
+                } else {
+                    *drawn.lock().expect("warm start rows") = rows.draw(rng, b);
+                }
+            }
+            barrier.wait();
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let idx = drawn.lock().expect("warm start rows").clone();
+            for (s, r) in ranges.iter().enumerate().skip(i).step_by(team) {
+                *grads[s].lock().expect("warm start gradients") = Some(shard(r, &idx));
+            }
+            barrier.wait();
+            if let Some((_, opt)) = own.as_mut() {
+                match step(opt, &grads, &vars, max_grad_norm) {
+                    Ok(loss) => mse = loss,
+                    Err(e) => {
+                        failed = Err(e);
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
         }
-        let idx = rows.draw(rng, b);
-        let steps = threads.map(ranges.clone(), |r| {
-            let (xo, xa) = rows.rows(&idx[r.clone()]);
-            let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
-            let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
-            let loss = mean_over(&(policy.net.forward(&xo)? - xa)?.sqr()?, b * a)?;
-            Ok::<_, candle_core::Error>((loss.backward()?, loss.to_scalar::<f32>()? as f64))
-        });
-        let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
-        let loss: f64 = steps.iter().map(|s| s.1).sum();
-        mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
-        let mut grads = steps.remove(0).0;
-        sum_grads(
-            &mut grads,
-            steps.into_iter().map(|s| s.0).collect(),
-            &vars,
-            threads,
-        )?;
-        opt.step_on(&vars, &grads, Some(max_grad_norm), threads)?;
-    }
+        failed.map(|()| mse)
+    });
+    ends.into_iter().next().expect("a team has a first thread")
+}
+
+/// A shard's gradients and its part of the loss.
+type ShardGrad = candle_core::Result<(candle_core::backprop::GradStore, f64)>;
+
+/// The warm start's AdamW step on the shards' gradients summed in shard order (on the calling
+/// thread: the other threads are waiting at the barrier); returns the minibatch's MSE.
+fn step(
+    opt: &mut AdamW,
+    grads: &[Mutex<Option<ShardGrad>>],
+    vars: &[&candle_core::Var],
+    max_grad_norm: f64,
+) -> Result<f64, TrainError> {
+    let mut steps = grads
+        .iter()
+        .map(|g| g.lock().expect("warm start gradients").take())
+        .map(|g| g.expect("every shard ran"))
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    let loss: f64 = steps.iter().map(|s| s.1).sum();
+    let mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
+    let mut first = steps.remove(0).0;
+    let serial = Threads::single();
+    sum_grads(
+        &mut first,
+        steps.into_iter().map(|s| s.0).collect(),
+        vars,
+        &serial,
+    )?;
+    opt.step_on(vars, &first, Some(max_grad_norm), &serial)?;
     Ok(mse)
 }
 
@@ -226,6 +296,11 @@ mod tests {
             fit(2, 1),
             (sharded, mse2),
             "two shards on one thread and on two"
+        );
+        assert_eq!(
+            fit(3, 2),
+            fit(3, 1),
+            "three shards on two threads and on one"
         );
     }
 }
