@@ -1,6 +1,7 @@
 //! The compute threads of one training process (`--threads`): a rayon pool for data-parallel
 //! work — groups of worlds through whole rollouts, worlds stepped side by side in evaluation,
-//! gradient shards of a minibatch — while every matmul runs on the thread that calls it.
+//! gradient shards of a minibatch, a team of all threads for the BC warm start's steps — while
+//! every matmul runs on the thread that calls it.
 //!
 //! Why not rayon inside each matmul (candle's default, sized by `RAYON_NUM_THREADS`): at
 //! these layer sizes splitting one matmul costs more than it gains (BENCHMARKS.md: a PPO
@@ -110,6 +111,81 @@ impl Threads {
         }
     }
 
+    /// `steps` steps, each cut into `pieces` pieces of parallel work, on all threads as one
+    /// [`team`](Self::team) for the whole loop (a sequence of optimiser steps, say): before
+    /// step `k` the first thread runs `prepare(k)`, whose result every thread then reads; the
+    /// pieces run side by side (piece `s` on thread `s % count`, all of a thread's in order);
+    /// then the first thread hands `finish` step `k` and its pieces' results in piece order,
+    /// while the others wait for the next step. The threads meet at a [`SpinBarrier`] twice a
+    /// step instead of a pool section's sleep and wake-up. Stops at the first error of
+    /// `prepare` or `finish` (a piece's own errors are its results, for `finish` to judge).
+    pub fn team_steps<P: Send + Sync, S: Send, E: Send>(
+        &self,
+        (steps, pieces): (usize, usize),
+        prepare: impl FnMut(usize) -> Result<P, E> + Send,
+        piece: impl Fn(&P, usize) -> S + Sync,
+        finish: impl FnMut(usize, Vec<S>) -> Result<(), E> + Send,
+    ) -> Result<(), E> {
+        let team = self.count();
+        let barrier = SpinBarrier::new(team);
+        let lead = std::sync::Mutex::new(Some((prepare, finish)));
+        let current: std::sync::RwLock<Option<P>> = std::sync::RwLock::new(None);
+        let results: Vec<std::sync::Mutex<Option<S>>> =
+            (0..pieces).map(|_| std::sync::Mutex::new(None)).collect();
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let ends = self.team(|i| -> Result<(), E> {
+            let mut own = if i == 0 {
+                lead.lock().expect("team lead").take()
+            } else {
+                None
+            };
+            for k in 0..steps {
+                if let Some((prepare, _)) = own.as_mut() {
+                    match prepare(k) {
+                        Ok(p) => *current.write().expect("team step") = Some(p),
+                        Err(e) => {
+                            stop.store(true, Ordering::Relaxed);
+                            barrier.wait();
+                            return Err(e);
+                        }
+                    }
+                }
+                barrier.wait();
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                {
+                    let p = current.read().expect("team step");
+                    let p = p.as_ref().expect("prepared before the barrier");
+                    for s in (i..pieces).step_by(team) {
+                        *results[s].lock().expect("team piece") = Some(piece(p, s));
+                    }
+                }
+                barrier.wait();
+                if let Some((_, finish)) = own.as_mut() {
+                    let done = results
+                        .iter()
+                        .map(|r| {
+                            r.lock()
+                                .expect("team piece")
+                                .take()
+                                .expect("every piece ran")
+                        })
+                        .collect();
+                    if let Err(e) = finish(k, done) {
+                        stop.store(true, Ordering::Relaxed);
+                        if k + 1 < steps {
+                            barrier.wait();
+                        }
+                        return Err(e);
+                    }
+                }
+            }
+            Ok(())
+        });
+        ends.into_iter().find(Result::is_err).unwrap_or(Ok(()))
+    }
+
     /// `f` of every item, the results in the items' order; on the pool when there is one.
     pub fn map<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
         match &self.pool {
@@ -122,10 +198,11 @@ impl Threads {
 }
 
 /// A barrier for the threads of a [`Threads::team`] that spins instead of sleeping: a team
-/// meets at it thousands of times a second (a minibatch step each), and a thread woken from
-/// sleep by the kernel took tens of microseconds a time — on a busy host more than the shard
-/// it was woken for. After a while of spinning it yields, so that more threads than cores
-/// still progress.
+/// meets at it thousands of times a second (twice a minibatch step), and every wake of a
+/// sleeping thread is a round trip through the kernel, at ≈ 0.1 ms of work per crossing a
+/// large part of it (BENCHMARKS.md, the BC warm start). After a while of spinning it yields,
+/// so that more threads than cores still progress. Every thread of the team must cross it
+/// equally often.
 #[derive(Debug)]
 pub struct SpinBarrier {
     threads: usize,
@@ -207,8 +284,9 @@ mod tests {
             let barrier = SpinBarrier::new(n);
             let counter = AtomicUsize::new(0);
             // Every round, each thread adds one and then, past the barrier, sees all n.
+            // (Collected, not short-circuited: every thread must cross every barrier.)
             let seen = t.team(|_| {
-                (0..200)
+                let rounds: Vec<bool> = (0..200)
                     .map(|round| {
                         counter.fetch_add(1, Ordering::SeqCst);
                         barrier.wait();
@@ -216,9 +294,56 @@ mod tests {
                         barrier.wait();
                         c == n * (round + 1)
                     })
-                    .all(|ok| ok)
+                    .collect();
+                rounds.iter().all(|&ok| ok)
             });
             assert_eq!(seen, vec![true; n], "{n} threads");
+        }
+    }
+
+    #[test]
+    fn team_steps_hand_every_step_its_pieces_in_order_and_stop_at_an_error() {
+        for n in [1, 2, 3] {
+            let t = Threads::new(n).unwrap();
+            // Step k's pieces see k and return (k, piece): finish gets them in piece order.
+            let mut seen = Vec::new();
+            let ok: Result<(), String> = t.team_steps(
+                (50, 5),
+                Ok,
+                |&k, s| (k, s),
+                |k, pieces| {
+                    assert_eq!(pieces, (0..5).map(|s| (k, s)).collect::<Vec<_>>());
+                    seen.push(k);
+                    Ok(())
+                },
+            );
+            assert_eq!((ok, seen), (Ok(()), (0..50).collect()), "{n} threads");
+            for (fail_prepare, fail_finish) in [(Some(7), None), (None, Some(7)), (None, Some(49))]
+            {
+                let mut finished = 0;
+                let r = t.team_steps(
+                    (50, 3),
+                    |k| {
+                        if Some(k) == fail_prepare {
+                            Err(k)
+                        } else {
+                            Ok(k)
+                        }
+                    },
+                    |_, s| s,
+                    |k, _| {
+                        finished += 1;
+                        if Some(k) == fail_finish {
+                            Err(k)
+                        } else {
+                            Ok(())
+                        }
+                    },
+                );
+                let at = fail_prepare.or(fail_finish).unwrap();
+                assert_eq!(r, Err(at), "{n} threads");
+                assert_eq!(finished, at + usize::from(fail_finish.is_some()));
+            }
         }
     }
 

@@ -6,9 +6,6 @@
 //! which fits both the mean and the state-independent log-std, so that BC's own rollouts are
 //! no noisier than its fit. The reported action error is `mean ‖clip(μ(o)) − a_E‖² / A`.
 
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use candle_core::{Device, Tensor};
 
 use super::config::BcConfig;
@@ -20,7 +17,7 @@ use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{mean_over, shard_ranges, sum_grads};
 use super::rng::Rng;
-use crate::threads::{SpinBarrier, Threads};
+use crate::threads::Threads;
 
 /// `−mean ln N(a_E; μ, σ)`, shapes `mean, expert_actions: [B, A]`, `log_std: [A]`.
 pub fn bc_loss(
@@ -120,12 +117,11 @@ pub(crate) fn update(
 /// first rollout, and on one thread it was a quarter of `specs/quick.toml`'s two-thread
 /// training time. The result depends on the shard count only; one shard is the plain step.
 ///
-/// The threads work as one team for all the updates, meeting at a spinning barrier twice an
-/// update (rows drawn; gradients in), and the first sums the shards' gradients and steps
-/// AdamW while the others wait for the next rows. Handed to the pool as three parallel
-/// sections an update, the 2 × 64 networks of `specs/quick.toml` spent more time waking the
-/// other thread than computing its shard: on a busy host the warm start took longer on two
-/// threads than on one.
+/// The threads work as one team for all the updates ([`Threads::team_steps`]): the first
+/// draws the rows, sums the shards' gradients and steps AdamW while the others wait. Handed
+/// to the pool as three parallel sections an update (each waking the other thread for ≈ 0.1 ms
+/// of shard at `specs/quick.toml`'s 2 × 64 networks), its warm start took 0.75–0.77 s on two
+/// threads of a busy host against 0.59–0.60 s on one; as a team, 0.66–0.68 s (BENCHMARKS.md).
 pub(crate) fn pretrain(
     policy: &Policy,
     rows: BcRows<'_>,
@@ -138,92 +134,57 @@ pub(crate) fn pretrain(
     let (d, a) = (rows.expert.obs_dim, rows.expert.act_dim);
     let vars = policy.net.vars();
     let ranges = shard_ranges(b, shards);
-    let team = threads.count();
-    let barrier = SpinBarrier::new(team);
-    // Written by the first thread before a barrier, read by all after it.
-    let drawn: Mutex<Vec<usize>> = Mutex::new(Vec::new());
-    let stop = AtomicBool::new(false);
-    let grads: Vec<Mutex<Option<ShardGrad>>> = ranges.iter().map(|_| Mutex::new(None)).collect();
-    let shard = |r: &std::ops::Range<usize>, idx: &[usize]| -> candle_core::Result<_> {
-        let (xo, xa) = rows.rows(&idx[r.clone()]);
-        let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
-        let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
-        let loss = mean_over(&(policy.net.forward(&xo)? - xa)?.sqr()?, b * a)?;
-        Ok((loss.backward()?, loss.to_scalar::<f32>()? as f64))
-    };
-    // The first thread takes the RNG and the optimiser for the whole warm start.
-    let lead = Mutex::new(Some((
-        rng,
-        AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0),
-    )));
-    let ends = threads.team(|i| -> Result<f64, TrainError> {
-        let mut own = if i == 0 {
-            lead.lock().expect("warm start lead").take()
-        } else {
-            None
-        };
-        let mut mse = 0.0;
-        let mut failed = Ok(());
-        for _ in 0..cfg.pretrain_updates {
-            if let Some((rng, _)) = own.as_mut() {
-                if crate::interrupt::requested() {
-                    failed = Err(TrainError::Interrupted);
-                    stop.store(true, Ordering::Relaxed);
-                } else {
-                    *drawn.lock().expect("warm start rows") = rows.draw(rng, b);
-                }
+    let mut opt = AdamW::for_vars(&vars, cfg.learning_rate, adam_eps, 0.0);
+    let serial = Threads::single();
+    let mut mse = 0.0;
+    threads.team_steps(
+        (cfg.pretrain_updates, ranges.len()),
+        |_| {
+            if crate::interrupt::requested() {
+                return Err(TrainError::Interrupted);
             }
-            barrier.wait();
-            if stop.load(Ordering::Relaxed) {
-                break;
-            }
-            let idx = drawn.lock().expect("warm start rows").clone();
-            for (s, r) in ranges.iter().enumerate().skip(i).step_by(team) {
-                *grads[s].lock().expect("warm start gradients") = Some(shard(r, &idx));
-            }
-            barrier.wait();
-            if let Some((_, opt)) = own.as_mut() {
-                match step(opt, &grads, &vars, max_grad_norm) {
-                    Ok(loss) => mse = loss,
-                    Err(e) => {
-                        failed = Err(e);
-                        stop.store(true, Ordering::Relaxed);
-                    }
-                }
-            }
-        }
-        failed.map(|()| mse)
-    });
-    ends.into_iter().next().expect("a team has a first thread")
+            Ok(rows.draw(rng, b))
+        },
+        |idx, s| -> ShardGrad {
+            let r = ranges[s].clone();
+            let (xo, xa) = rows.rows(&idx[r.clone()]);
+            let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
+            let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
+            let loss = mean_over(&(policy.net.forward(&xo)? - xa)?.sqr()?, b * a)?;
+            Ok((loss.backward()?, loss.to_scalar::<f32>()? as f64))
+        },
+        |_, grads| {
+            mse = step(&mut opt, grads, &vars, max_grad_norm, &serial)?;
+            Ok(())
+        },
+    )?;
+    Ok(mse)
 }
 
 /// A shard's gradients and its part of the loss.
 type ShardGrad = candle_core::Result<(candle_core::backprop::GradStore, f64)>;
 
-/// The warm start's AdamW step on the shards' gradients summed in shard order (on the calling
-/// thread: the other threads are waiting at the barrier); returns the minibatch's MSE.
+/// The warm start's AdamW step on the shards' gradients summed in shard order, on `serial`
+/// (the calling thread: the others are waiting for the next rows); returns the minibatch's
+/// MSE.
 fn step(
     opt: &mut AdamW,
-    grads: &[Mutex<Option<ShardGrad>>],
+    grads: Vec<ShardGrad>,
     vars: &[&candle_core::Var],
     max_grad_norm: f64,
+    serial: &Threads,
 ) -> Result<f64, TrainError> {
-    let mut steps = grads
-        .iter()
-        .map(|g| g.lock().expect("warm start gradients").take())
-        .map(|g| g.expect("every shard ran"))
-        .collect::<candle_core::Result<Vec<_>>>()?;
+    let mut steps = grads.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
     let loss: f64 = steps.iter().map(|s| s.1).sum();
     let mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
     let mut first = steps.remove(0).0;
-    let serial = Threads::single();
     sum_grads(
         &mut first,
         steps.into_iter().map(|s| s.0).collect(),
         vars,
-        &serial,
+        serial,
     )?;
-    opt.step_on(vars, &first, Some(max_grad_norm), &serial)?;
+    opt.step_on(vars, &first, Some(max_grad_norm), serial)?;
     Ok(mse)
 }
 
