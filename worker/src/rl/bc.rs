@@ -121,7 +121,8 @@ pub(crate) fn update(
 /// draws the rows, sums the shards' gradients and steps AdamW while the others wait. Handed
 /// to the pool as three parallel sections an update (each waking the other thread for ≈ 0.1 ms
 /// of shard at `specs/quick.toml`'s 2 × 64 networks), its warm start took 0.75–0.77 s on two
-/// threads of a busy host against 0.59–0.60 s on one; as a team, 0.66–0.68 s (BENCHMARKS.md).
+/// threads of a busy host against 0.59–0.60 s on one; as a team, 0.66–0.68 s (on a quiet
+/// host ≈ 0.4 s either way; BENCHMARKS.md).
 pub(crate) fn pretrain(
     policy: &Policy,
     rows: BcRows<'_>,
