@@ -8,8 +8,10 @@
 //! update took 22.5 ms on one thread and 27.4 ms on two). Splitting the work above the
 //! matmuls keeps each thread on whole, cache-sized problems.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Once};
+use std::any::Any;
+use std::panic::{AssertUnwindSafe, catch_unwind, panic_any, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, Once, RwLock};
 
 use rayon::prelude::*;
 
@@ -118,7 +120,10 @@ impl Threads {
     /// then the first thread hands `finish` step `k` and its pieces' results in piece order,
     /// while the others wait for the next step. The threads meet at a [`SpinBarrier`] twice a
     /// step instead of a pool section's sleep and wake-up. Stops at the first error of
-    /// `prepare` or `finish` (a piece's own errors are its results, for `finish` to judge).
+    /// `prepare` or `finish` (a piece's own errors are its results, for `finish` to judge); a
+    /// panic on any thread poisons the barrier, so the others stop too and the panic reaches
+    /// the caller (a thread waiting for a member that will never arrive would spin for ever,
+    /// holding its job's lease).
     pub fn team_steps<P: Send + Sync, S: Send, E: Send>(
         &self,
         (steps, pieces): (usize, usize),
@@ -128,12 +133,11 @@ impl Threads {
     ) -> Result<(), E> {
         let team = self.count();
         let barrier = SpinBarrier::new(team);
-        let lead = std::sync::Mutex::new(Some((prepare, finish)));
-        let current: std::sync::RwLock<Option<P>> = std::sync::RwLock::new(None);
-        let results: Vec<std::sync::Mutex<Option<S>>> =
-            (0..pieces).map(|_| std::sync::Mutex::new(None)).collect();
-        let stop = std::sync::atomic::AtomicBool::new(false);
-        let ends = self.team(|i| -> Result<(), E> {
+        let lead = Mutex::new(Some((prepare, finish)));
+        let current: RwLock<Option<P>> = RwLock::new(None);
+        let results: Vec<Mutex<Option<S>>> = (0..pieces).map(|_| Mutex::new(None)).collect();
+        let stop = AtomicBool::new(false);
+        let member = |i: usize| -> Result<(), E> {
             let mut own = if i == 0 {
                 lead.lock().expect("team lead").take()
             } else {
@@ -182,8 +186,25 @@ impl Threads {
                 }
             }
             Ok(())
+        };
+        let ends = self.team(|i| {
+            catch_unwind(AssertUnwindSafe(|| member(i))).inspect_err(|_| barrier.poison())
         });
-        ends.into_iter().find(Result::is_err).unwrap_or(Ok(()))
+        let mut outcome = Ok(());
+        let mut first_panic: Option<Box<dyn Any + Send>> = None;
+        for end in ends {
+            match end {
+                Ok(Err(e)) if outcome.is_ok() => outcome = Err(e),
+                Ok(_) => {}
+                // The members that only saw the poison are not news; the first real panic is.
+                Err(p) if first_panic.is_none() && !p.is::<Poisoned>() => first_panic = Some(p),
+                Err(_) => {}
+            }
+        }
+        if let Some(p) = first_panic {
+            resume_unwind(p);
+        }
+        outcome
     }
 
     /// `f` of every item, the results in the items' order; on the pool when there is one.
@@ -202,13 +223,18 @@ impl Threads {
 /// sleeping thread is a round trip through the kernel, at ≈ 0.1 ms of work per crossing a
 /// large part of it (BENCHMARKS.md, the BC warm start). After a while of spinning it yields,
 /// so that more threads than cores still progress. Every thread of the team must cross it
-/// equally often.
+/// equally often, or [`poison`](Self::poison) it.
 #[derive(Debug)]
 pub struct SpinBarrier {
     threads: usize,
     arrived: AtomicUsize,
     generation: AtomicUsize,
+    poisoned: AtomicBool,
 }
+
+/// The panic of a [`SpinBarrier::wait`] on a poisoned barrier.
+#[derive(Debug)]
+pub struct Poisoned;
 
 /// About 50 µs of `spin_loop` on this decade's cores: longer than a warm start's serial part
 /// between two crossings (the optimiser step), shorter than a scheduler tick.
@@ -221,11 +247,19 @@ impl SpinBarrier {
             threads: threads.max(1),
             arrived: AtomicUsize::new(0),
             generation: AtomicUsize::new(0),
+            poisoned: AtomicBool::new(false),
         }
     }
 
+    /// Marks that a member will never arrive (it panicked): every wait, now or later, panics
+    /// with [`Poisoned`] instead of waiting for it.
+    pub fn poison(&self) {
+        self.poisoned.store(true, Ordering::Release);
+    }
+
     /// Returns once all `threads` have called it (each call is one crossing; the barrier is
-    /// reused for the next). Everything a thread wrote before is visible to all after.
+    /// reused for the next). Everything a thread wrote before is visible to all after. Panics
+    /// with [`Poisoned`] once the barrier is poisoned.
     pub fn wait(&self) {
         let generation = self.generation.load(Ordering::Acquire);
         if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == self.threads {
@@ -235,6 +269,9 @@ impl SpinBarrier {
         }
         let mut spins = 0u32;
         while self.generation.load(Ordering::Acquire) == generation {
+            if self.poisoned.load(Ordering::Acquire) {
+                panic_any(Poisoned);
+            }
             if spins < SPINS_BEFORE_YIELDING {
                 std::hint::spin_loop();
                 spins += 1;
@@ -344,6 +381,43 @@ mod tests {
                 assert_eq!(r, Err(at), "{n} threads");
                 assert_eq!(finished, at + usize::from(fail_finish.is_some()));
             }
+        }
+    }
+
+    #[test]
+    fn a_panic_on_any_thread_of_a_team_reaches_the_caller() {
+        for n in [1, 2, 3] {
+            let t = Threads::new(n).unwrap();
+            for (piece_at, finish_at) in
+                [(Some((5, 1)), None), (Some((5, 0)), None), (None, Some(5))]
+            {
+                let run = catch_unwind(AssertUnwindSafe(|| {
+                    t.team_steps(
+                        (20, 3),
+                        Ok::<usize, ()>,
+                        |&k, s| {
+                            if Some((k, s)) == piece_at {
+                                panic!("piece failed");
+                            }
+                        },
+                        |k, _| {
+                            if Some(k) == finish_at {
+                                panic!("finish failed");
+                            }
+                            Ok(())
+                        },
+                    )
+                }));
+                let what = run.expect_err("the panic reaches the caller");
+                let want = if piece_at.is_some() {
+                    "piece failed"
+                } else {
+                    "finish failed"
+                };
+                assert_eq!(what.downcast_ref::<&str>(), Some(&want), "{n} threads");
+            }
+            // The pool is still usable afterwards.
+            assert_eq!(t.map(vec![1, 2], |x| x * 2), vec![2, 4]);
         }
     }
 
