@@ -11,6 +11,7 @@ use std::path::Path;
 use coalition_worker::rl::ExperimentConfig;
 use coalition_worker::rl::policy;
 use coalition_worker::sim::{ACT_DIM, EpisodeInfo, VecSim};
+use coalition_worker::threads::{Threads, machine_threads};
 use pyo3::buffer::{Element, PyBuffer};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -306,7 +307,8 @@ fn demonstrations(py: Python<'_>, spec_toml: &str) -> PyResult<Demonstrations> {
     let ds = py.detach(|| match &cfg.dataset.path {
         Some(p) => Dataset::load(p, &ObsLayout::from_config(&cfg.env))
             .map_err(|e| format!("dataset.path {}: {e}", p.display())),
-        None => data::record_for(&cfg).map_err(|e| e.to_string()),
+        None => Threads::new(machine_threads())
+            .and_then(|threads| data::record_for(&cfg, &threads).map_err(|e| e.to_string())),
     });
     let ds = ds.map_err(err)?;
     let bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();

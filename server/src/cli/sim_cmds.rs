@@ -44,6 +44,10 @@ pub struct RecordArgs {
     /// Print the summary as one JSON object per scenario.
     #[arg(long)]
     pub json: bool,
+    /// Episodes played side by side (default: the machine's cores); the dataset is the same
+    /// on any number.
+    #[arg(long, default_value_t = coalition_worker::threads::machine_threads())]
+    pub threads: usize,
 }
 
 /// `coalition render`
@@ -94,7 +98,8 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         scenarios,
         ..RecordConfig::default()
     };
-    let (ds, path) = lab::record_dir(&a.out, &rc)?;
+    let threads = coalition_worker::threads::Threads::new(a.threads).map_err(anyhow::Error::msg)?;
+    let (ds, path) = lab::record_dir(&a.out, &rc, &threads)?;
     if a.json {
         for s in ds.summary() {
             println!("{}", serde_json::to_string(s)?);

@@ -14,4 +14,6 @@ pub mod record;
 
 pub use dataset::{Dataset, DatasetError, DatasetHeader, EpisodeMeta, ScenarioSummary};
 pub use demonstrator::Demonstrator;
-pub use record::{DemoEpisode, RecordConfig, RecordError, record, record_default, run_episode};
+pub use record::{
+    DemoEpisode, RecordConfig, RecordError, episode_seed, record, record_default, run_episode,
+};

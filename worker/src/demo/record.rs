@@ -4,6 +4,7 @@
 use super::dataset::{Dataset, DatasetError, EpisodeMeta, ScenarioSummary};
 use super::demonstrator::Demonstrator;
 use crate::sim::{EpisodeInfo, Rng, Scenario, SimConfig, SimError, TargetSelection, VecSim};
+use crate::threads::Threads;
 
 /// What to record.
 #[derive(Clone, Debug)]
@@ -103,7 +104,13 @@ pub fn episode_seed(seed: u64, s: usize, attempt: usize) -> u64 {
 
 /// Records the configured scenarios. Only completed episodes are kept (τ_E in the paper is
 /// 40 completed tasks); the summary reports attempts and successes per scenario.
-pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
+///
+/// Episodes are independent (each its own world from its own seed), so `threads` play a few
+/// attempts side by side — as many as are still wanted, at most two per thread — and their
+/// outcomes are taken in attempt order, stopping where one thread would have stopped: the
+/// dataset is the same on any number of threads. (At the paper's spec recording took ≈ 10 %
+/// of a short run's time, all of it on one thread.)
+pub fn record(rc: &RecordConfig, threads: &Threads) -> Result<Dataset, RecordError> {
     if rc.sim.coalitions != 1 {
         return Err(RecordError::Coalitions(rc.sim.coalitions));
     }
@@ -126,36 +133,48 @@ pub fn record(rc: &RecordConfig) -> Result<Dataset, RecordError> {
             record_trajectory: false,
             ..rc.sim.clone()
         };
-        let (mut attempts, mut ok, mut steps, mut ret) = (0u32, 0u32, 0u64, 0.0f32);
-        let max_attempts = rc.episodes_per_scenario * rc.max_attempts_factor.max(1);
-        while (ok as usize) < rc.episodes_per_scenario && (attempts as usize) < max_attempts {
+        let (mut attempts, mut ok, mut steps, mut ret) = (0usize, 0usize, 0u64, 0.0f32);
+        let wanted = rc.episodes_per_scenario;
+        let max_attempts = wanted * rc.max_attempts_factor.max(1);
+        while ok < wanted && attempts < max_attempts {
             if crate::interrupt::requested() {
                 return Err(RecordError::Interrupted);
             }
-            let seed = episode_seed(rc.seed, si, attempts as usize);
-            attempts += 1;
-            let ep = run_episode(&cfg, seed)?;
-            if !ep.info.success {
-                continue;
-            }
-            ok += 1;
-            let len = ep.info.steps as u64;
-            episodes.push(EpisodeMeta {
-                scenario: scenario.map(|s| s.name().to_string()),
-                seed,
-                start: (obs.len() / cfg_dim(&cfg)) as u64,
-                len,
-                success: true,
-                episode_return: ep.info.episode_return,
-                collisions: ep.info.collisions.total(),
-                bad_targets: ep.info.bad_targets,
-                uav_airborne_steps: ep.info.uav_airborne_steps,
+            let ahead = (wanted - ok)
+                .min(2 * threads.count())
+                .min(max_attempts - attempts);
+            let played = threads.map((attempts..attempts + ahead).collect(), |k| {
+                let seed = episode_seed(rc.seed, si, k);
+                run_episode(&cfg, seed)
             });
-            steps += len;
-            ret += ep.info.episode_return;
-            obs.extend_from_slice(&ep.obs);
-            act.extend_from_slice(&ep.act);
+            // At most as many attempts as episodes still wanted: none is played past the one
+            // where a single thread would have stopped.
+            for ep in played {
+                attempts += 1;
+                let ep = ep?;
+                if !ep.info.success {
+                    continue;
+                }
+                ok += 1;
+                let len = ep.info.steps as u64;
+                episodes.push(EpisodeMeta {
+                    scenario: scenario.map(|s| s.name().to_string()),
+                    seed: ep.seed,
+                    start: (obs.len() / cfg_dim(&cfg)) as u64,
+                    len,
+                    success: true,
+                    episode_return: ep.info.episode_return,
+                    collisions: ep.info.collisions.total(),
+                    bad_targets: ep.info.bad_targets,
+                    uav_airborne_steps: ep.info.uav_airborne_steps,
+                });
+                steps += len;
+                ret += ep.info.episode_return;
+                obs.extend_from_slice(&ep.obs);
+                act.extend_from_slice(&ep.act);
+            }
         }
+        let (attempts, ok) = (attempts as u32, ok as u32);
         summary.push(ScenarioSummary {
             scenario: scenario.map_or("task", Scenario::name).to_string(),
             attempts,
@@ -182,10 +201,13 @@ fn cfg_dim(cfg: &SimConfig) -> usize {
 }
 
 /// The default τ_E: 10 completed episodes of each scenario a–d (40 in all), simulator
-/// defaults, from `seed`.
+/// defaults, from `seed`, on one thread.
 pub fn record_default(seed: u64) -> Result<Dataset, RecordError> {
-    record(&RecordConfig {
-        seed,
-        ..RecordConfig::default()
-    })
+    record(
+        &RecordConfig {
+            seed,
+            ..RecordConfig::default()
+        },
+        &Threads::single(),
+    )
 }

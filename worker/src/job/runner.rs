@@ -89,10 +89,14 @@ pub fn spawn(
 
 /// Builds the trainer for `cfg` (τ_E from `dataset.path` or recorded in-process), resumed
 /// from `checkpoint` when given.
-fn build(cfg: ExperimentConfig, checkpoint: Option<&Path>) -> Result<Trainer, TrainError> {
+fn build(
+    cfg: ExperimentConfig,
+    checkpoint: Option<&Path>,
+    threads: &Threads,
+) -> Result<Trainer, TrainError> {
     match checkpoint {
-        Some(path) => Trainer::resume(cfg, path),
-        None => Trainer::new(cfg, None),
+        Some(path) => Trainer::resume(cfg, path, threads),
+        None => Trainer::new(cfg, None, threads),
     }
 }
 
@@ -206,8 +210,7 @@ fn train(
     control: &Control,
     tx: &mpsc::Sender<Event>,
 ) -> Result<Event, TrainError> {
-    let mut trainer = build(cfg, resume)?;
-    trainer.set_threads(threads);
+    let mut trainer = build(cfg, resume, &threads)?;
     let mut hooks = JobHooks {
         dir,
         control,

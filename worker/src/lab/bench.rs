@@ -31,22 +31,43 @@ fn torch_reference(obs: usize, threads: usize) -> Option<serde_json::Value> {
         .find_map(|l| serde_json::from_str(l).ok())
 }
 
+/// Seconds per phase: the `timers/…` metrics, by phase name.
+type Phases = std::collections::BTreeMap<String, f64>;
+
+/// Adds the `timers/…` metrics of one iteration's `sink` to `phases`.
+fn add_phases(phases: &mut Phases, sink: rl::VecSink) {
+    for (_, key, v) in sink.records {
+        if let Some(phase) = key.strip_prefix("timers/") {
+            *phases.entry(phase.to_string()).or_default() += v;
+        }
+    }
+}
+
 /// Env steps per second of `cfg`'s training: the median over `iterations` timed iterations
 /// (after one of warm-up: allocations, page faults), since single iterations on a shared VM
-/// swing by tens of percent.
-fn throughput(cfg: &ExperimentConfig, iterations: usize, threads: &Threads) -> anyhow::Result<f64> {
-    let expert = rl::data::load_expert(cfg)?;
+/// swing by tens of percent; with the mean seconds per iteration of each phase, so that a
+/// figure says which phase did not scale.
+fn throughput(
+    cfg: &ExperimentConfig,
+    iterations: usize,
+    threads: &Threads,
+) -> anyhow::Result<(f64, Phases)> {
+    let expert = rl::data::load_expert(cfg, threads)?;
     let mut t = Trainer::for_sim(cfg.clone(), expert)?;
     t.set_threads(threads.clone());
     t.run_iteration(&mut rl::NullSink)?;
     let mut rates = Vec::with_capacity(iterations);
+    let mut phases = Phases::new();
     for _ in 0..iterations {
+        let mut sink = rl::VecSink::default();
         let (start, s0) = (std::time::Instant::now(), t.env_steps());
-        t.run_iteration(&mut rl::NullSink)?;
+        t.run_iteration(&mut sink)?;
         rates.push((t.env_steps() - s0) as f64 / start.elapsed().as_secs_f64());
+        add_phases(&mut phases, sink);
     }
+    phases.values_mut().for_each(|s| *s /= iterations as f64);
     rates.sort_by(f64::total_cmp);
-    Ok(rates[rates.len() / 2])
+    Ok((rates[rates.len() / 2], phases))
 }
 
 /// Timed iterations per throughput figure.
@@ -66,7 +87,7 @@ struct Completion {
     expert_s: f64,
     /// Every `timers/…` metric summed over the iterations (the BC warm start, rollouts,
     /// DAgger probes, D and policy updates), so that a figure says which phase did not scale.
-    phases: std::collections::BTreeMap<String, f64>,
+    phases: Phases,
 }
 
 /// Runs `base` until its training completion rate, averaged over the last
@@ -79,20 +100,16 @@ fn time_to_completion(
     let mut cfg = base.clone();
     cfg.eval_interval = 0;
     let start = std::time::Instant::now();
-    let expert = rl::data::load_expert(&cfg)?;
+    let expert = rl::data::load_expert(&cfg, threads)?;
     let expert_s = start.elapsed().as_secs_f64();
     let mut t = Trainer::for_sim(cfg, expert)?;
     t.set_threads(threads.clone());
     let mut recent = std::collections::VecDeque::new();
-    let mut phases = std::collections::BTreeMap::new();
+    let mut phases = Phases::new();
     while !t.is_done() {
         let mut sink = rl::VecSink::default();
         let s = t.run_iteration(&mut sink)?;
-        for (_, key, v) in sink.records {
-            if let Some(phase) = key.strip_prefix("timers/") {
-                *phases.entry(phase.to_string()).or_default() += v;
-            }
-        }
+        add_phases(&mut phases, sink);
         if s.episodes.episodes == 0 {
             continue;
         }
@@ -229,37 +246,37 @@ fn throughput_figures(
     emit: &mut dyn FnMut(&serde_json::Value),
 ) -> anyhow::Result<()> {
     let mut algos = vec![rl::Algorithm::Ppo];
-    if rl::data::load_expert(&ExperimentConfig::default()).is_ok() {
+    if rl::data::load_expert(&ExperimentConfig::default(), threads).is_ok() {
         algos.push(rl::Algorithm::Iadrl);
     }
     for alg in algos {
         let mut paper = throughput_config(&ExperimentConfig::default());
         paper.algorithm = alg;
         paper.ppo.rollout_steps = 512;
-        let sps = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
+        let (sps, phases) = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
             "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128)",
             "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
-            "threads": threads.count(),
+            "threads": threads.count(), "phases_s": phases,
         }));
         // The same with two worlds (as `specs/paper-dagger.toml`): one world's rollout is
         // one thread's work, two worlds' are split into a group per thread.
         paper.num_worlds = 2;
-        let sps = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
+        let (sps, phases) = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
             "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128), 2 worlds",
             "algorithm": alg.name(), "coalitions": 5, "worlds": 2, "rollout_steps": 512,
-            "env_steps_per_s": sps, "threads": threads.count(),
+            "env_steps_per_s": sps, "threads": threads.count(), "phases_s": phases,
         }));
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
         let quick = throughput_config(&for_algorithm(quick_spec, alg));
-        let sps = throughput(&quick, THROUGHPUT_ITERATIONS, threads)?;
+        let (sps, phases) = throughput(&quick, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
             "figure": "train_throughput", "spec": "specs/quick.toml",
             "algorithm": alg.name(), "coalitions": 5,
             "rollout_steps": quick.ppo.rollout_steps, "env_steps_per_s": sps,
-            "threads": threads.count(),
+            "threads": threads.count(), "phases_s": phases,
         }));
     }
     Ok(())

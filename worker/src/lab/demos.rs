@@ -8,16 +8,21 @@ use anyhow::Context;
 use crate::demo::{self, Dataset, RecordConfig};
 use crate::sim::render::render_svg;
 use crate::sim::{EpisodeInfo, Layout, SimConfig, TargetSelection, Trajectory, Warehouse};
+use crate::threads::Threads;
 
 /// File name of the recorded dataset inside the output directory.
 pub const DATASET_FILE: &str = "tau_e.coaldemo";
 
 /// Records `rc` into `out`: [`DATASET_FILE`], `summary.json`, and the first episode of each
 /// scenario with its trajectory (`episode_<scenario>.json`, for `coalition render`). The
-/// dataset and its path.
-pub fn record_dir(out: &Path, rc: &RecordConfig) -> anyhow::Result<(Dataset, PathBuf)> {
+/// dataset and its path. Episodes are played side by side on `threads`.
+pub fn record_dir(
+    out: &Path,
+    rc: &RecordConfig,
+    threads: &Threads,
+) -> anyhow::Result<(Dataset, PathBuf)> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let ds = demo::record(rc).context("recording demonstrations")?;
+    let ds = demo::record(rc, threads).context("recording demonstrations")?;
     let path = out.join(DATASET_FILE);
     ds.save(&path)
         .with_context(|| format!("writing {}", path.display()))?;

@@ -8,11 +8,12 @@ use anyhow::Context;
 
 use crate::rl::trainer::checkpoint_config;
 use crate::rl::{Trainer, onnx, policy};
+use crate::threads::{Threads, machine_threads};
 
 /// Writes the policy of the checkpoint at `checkpoint` to `out` — the same file the run
 /// exports at that step. The trainer is rebuilt from the config in the checkpoint, so τ_E
 /// (whose statistics the observation normaliser mixes in) is recorded again, or read from
-/// `dataset` when the run trained on a dataset file.
+/// `dataset` when the run trained on a dataset file; a recording runs on the machine's cores.
 pub fn policy_from_checkpoint(
     checkpoint: &Path,
     dataset: Option<&Path>,
@@ -29,7 +30,8 @@ pub fn policy_from_checkpoint(
             d.display()
         );
     }
-    let trainer = Trainer::resume(cfg, checkpoint)
+    let threads = Threads::new(machine_threads()).map_err(anyhow::Error::msg)?;
+    let trainer = Trainer::resume(cfg, checkpoint, &threads)
         .with_context(|| format!("restoring {}", checkpoint.display()))?;
     trainer.export_policy(out)?;
     Ok(())

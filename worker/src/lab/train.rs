@@ -48,8 +48,7 @@ pub fn train_dir(
     progress: &mut dyn TrainProgress,
 ) -> anyhow::Result<TrainOutcome> {
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut trainer = Trainer::new(cfg.clone(), None)?;
-    trainer.set_threads(threads.clone());
+    let mut trainer = Trainer::new(cfg.clone(), None, threads)?;
     let ck = dir.join(CHECKPOINT);
     let metrics_path = dir.join(METRICS);
     if ck.exists() {

@@ -6,6 +6,7 @@ use super::error::TrainError;
 use super::trainer::ExpertData;
 use crate::demo::{Dataset, RecordConfig};
 use crate::sim::{ObsLayout, Scenario, SimConfig};
+use crate::threads::Threads;
 
 /// The simulator config τ_E is recorded with for an experiment on `env`: the same layout,
 /// sensors, agents and rewards, one coalition (the demonstrator drives one), and at least the
@@ -19,18 +20,22 @@ pub fn recording_config(env: &SimConfig) -> SimConfig {
     }
 }
 
-/// Records τ_E for `cfg` with the scripted demonstrator (DESIGN.md §3).
-pub fn record_for(cfg: &ExperimentConfig) -> Result<Dataset, TrainError> {
-    crate::demo::record(&RecordConfig {
-        episodes_per_scenario: cfg.dataset.episodes_per_scenario,
-        seed: cfg.dataset.seed,
-        scenarios: match cfg.dataset.record {
-            DemoSource::Fig4 => Scenario::ALL.to_vec(),
-            DemoSource::Task => Vec::new(),
+/// Records τ_E for `cfg` with the scripted demonstrator (DESIGN.md §3), episodes side by side
+/// on `threads` (the same dataset on any number).
+pub fn record_for(cfg: &ExperimentConfig, threads: &Threads) -> Result<Dataset, TrainError> {
+    crate::demo::record(
+        &RecordConfig {
+            episodes_per_scenario: cfg.dataset.episodes_per_scenario,
+            seed: cfg.dataset.seed,
+            scenarios: match cfg.dataset.record {
+                DemoSource::Fig4 => Scenario::ALL.to_vec(),
+                DemoSource::Task => Vec::new(),
+            },
+            sim: recording_config(&cfg.env),
+            ..RecordConfig::default()
         },
-        sim: recording_config(&cfg.env),
-        ..RecordConfig::default()
-    })
+        threads,
+    )
     .map_err(|e| TrainError::Dataset(e.to_string()))
 }
 
@@ -53,15 +58,18 @@ pub fn from_dataset(ds: &Dataset, env: &SimConfig) -> Result<ExpertData, TrainEr
 }
 
 /// τ_E for `cfg` (the spec's `dataset.path`, else recorded in-process), or `None` when the
-/// algorithm needs none (PPO).
-pub fn load_expert(cfg: &ExperimentConfig) -> Result<Option<ExpertData>, TrainError> {
+/// algorithm needs none (PPO); a recording runs on `threads`.
+pub fn load_expert(
+    cfg: &ExperimentConfig,
+    threads: &Threads,
+) -> Result<Option<ExpertData>, TrainError> {
     if !cfg.algorithm.needs_dataset() {
         return Ok(None);
     }
     let ds = match &cfg.dataset.path {
         Some(p) => Dataset::load(p, &ObsLayout::from_config(&cfg.env))
             .map_err(|e| TrainError::Dataset(format!("{}: {e}", p.display())))?,
-        None => record_for(cfg)?,
+        None => record_for(cfg, threads)?,
     };
     from_dataset(&ds, &cfg.env).map(Some)
 }

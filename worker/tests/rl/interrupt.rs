@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use coalition_worker::interrupt::{self, Probe};
 use coalition_worker::rl::{Algorithm, ExperimentConfig, NullSink, Trainer};
+use coalition_worker::threads::Threads;
 
 fn quick() -> ExperimentConfig {
     ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap()
@@ -28,10 +29,13 @@ fn building_a_trainer_gives_up_when_interrupted() {
             cfg.bc.regularization = 0.0;
             cfg.bc.dagger_rows = 0;
         }
-        let err = interrupt::scoped(stop(), || Trainer::new(cfg.clone(), None)).unwrap_err();
+        let err = interrupt::scoped(stop(), || {
+            Trainer::new(cfg.clone(), None, &Threads::new(2).unwrap())
+        })
+        .unwrap_err();
         assert!(err.to_string().contains("interrupted"), "{alg:?}: {err}");
         // Without a probe the same build succeeds.
-        Trainer::new(cfg, None).unwrap();
+        Trainer::new(cfg, None, &Threads::single()).unwrap();
     }
 }
 
@@ -39,8 +43,7 @@ fn building_a_trainer_gives_up_when_interrupted() {
 fn the_bc_warm_start_gives_up_when_interrupted_even_on_a_pool_thread() {
     let cfg = quick();
     assert!(cfg.bc.pretrain_updates > 0);
-    let mut t = Trainer::new(cfg, None).unwrap();
-    t.set_threads(coalition_worker::threads::Threads::new(2).unwrap());
+    let mut t = Trainer::new(cfg, None, &Threads::new(2).unwrap()).unwrap();
     let err = interrupt::scoped(stop(), || t.run_iteration(&mut NullSink)).unwrap_err();
     assert!(err.to_string().contains("interrupted"), "{err}");
     assert_eq!(t.iteration(), 0);

@@ -7,6 +7,7 @@ use coalition_worker::rl::{
     Algorithm, DiscriminatorConfig, ExperimentConfig, ExpertData, NullSink, Trainer, VecSink, keys,
 };
 use coalition_worker::sim::TargetSelection;
+use coalition_worker::threads::Threads;
 
 /// 5 completed demonstrations per Fig. 4 scenario (20 in all), default simulator.
 pub fn expert() -> &'static ExpertData {
@@ -14,7 +15,8 @@ pub fn expert() -> &'static ExpertData {
     E.get_or_init(|| {
         let mut cfg = ExperimentConfig::default();
         cfg.dataset.episodes_per_scenario = 5;
-        let ds = coalition_worker::rl::data::record_for(&cfg).expect("recording τ_E");
+        let ds = coalition_worker::rl::data::record_for(&cfg, &Threads::single())
+            .expect("recording τ_E");
         coalition_worker::rl::data::from_dataset(&ds, &cfg.env).unwrap()
     })
 }
@@ -164,7 +166,7 @@ fn on_seed(base: &ExperimentConfig, expert: &Option<ExpertData>, seed: u64) -> T
 #[test]
 fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
     let base = ExperimentConfig::from_toml_str(include_str!("../../../specs/quick.toml")).unwrap();
-    let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
+    let expert = coalition_worker::rl::data::load_expert(&base, &Threads::single()).unwrap();
     let train = |seed: u64| {
         let mut t = on_seed(&base, &expert, seed);
         let untrained = t.evaluate(10, 99, false).unwrap().summary;
@@ -213,7 +215,7 @@ fn iadrl_completes_the_two_target_task_on_unchosen_seeds() {
 fn bc_with_dagger_and_the_route_hint_reaches_random_targets_on_unchosen_seeds() {
     let base =
         ExperimentConfig::from_toml_str(include_str!("../../../specs/random-hint.toml")).unwrap();
-    let expert = coalition_worker::rl::data::load_expert(&base).unwrap();
+    let expert = coalition_worker::rl::data::load_expert(&base, &Threads::single()).unwrap();
     let train = |seed: u64| {
         let mut t = on_seed(&base, &expert, seed);
         let untrained = t.evaluate(20, 99, false).unwrap().summary;

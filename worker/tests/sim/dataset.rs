@@ -2,13 +2,17 @@
 
 use coalition_worker::demo::{Dataset, DatasetError, RecordConfig, record};
 use coalition_worker::sim::{ObsLayout, SimConfig};
+use coalition_worker::threads::Threads;
 
 fn small(seed: u64) -> Dataset {
-    record(&RecordConfig {
-        episodes_per_scenario: 1,
-        seed,
-        ..RecordConfig::default()
-    })
+    record(
+        &RecordConfig {
+            episodes_per_scenario: 1,
+            seed,
+            ..RecordConfig::default()
+        },
+        &Threads::single(),
+    )
     .expect("recorded")
 }
 

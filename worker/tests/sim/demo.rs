@@ -1,15 +1,19 @@
 //! The scripted demonstrator completes the four Fig. 4 scenarios.
 
-use coalition_worker::demo::{RecordConfig, record};
-use coalition_worker::sim::Scenario;
+use coalition_worker::demo::{RecordConfig, episode_seed, record, run_episode};
+use coalition_worker::sim::{Scenario, SimConfig, TargetSelection};
+use coalition_worker::threads::Threads;
 
 #[test]
 fn demonstrator_completes_scenarios_a_to_d() {
-    let ds = record(&RecordConfig {
-        episodes_per_scenario: 10,
-        seed: 2024,
-        ..RecordConfig::default()
-    })
+    let ds = record(
+        &RecordConfig {
+            episodes_per_scenario: 10,
+            seed: 2024,
+            ..RecordConfig::default()
+        },
+        &Threads::new(2).unwrap(),
+    )
     .expect("recorded");
     assert_eq!(ds.summary().len(), 4);
     for (s, sc) in ds.summary().iter().zip(Scenario::ALL) {
@@ -34,18 +38,85 @@ fn demonstrator_completes_scenarios_a_to_d() {
 
 #[test]
 fn demonstrator_also_completes_the_complex_layout() {
-    let ds = record(&RecordConfig {
-        episodes_per_scenario: 3,
-        seed: 7,
-        sim: coalition_worker::sim::SimConfig {
-            layout: coalition_worker::sim::Layout::Complex,
-            ..Default::default()
+    let ds = record(
+        &RecordConfig {
+            episodes_per_scenario: 3,
+            seed: 7,
+            sim: SimConfig {
+                layout: coalition_worker::sim::Layout::Complex,
+                ..Default::default()
+            },
+            ..RecordConfig::default()
         },
-        ..RecordConfig::default()
-    })
+        &Threads::single(),
+    )
     .expect("recorded");
     for s in ds.summary() {
         assert_eq!((s.successes, s.attempts), (3, 3), "{s:?}");
     }
     assert!(ds.episodes().iter().all(|e| e.collisions == 0));
+}
+
+/// Attempts played side by side are taken in attempt order and stop where one thread stops:
+/// on one, two and three threads, the dataset of playing the attempts one by one, attempt
+/// counts included. Episodes cut at 400 steps fail now and then (scenarios a and b reach their
+/// 6 episodes after 11 and 17 attempts, c and d run out), so the stop point depends on which
+/// attempts failed.
+#[test]
+fn recording_on_several_threads_gives_one_threads_dataset() {
+    let rc = RecordConfig {
+        episodes_per_scenario: 6,
+        seed: 11,
+        sim: SimConfig {
+            max_steps: 400,
+            ..Default::default()
+        },
+        ..RecordConfig::default()
+    };
+    // One by one: (attempts, seeds of the kept episodes) per scenario.
+    let expected: Vec<(u32, Vec<u64>)> = Scenario::ALL
+        .iter()
+        .enumerate()
+        .map(|(si, &scenario)| {
+            let cfg = SimConfig {
+                targets: TargetSelection::Scenario { scenario },
+                ..rc.sim.clone()
+            };
+            let (mut attempts, mut kept) = (0, Vec::new());
+            while kept.len() < rc.episodes_per_scenario && attempts < 3 * rc.episodes_per_scenario {
+                let seed = episode_seed(rc.seed, si, attempts);
+                attempts += 1;
+                if run_episode(&cfg, seed).unwrap().info.success {
+                    kept.push(seed);
+                }
+            }
+            (attempts as u32, kept)
+        })
+        .collect();
+    assert!(
+        expected
+            .iter()
+            .any(|(n, kept)| kept.len() == rc.episodes_per_scenario && *n as usize > kept.len()),
+        "no scenario reached its episodes after a failure, so the test shows nothing: {expected:?}"
+    );
+    for threads in [1, 2, 3] {
+        let ds = record(&rc, &Threads::new(threads).unwrap()).expect("recorded");
+        let got: Vec<(u32, Vec<u64>)> = ds
+            .summary()
+            .iter()
+            .zip(Scenario::ALL)
+            .map(|(s, sc)| {
+                let seeds = ds
+                    .episodes()
+                    .iter()
+                    .filter(|e| e.scenario.as_deref() == Some(sc.name()));
+                (s.attempts, seeds.map(|e| e.seed).collect())
+            })
+            .collect();
+        assert_eq!(got, expected, "{threads} threads");
+        if threads > 1 {
+            let one = record(&rc, &Threads::single()).unwrap();
+            assert_eq!(ds, one, "{threads} threads: the rows differ");
+        }
+    }
 }

@@ -134,10 +134,11 @@ impl Trainer {
 
     /// A trainer on the simulator for `cfg`. τ_E is `dataset` when given (checked against the
     /// observation layout), else the spec's `dataset.path`, else recorded in-process with the
-    /// scripted demonstrator; PPO needs none.
+    /// scripted demonstrator; PPO needs none. It records and trains on `threads`.
     pub fn new(
         cfg: ExperimentConfig,
         dataset: Option<crate::demo::Dataset>,
+        threads: &Threads,
     ) -> Result<Self, TrainError> {
         cfg.validate()?;
         let expert = match dataset {
@@ -145,15 +146,21 @@ impl Trainer {
                 Some(crate::rl::data::from_dataset(&ds, &cfg.env)?)
             }
             Some(_) => None,
-            None => crate::rl::data::load_expert(&cfg)?,
+            None => crate::rl::data::load_expert(&cfg, threads)?,
         };
-        Self::for_sim(cfg, expert)
+        let mut t = Self::for_sim(cfg, expert)?;
+        t.set_threads(threads.clone());
+        Ok(t)
     }
 
     /// [`Trainer::new`] (recording or loading τ_E as it does), then the state of the
     /// checkpoint at `path`.
-    pub fn resume(cfg: ExperimentConfig, path: &Path) -> Result<Self, TrainError> {
-        let mut t = Self::new(cfg, None)?;
+    pub fn resume(
+        cfg: ExperimentConfig,
+        path: &Path,
+        threads: &Threads,
+    ) -> Result<Self, TrainError> {
+        let mut t = Self::new(cfg, None, threads)?;
         t.load_checkpoint(path)?;
         Ok(t)
     }
