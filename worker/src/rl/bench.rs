@@ -1,6 +1,6 @@
 //! Trainer benchmarks (`coalition bench train`): one PPO minibatch update at the paper's
-//! sizes, through the same code path as training ([`super::ppo::update_sharded`]: one
-//! gradient shard per thread).
+//! sizes, through the same code path as training ([`super::ppo::update_sharded`], cut into
+//! pieces as a run on these threads cuts it).
 
 use std::time::Instant;
 
@@ -12,7 +12,7 @@ use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{self, Minibatch};
 use super::rng::Rng;
-use crate::threads::{Threads, split_ranges};
+use crate::threads::Threads;
 
 /// Result of [`ppo_update`].
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -27,7 +27,7 @@ pub struct UpdateBench {
     pub ms: f64,
     /// Achieved GFLOP/s against the dense-layer FLOP count.
     pub gflops: f64,
-    /// Threads (one gradient shard each).
+    /// Threads (the run's gradient shards).
     pub threads: usize,
 }
 
@@ -39,7 +39,8 @@ pub fn update_flops(obs: usize, batch: usize, hidden: usize, act: usize) -> f64 
 }
 
 /// Times `iters` PPO minibatch updates (after `warmup`) of a 3 × `hidden` policy and critic
-/// on random data of `batch` rows, cut into one gradient shard per thread.
+/// on random data of `batch` rows, cut into pieces as a run with one gradient shard per thread
+/// and no BC term cuts it ([`ppo::pieces`]).
 pub fn ppo_update(
     obs: usize,
     batch: usize,
@@ -57,7 +58,8 @@ pub fn ppo_update(
     let mut opt = AdamW::for_vars(&vars, 3e-4, 1e-5, 0.0);
     let dev = &Device::Cpu;
     let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
-    let shards = split_ranges(batch, threads.count())
+    let (ranges, split_nets) = ppo::pieces(batch, threads.count(), false);
+    let shards = ranges
         .into_iter()
         .map(|rows| -> candle_core::Result<Minibatch> {
             let b = rows.len();
@@ -77,11 +79,25 @@ pub fn ppo_update(
         ..PpoConfig::default()
     };
     for _ in 0..warmup {
-        ppo::update_sharded(&policy, &critic, &mut opt, &shards, &p, threads)?;
+        ppo::update_sharded(
+            &policy,
+            &critic,
+            &mut opt,
+            (&shards, split_nets),
+            &p,
+            threads,
+        )?;
     }
     let t = Instant::now();
     for _ in 0..iters {
-        ppo::update_sharded(&policy, &critic, &mut opt, &shards, &p, threads)?;
+        ppo::update_sharded(
+            &policy,
+            &critic,
+            &mut opt,
+            (&shards, split_nets),
+            &p,
+            threads,
+        )?;
     }
     let ms = t.elapsed().as_secs_f64() * 1e3 / iters.max(1) as f64;
     Ok(UpdateBench {

@@ -220,7 +220,17 @@ struct Totals {
     expert_elems: usize,
 }
 
-/// One shard's gradients and its parts of the minibatch's figures.
+/// The part of a shard's loss one piece of work takes: both networks' (the plain step), or
+/// one network's. The policy and the critic share no parameter, so one network's part of the
+/// loss gives that network's whole gradient, and the two parts can run side by side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Both,
+    Policy,
+    Critic,
+}
+
+/// One piece's gradients and its parts of the minibatch's figures.
 struct ShardStep {
     grads: GradStore,
     policy_loss: f64,
@@ -229,8 +239,8 @@ struct ShardStep {
     clip_frac: f64,
 }
 
-/// The loss of one shard (its sums over the minibatch's totals) and its gradients. The
-/// entropy bonus, which does not depend on the rows, is in the first shard only.
+/// `part` of the loss of one shard (its sums over the minibatch's totals) and its gradients.
+/// The entropy bonus, which does not depend on the rows, is in the first shard only.
 fn shard_step(
     policy: &Policy,
     critic: &Mlp,
@@ -238,16 +248,37 @@ fn shard_step(
     totals: Totals,
     entropy: Option<&Tensor>,
     p: &PpoConfig,
+    part: Part,
 ) -> candle_core::Result<ShardStep> {
+    let value = || -> candle_core::Result<Tensor> {
+        let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
+        let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
+        value_loss_over(&new_v, &mb.old_values, &mb.returns, vclip, totals.rows)
+    };
+    if part == Part::Critic {
+        let vl = value()?;
+        return Ok(ShardStep {
+            grads: vl.affine(p.vf_coef, 0.0)?.backward()?,
+            policy_loss: 0.0,
+            value_loss: vl.to_scalar::<f32>()? as f64,
+            approx_kl: 0.0,
+            clip_frac: 0.0,
+        });
+    }
     let mean = policy.net.forward(&mb.obs)?;
     let new_logp = gaussian::log_prob(&mean, policy.log_std.as_tensor(), &mb.actions)?;
     let pl = clipped_policy_loss_over(&new_logp, &mb.old_logp, &mb.adv, p.clip_coef, totals.rows)?;
-    let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
-    let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
-    let vl = value_loss_over(&new_v, &mb.old_values, &mb.returns, vclip, totals.rows)?;
     let mut loss = match entropy {
-        Some(e) => ((&pl.loss - e.affine(p.ent_coef, 0.0)?)? + vl.affine(p.vf_coef, 0.0)?)?,
-        None => (&pl.loss + vl.affine(p.vf_coef, 0.0)?)?,
+        Some(e) => (&pl.loss - e.affine(p.ent_coef, 0.0)?)?,
+        None => pl.loss.clone(),
+    };
+    let vl = match part {
+        Part::Both => {
+            let vl = value()?;
+            loss = (loss + vl.affine(p.vf_coef, 0.0)?)?;
+            Some(vl)
+        }
+        _ => None,
     };
     if let Some((eo, ea, coef)) = &mb.expert {
         let bc = mean_over(&(policy.net.forward(eo)? - ea)?.sqr()?, totals.expert_elems)?;
@@ -256,7 +287,10 @@ fn shard_step(
     Ok(ShardStep {
         grads: loss.backward()?,
         policy_loss: pl.loss.to_scalar::<f32>()? as f64,
-        value_loss: vl.to_scalar::<f32>()? as f64,
+        value_loss: match vl {
+            Some(vl) => vl.to_scalar::<f32>()? as f64,
+            None => 0.0,
+        },
         approx_kl: pl.approx_kl,
         clip_frac: pl.clip_frac,
     })
@@ -268,15 +302,17 @@ fn shard_step(
 /// followed by `critic.vars()`.
 ///
 /// The minibatch comes as `shards` (rows split between them, expert rows too): each shard's
-/// forward and backward pass runs on its own thread, the gradients are summed in shard order,
-/// then one optimiser step. The loss is a sum over rows, so this is the minibatch's gradient,
-/// and one shard is the plain minibatch step. The result depends on the number of shards
-/// (float sums in another order), never on the number of threads.
+/// forward and backward pass runs on its own thread — with `split_nets`, the policy's and the
+/// critic's passes of a shard as two pieces of work — the gradients are summed in piece order,
+/// then one optimiser step. The loss is a sum over rows and networks, so this is the
+/// minibatch's gradient, and one shard without the split is the plain minibatch step. The
+/// result depends on the number of shards and the split (float sums in another order), never
+/// on the number of threads.
 pub fn update_sharded(
     policy: &Policy,
     critic: &Mlp,
     opt: &mut AdamW,
-    shards: &[Minibatch],
+    (shards, split_nets): (&[Minibatch], bool),
     p: &PpoConfig,
     threads: &Threads,
 ) -> candle_core::Result<StepStats> {
@@ -291,28 +327,45 @@ pub fn update_sharded(
     step_sharded(
         learner,
         totals,
-        shards.len(),
-        |i| Ok(shards[i].clone()),
+        (shards.len(), split_nets),
+        |i, _| Ok(shards[i].clone()),
         p,
         threads,
     )
 }
 
-/// [`update_sharded`] with shard `i` of `count` made by `shard(i)` on the thread that runs
-/// its passes: the training loop's shards gather and normalise their own rows, so that
-/// assembling a minibatch is not a serial part of every step.
+/// [`update_sharded`] with shard `i` of `count` made by `shard(i, part)` on the thread that
+/// runs its passes: the training loop's shards gather and normalise their own rows (a critic's
+/// piece needs no expert rows), so that assembling a minibatch is not a serial part of every
+/// step.
 fn step_sharded(
     (policy, critic, opt): (&Policy, &Mlp, &mut AdamW),
     totals: Totals,
-    count: usize,
-    shard: impl Fn(usize) -> candle_core::Result<Minibatch> + Sync,
+    (count, split_nets): (usize, bool),
+    shard: impl Fn(usize, Part) -> candle_core::Result<Minibatch> + Sync,
     p: &PpoConfig,
     threads: &Threads,
 ) -> candle_core::Result<StepStats> {
     let entropy = gaussian::entropy(policy.log_std.as_tensor())?;
-    let steps = threads.map((0..count).collect(), |i| {
-        let mb = shard(i)?;
-        shard_step(policy, critic, &mb, totals, (i == 0).then_some(&entropy), p)
+    let parts: &[Part] = if split_nets {
+        &[Part::Policy, Part::Critic]
+    } else {
+        &[Part::Both]
+    };
+    let pieces = (0..count)
+        .flat_map(|i| parts.iter().map(move |&part| (i, part)))
+        .collect();
+    let steps = threads.map(pieces, |(i, part)| {
+        let mb = shard(i, part)?;
+        shard_step(
+            policy,
+            critic,
+            &mb,
+            totals,
+            (i == 0).then_some(&entropy),
+            p,
+            part,
+        )
     });
     let mut vars = policy.vars();
     vars.extend(critic.vars());
@@ -374,6 +427,23 @@ pub(crate) fn sum_grads(
 /// The fewest rows a gradient shard gets: below this a shard's passes are mostly per-op
 /// overhead, and a one-row matmul takes gemm's matrix–vector path.
 const MIN_SHARD_ROWS: usize = 32;
+
+/// How a PPO minibatch of `rows` rows is cut for a run of `shards` gradient shards: row
+/// ranges, and whether each range's policy and critic passes are pieces of their own.
+///
+/// Without the BC term the two networks' passes cost the same, so the minibatch is cut into
+/// the networks first and into rows only beyond two pieces: ⌈shards / 2⌉ row ranges, each
+/// twice as tall as `shards` ranges would be, and at two shards no gradient to sum (the
+/// networks' are disjoint). With the BC term the policy's passes cost twice the critic's
+/// (its forward on the expert rows too), and the rows are cut into `shards` ranges as D's are.
+/// One shard and two give the same step without the BC term.
+pub(crate) fn pieces(rows: usize, shards: usize, bc: bool) -> (Vec<std::ops::Range<usize>>, bool) {
+    if bc {
+        (shard_ranges(rows, shards), false)
+    } else {
+        (shard_ranges(rows, shards.div_ceil(2)), true)
+    }
+}
 
 /// `0..rows` cut into `shards` gradient shards, none under [`MIN_SHARD_ROWS`] rows.
 pub(crate) fn shard_ranges(rows: usize, shards: usize) -> Vec<std::ops::Range<usize>> {
@@ -467,9 +537,9 @@ pub(crate) fn update(
                 rows: b,
                 expert_elems: expert.as_ref().map_or(0, |_| b * a),
             };
-            let ranges = shard_ranges(b, learner.shards);
+            let (ranges, split_nets) = pieces(b, learner.shards, expert.is_some());
             let dev = &Device::Cpu;
-            let shard = |i: usize| -> candle_core::Result<Minibatch> {
+            let shard = |i: usize, part: Part| -> candle_core::Result<Minibatch> {
                 let r = ranges[i].clone();
                 let (rows, n) = (&chunk[r.clone()], r.len());
                 let gather = |v: &[f32], w: usize| -> Vec<f32> {
@@ -481,7 +551,7 @@ pub(crate) fn update(
                 };
                 Ok(Minibatch {
                     expert: match &expert {
-                        Some((bc, idx, coef)) => {
+                        Some((bc, idx, coef)) if part != Part::Critic => {
                             let (eo, ea) = bc.rows(&idx[r.clone()]);
                             Some((
                                 Tensor::from_vec(eo, (n, d), dev)?,
@@ -489,7 +559,7 @@ pub(crate) fn update(
                                 *coef,
                             ))
                         }
-                        None => None,
+                        _ => None,
                     },
                     obs: Tensor::from_vec(gather(&ro.obs, d), (n, d), dev)?,
                     actions: Tensor::from_vec(gather(&ro.act_raw, a), (n, a), dev)?,
@@ -503,7 +573,7 @@ pub(crate) fn update(
             let st = step_sharded(
                 (learner.policy, learner.critic, opt),
                 totals,
-                ranges.len(),
+                (ranges.len(), split_nets),
                 shard,
                 p,
                 learner.threads,

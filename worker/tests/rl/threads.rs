@@ -56,8 +56,9 @@ fn shards_not_threads_decide_the_result() {
     assert_ne!(two_shards, run(1, 1));
 }
 
-/// One PPO step from the same networks on the same rows, whole and as 3 shards on 2 threads:
-/// the same update up to float summation order.
+/// One PPO step from the same networks on the same rows, whole and as 3 shards on 2 threads,
+/// each with the policy's and the critic's passes together or as pieces of their own: the
+/// same update up to float summation order, and the same bits on any number of threads.
 #[test]
 fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
     use candle_core::{Device, Tensor};
@@ -99,7 +100,7 @@ fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
             )),
         }
     };
-    let step = |shards: Vec<Minibatch>, threads: usize| -> (Vec<f32>, ppo::StepStats) {
+    let step = |shards: Vec<Minibatch>, threads: usize, split_nets: bool| {
         let mut init = Rng::new(5);
         let policy = Policy::new(obs, &[16, 16], act, -0.5, &mut init).unwrap();
         let critic = Mlp::new(obs, &[16, 16], 1, 1.0, &mut init).unwrap();
@@ -110,8 +111,9 @@ fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
         let mut opt = AdamW::for_vars(&vars, 1.0, 1.0, 0.0);
         let p = coalition_worker::rl::PpoConfig::default();
         let t = Threads::new(threads).unwrap();
-        let st = ppo::update_sharded(&policy, &critic, &mut opt, &shards, &p, &t).unwrap();
-        let params = vars
+        let st =
+            ppo::update_sharded(&policy, &critic, &mut opt, (&shards, split_nets), &p, &t).unwrap();
+        let params: Vec<f32> = vars
             .iter()
             .flat_map(|v| {
                 v.as_tensor()
@@ -123,22 +125,42 @@ fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
             .collect();
         (params, st)
     };
-    let (whole, s1) = step(vec![batch(0..rows)], 1);
-    let (sharded, s3) = step(split_ranges(rows, 3).into_iter().map(batch).collect(), 2);
-    let worst = whole
-        .iter()
-        .zip(&sharded)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0f32, f32::max);
-    assert!(worst < 1e-5, "parameters differ by {worst}");
-    for (a, b) in [
-        (s1.policy_loss, s3.policy_loss),
-        (s1.value_loss, s3.value_loss),
-        (s1.approx_kl, s3.approx_kl),
-        (s1.clip_frac, s3.clip_frac),
-        (s1.grad_norm, s3.grad_norm),
-        (s1.entropy, s3.entropy),
-    ] {
-        assert!((a - b).abs() <= 1e-5 * a.abs().max(1.0), "{a} vs {b}");
+    let three = || {
+        split_ranges(rows, 3)
+            .into_iter()
+            .map(batch)
+            .collect::<Vec<_>>()
+    };
+    let (whole, s1) = step(vec![batch(0..rows)], 1, false);
+    for (threads, split_nets) in [(2, false), (2, true), (1, true)] {
+        let (sharded, s3) = step(three(), threads, split_nets);
+        let worst = whole
+            .iter()
+            .zip(&sharded)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst < 1e-5,
+            "split {split_nets}: parameters differ by {worst}"
+        );
+        for (a, b) in [
+            (s1.policy_loss, s3.policy_loss),
+            (s1.value_loss, s3.value_loss),
+            (s1.approx_kl, s3.approx_kl),
+            (s1.clip_frac, s3.clip_frac),
+            (s1.grad_norm, s3.grad_norm),
+            (s1.entropy, s3.entropy),
+        ] {
+            assert!(
+                (a - b).abs() <= 1e-5 * a.abs().max(1.0),
+                "split {split_nets}: {a} vs {b}"
+            );
+        }
     }
+    let split_whole = |threads| step(vec![batch(0..rows)], threads, true).0;
+    assert_eq!(
+        split_whole(2),
+        split_whole(1),
+        "the split on two threads and on one"
+    );
 }
