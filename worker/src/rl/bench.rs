@@ -78,7 +78,7 @@ pub fn ppo_update(
         ent_coef: 0.0,
         ..PpoConfig::default()
     };
-    for _ in 0..warmup {
+    let mut update = || {
         ppo::update_sharded(
             &policy,
             &critic,
@@ -86,18 +86,14 @@ pub fn ppo_update(
             (&shards, split_nets),
             &p,
             threads,
-        )?;
+        )
+    };
+    for _ in 0..warmup {
+        update()?;
     }
     let t = Instant::now();
     for _ in 0..iters {
-        ppo::update_sharded(
-            &policy,
-            &critic,
-            &mut opt,
-            (&shards, split_nets),
-            &p,
-            threads,
-        )?;
+        update()?;
     }
     let ms = t.elapsed().as_secs_f64() * 1e3 / iters.max(1) as f64;
     Ok(UpdateBench {
