@@ -15,6 +15,8 @@ use std::sync::{Arc, Mutex, Once, RwLock};
 
 use rayon::prelude::*;
 
+use crate::interrupt;
+
 /// The threads of one process. Cheap to clone (the pool is shared).
 #[derive(Clone)]
 pub struct Threads {
@@ -96,9 +98,16 @@ impl Threads {
     /// pool's threads: called from outside, the caller's thread would be one more thread
     /// competing for the cores with pool threads that spin between parallel sections (a
     /// paper-setting run on two threads was slower than on one).
+    ///
+    /// Work handed to the pool — here, in [`team`](Self::team) and in [`map`](Self::map) —
+    /// sees the caller's interrupt probe ([`crate::interrupt::scoped`]) on whichever thread
+    /// runs it, so that a long loop there gives up when the caller's job is stopped.
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         match &self.pool {
-            Some(pool) => pool.install(f),
+            Some(pool) => {
+                let probe = interrupt::current();
+                pool.install(|| interrupt::scoped(probe, f))
+            }
             None => f(),
         }
     }
@@ -108,7 +117,10 @@ impl Threads {
     /// [`SpinBarrier`]; returns when all have. Without a pool, `f(0)` on the caller.
     pub fn team<R: Send>(&self, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
         match &self.pool {
-            Some(pool) => pool.broadcast(|ctx| f(ctx.index())),
+            Some(pool) => {
+                let probe = interrupt::current();
+                pool.broadcast(|ctx| interrupt::scoped(probe.clone(), || f(ctx.index())))
+            }
             None => vec![f(0)],
         }
     }
@@ -211,6 +223,8 @@ impl Threads {
     pub fn map<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
         match &self.pool {
             Some(pool) if items.len() > 1 => {
+                let probe = interrupt::current();
+                let f = |item| interrupt::scoped(probe.clone(), || f(item));
                 pool.install(|| items.into_par_iter().map(f).collect())
             }
             _ => items.into_iter().map(f).collect(),
@@ -302,6 +316,28 @@ pub fn split_ranges(len: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Whichever pool thread runs a piece of work sees the caller's interrupt probe: a
+    /// team's lead need not be the thread the caller's iteration runs on (the BC warm start
+    /// once missed a cancel that way, now and then).
+    #[test]
+    fn work_on_the_pool_sees_the_callers_interrupt_probe() {
+        let threads = Threads::new(2).unwrap();
+        let stop: interrupt::Probe = Arc::new(|| true);
+        interrupt::scoped(Some(stop), || {
+            for _ in 0..20 {
+                assert!(threads.install(interrupt::requested), "install");
+                assert_eq!(
+                    threads.team(|_| interrupt::requested()),
+                    [true, true],
+                    "team"
+                );
+                let seen = threads.map((0..8).collect(), |_: usize| interrupt::requested());
+                assert!(seen.iter().all(|&s| s), "map: {seen:?}");
+            }
+        });
+        assert_eq!(threads.team(|_| interrupt::requested()), [false, false]);
+    }
 
     #[test]
     fn map_keeps_the_order_on_any_pool() {

@@ -193,9 +193,7 @@ impl Trainer {
         sink: &mut dyn MetricSink,
     ) -> Result<IterationSummary, TrainError> {
         let threads = self.threads.clone();
-        // The pool's thread honours the caller's interrupt (the BC warm start is long).
-        let probe = crate::interrupt::current();
-        threads.install(|| crate::interrupt::scoped(probe, || self.iterate(sink)))
+        threads.install(|| self.iterate(sink))
     }
 
     /// [`run_iteration`](Self::run_iteration), on the calling thread.
