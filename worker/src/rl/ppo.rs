@@ -613,3 +613,21 @@ pub(crate) fn update(
         },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Without the BC term a minibatch is cut into the two networks first (one and two shards
+    /// give one full-height range), rows only beyond; with it, rows as D's are.
+    #[test]
+    // A one-range `Vec` is what `pieces` returns, not a mistaken range of a Vec.
+    #[allow(clippy::single_range_in_vec_init)]
+    fn pieces_cut_the_networks_before_the_rows_without_the_bc_term() {
+        assert_eq!(pieces(256, 1, false), (vec![0..256], true));
+        assert_eq!(pieces(256, 2, false), (vec![0..256], true));
+        assert_eq!(pieces(256, 4, false), (vec![0..128, 128..256], true));
+        assert_eq!(pieces(256, 2, true), (vec![0..128, 128..256], false));
+        assert_eq!(pieces(256, 1, true), (vec![0..256], false));
+    }
+}

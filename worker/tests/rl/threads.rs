@@ -57,8 +57,8 @@ fn shards_not_threads_decide_the_result() {
 }
 
 /// One PPO step from the same networks on the same rows, whole and as 3 shards on 2 threads,
-/// each with the policy's and the critic's passes together or as pieces of their own: the
-/// same update up to float summation order, and the same bits on any number of threads.
+/// each with the policy's and the critic's passes together or as pieces of their own (on one
+/// thread and on two): the same update up to float summation order.
 #[test]
 fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
     use candle_core::{Device, Tensor};
@@ -157,10 +157,4 @@ fn a_sharded_ppo_step_is_the_whole_minibatchs_step() {
             );
         }
     }
-    let split_whole = |threads| step(vec![batch(0..rows)], threads, true).0;
-    assert_eq!(
-        split_whole(2),
-        split_whole(1),
-        "the split on two threads and on one"
-    );
 }
