@@ -79,8 +79,8 @@ const CLAIM_PICK_SQLITE: &str = "SELECT c.jid FROM (
 
 /// The same choice on PostgreSQL, where claims run side by side: the chosen tenant's row is
 /// locked (`FOR UPDATE OF t`), so its running count cannot pass its cap between the choice
-/// and the UPDATE, and a tenant another claim holds is skipped (`SKIP LOCKED`), so claimers
-/// do not queue behind each other.
+/// and the UPDATE. The first try skips a tenant another claim holds (`SKIP LOCKED`), so
+/// claimers do not queue behind each other; see [`Queue::claim`] for when it waits instead.
 const CLAIM_PICK_POSTGRES: &str = "SELECT j.id FROM tenants t
     CROSS JOIN LATERAL (
         SELECT e.id, e.priority, e.created_at FROM experiments e
@@ -89,7 +89,15 @@ const CLAIM_PICK_POSTGRES: &str = "SELECT j.id FROM tenants t
     WHERE t.running < t.max_running
     ORDER BY t.running, j.priority DESC, j.created_at, j.id
     LIMIT 1
-    FOR UPDATE OF t SKIP LOCKED";
+    FOR UPDATE OF t";
+
+/// Whether any tenant under its cap has a ready job (binds: now), read without locks.
+const CLAIMABLE_POSTGRES: &str = "SELECT EXISTS (SELECT 1 FROM tenants t
+    JOIN experiments e ON e.tenant_id = t.id
+    WHERE t.running < t.max_running AND e.state = 'queued' AND e.scheduled_at <= $1)";
+
+/// How many times a PostgreSQL claim that lost its job to a concurrent one tries again.
+const CLAIM_ROUNDS_POSTGRES: usize = 8;
 
 /// A claimed job.
 #[derive(Debug, Clone)]
@@ -140,18 +148,52 @@ impl Queue {
         self.cfg.lease_ttl.as_millis() as i64
     }
 
-    /// Claims the next job for `worker_id` in one atomic statement, or `None`.
+    /// Claims the next job for `worker_id`, each try one atomic statement, or `None` when no
+    /// tenant under its cap has a ready job.
+    ///
+    /// On PostgreSQL a skipping pick finds nothing while another claim holds the only tenant
+    /// with work, so an empty first try is checked against the queue: if something is
+    /// claimable, the claim is tried again waiting for the lock. A waiting try can still come
+    /// back empty — it waited for a claim that took its job, and one statement keeps its
+    /// snapshot — but every such round means another claim succeeded, so a few suffice.
     pub async fn claim(&self, worker_id: &str) -> Result<Option<Lease>> {
         let now = self.store.now_ms();
+        match self.store.backend() {
+            Backend::Sqlite => {
+                let sql = format!(
+                    "{CLAIM_SET} WHERE state = 'queued' AND id = ({CLAIM_PICK_SQLITE}) RETURNING {COLUMNS}"
+                );
+                self.claim_with(&sql, now, worker_id).await
+            }
+            Backend::Postgres => {
+                let pick = |lock: &str| {
+                    format!(
+                        "WITH pick AS ({CLAIM_PICK_POSTGRES}{lock}) {CLAIM_SET} WHERE state = 'queued' AND id = (SELECT id FROM pick) RETURNING {COLUMNS}"
+                    )
+                };
+                let (skipping, waiting) = (pick(" SKIP LOCKED"), pick(""));
+                let mut sql = &skipping;
+                for _ in 0..CLAIM_ROUNDS_POSTGRES {
+                    if let Some(lease) = self.claim_with(sql, now, worker_id).await? {
+                        return Ok(Some(lease));
+                    }
+                    let claimable: bool = sqlx::query_scalar(CLAIMABLE_POSTGRES)
+                        .bind(now)
+                        .fetch_one(self.store.writer())
+                        .await?;
+                    if !claimable {
+                        return Ok(None);
+                    }
+                    sql = &waiting;
+                }
+                Ok(None)
+            }
+        }
+    }
+
+    /// Runs one claim statement (binds: token, now, ttl, worker).
+    async fn claim_with(&self, sql: &str, now: i64, worker_id: &str) -> Result<Option<Lease>> {
         let token = LeaseToken::from(format!("lease_{}", random_hex(16)));
-        let sql = match self.store.backend() {
-            Backend::Sqlite => format!(
-                "{CLAIM_SET} WHERE state = 'queued' AND id = ({CLAIM_PICK_SQLITE}) RETURNING {COLUMNS}"
-            ),
-            Backend::Postgres => format!(
-                "WITH pick AS ({CLAIM_PICK_POSTGRES}) {CLAIM_SET} WHERE state = 'queued' AND id = (SELECT id FROM pick) RETURNING {COLUMNS}"
-            ),
-        };
         let row = sqlx::query_as::<_, Experiment>(sqlx::AssertSqlSafe(sql))
             .bind(&token)
             .bind(now)

@@ -359,6 +359,42 @@ async fn concurrent_claimers_never_get_the_same_job(t) {
 }}
 
 store_test! {
+async fn a_claim_waits_for_a_tenant_another_claim_holds(t) {
+    let a = tenant(&t, "a", 1000, 1000).await;
+    let first = submit(&t, &a, "first", 1).await;
+    let second = submit(&t, &a, "second", 0).await;
+    // Do what a concurrent claim does, holding its locks a while: on PostgreSQL the tenant's
+    // row, on SQLite the write lock; then it takes the first job away.
+    let mut holder = t.store().writer().acquire().await.unwrap();
+    match t.store().backend() {
+        Backend::Postgres => {
+            holder.execute("BEGIN").await.unwrap();
+            holder
+                .execute("SELECT id FROM tenants FOR UPDATE")
+                .await
+                .unwrap();
+        }
+        Backend::Sqlite => {
+            holder.execute("BEGIN IMMEDIATE").await.unwrap();
+        }
+    }
+    let q = t.queue.clone();
+    let claim = tokio::spawn(async move { q.claim("w").await.unwrap() });
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    assert!(!claim.is_finished(), "the claim gave up while jobs were queued");
+    let take_first = format!("UPDATE experiments SET state = 'running', lease_token = 'lease_held' WHERE id = '{first}'");
+    holder
+        .execute(sqlx::AssertSqlSafe(take_first))
+        .await
+        .unwrap();
+    holder.execute("COMMIT").await.unwrap();
+    drop(holder);
+    // The claim waited for the first job and lost it, so it must come back for the second.
+    let lease = claim.await.unwrap().expect("the job left once the holder commits");
+    assert_eq!(lease.experiment.id, second);
+}}
+
+store_test! {
 async fn api_keys_are_stored_only_as_hashes(t) {
     let k = t
         .store()
