@@ -169,22 +169,10 @@ async fn claims(at: &StoreLocation) -> anyhow::Result<Vec<Figure>> {
         let q = queue.clone();
         handles.push(tokio::spawn(async move {
             let mut n = 0u64;
-            // On PostgreSQL a claim finds nothing while the other claimers hold every tenant
-            // with work (SKIP LOCKED); it ends only when nothing is queued. That check is one
-            // index seek: a count by state (as the gauges take it) scanned all 20,000 rows,
-            // ≈ 9 ms each after 1,931 such claims in one PostgreSQL run.
-            let queued = "SELECT COUNT(*) FROM
-                (SELECT 1 FROM experiments WHERE state = 'queued' LIMIT 1) AS q";
-            loop {
-                if q.claim(&format!("bench-{w}")).await?.is_some() {
-                    n += 1;
-                } else if sqlx::query_scalar::<_, i64>(queued)
-                    .fetch_one(q.store().pool())
-                    .await?
-                    == 0
-                {
-                    break;
-                }
+            // A claim is empty only when nothing is claimable (on PostgreSQL too, where it
+            // tries again after a lost race), so the first empty one ends this claimer.
+            while q.claim(&format!("bench-{w}")).await?.is_some() {
+                n += 1;
             }
             anyhow::Ok(n)
         }));

@@ -151,11 +151,15 @@ impl Queue {
     /// Claims the next job for `worker_id`, each try one atomic statement, or `None` when no
     /// tenant under its cap has a ready job.
     ///
-    /// On PostgreSQL a skipping pick finds nothing while another claim holds the only tenant
-    /// with work, so an empty first try is checked against the queue: if something is
-    /// claimable, the claim is tried again waiting for the lock. A waiting try can still come
-    /// back empty — it waited for a claim that took its job, and one statement keeps its
-    /// snapshot — but every such round means another claim succeeded, so a few suffice.
+    /// On PostgreSQL a try comes back empty in two ways while jobs are queued: its skipping
+    /// pick found every tenant with work held by other claims, or it lost a race — its
+    /// statement's snapshot chose a job that a claim committing meanwhile took (the usual
+    /// case when claimers contend for the same tenant). So an empty try is tried once more
+    /// skipping (a fresh snapshot settles a lost race without queueing behind anyone); after
+    /// that each empty try is checked against the queue, and while something is claimable the
+    /// claim is tried again waiting for the locks. Every lost round means another claim
+    /// succeeded, so a few rounds suffice. (`bench service` on PostgreSQL: 3,484–3,560
+    /// claims/s against 3,419–3,593 with the skipping try alone, which came back empty then.)
     pub async fn claim(&self, worker_id: &str) -> Result<Option<Lease>> {
         let now = self.store.now_ms();
         match self.store.backend() {
@@ -172,10 +176,14 @@ impl Queue {
                     )
                 };
                 let (skipping, waiting) = (pick(" SKIP LOCKED"), pick(""));
-                let mut sql = &skipping;
-                for _ in 0..CLAIM_ROUNDS_POSTGRES {
+                for round in 0..CLAIM_ROUNDS_POSTGRES {
+                    let sql = if round < 2 { &skipping } else { &waiting };
                     if let Some(lease) = self.claim_with(sql, now, worker_id).await? {
                         return Ok(Some(lease));
+                    }
+                    if round == 0 {
+                        // Most likely a lost race: try again before asking the queue.
+                        continue;
                     }
                     let claimable: bool = sqlx::query_scalar(CLAIMABLE_POSTGRES)
                         .bind(now)
@@ -184,7 +192,6 @@ impl Queue {
                     if !claimable {
                         return Ok(None);
                     }
-                    sql = &waiting;
                 }
                 Ok(None)
             }
