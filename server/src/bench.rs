@@ -301,6 +301,30 @@ async fn measure(
 
     figs.push(concurrent_ingest(&client, grpc, token, backend).await?);
 
+    // Ingest as a trainer sends it: one call per iteration, each key once at that step.
+    const ITERATIONS: usize = 1_000;
+    let started = Instant::now();
+    for c in 0..ITERATIONS {
+        w.report_metrics(pb::ReportMetricsRequest {
+            experiment_id: e.id.clone(),
+            lease_token: job.lease_token.clone(),
+            points: iteration_batch(c),
+        })
+        .await?;
+    }
+    let secs = started.elapsed().as_secs_f64();
+    figs.push(Figure {
+        name: "report_metrics_iteration_calls_per_s",
+        backend,
+        value: ITERATIONS as f64 / secs,
+        unit: "calls/s",
+        target: None,
+        detail: format!(
+            "{ITERATIONS} sequential ReportMetrics calls of {ITERATION_KEYS} keys at one step each (an IADRL iteration's report), {:.0} points/s",
+            (ITERATIONS * ITERATION_KEYS) as f64 / secs
+        ),
+    });
+
     // REST series query over the 100k points, down-sampled to 1,000.
     let path = format!(
         "/api/v1/experiments/{}/metrics?keys=bench/series&max_points=1000",
@@ -398,6 +422,21 @@ fn ingest_batch(c: usize) -> Vec<pb::MetricPoint> {
             key: "bench/series".into(),
             step: (c * BATCH + i) as u64,
             value: ((c * BATCH + i) as f64 * 0.001).sin(),
+        })
+        .collect()
+}
+
+/// Keys of one training iteration's report (an IADRL run of `specs/quick.toml` sends 30–42).
+const ITERATION_KEYS: usize = 40;
+
+/// The `c`-th iteration's report: every key once, at step `c` (other keys than
+/// [`ingest_batch`]'s, so the series query below reads only that one).
+fn iteration_batch(c: usize) -> Vec<pb::MetricPoint> {
+    (0..ITERATION_KEYS)
+        .map(|k| pb::MetricPoint {
+            key: format!("bench/iteration_{k:02}"),
+            step: c as u64,
+            value: (c * ITERATION_KEYS + k) as f64 * 0.5,
         })
         .collect()
 }
