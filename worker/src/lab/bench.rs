@@ -167,12 +167,21 @@ impl Figures {
 }
 
 /// Runs the benchmark's `figures` on `threads`, handing each figure to `emit` as soon as it
-/// is measured.
+/// is measured; on two threads or more each carries `core_round_trip_ns`, measured just
+/// after it (see [`core_round_trip_ns`]).
 pub fn bench(
     threads: &Threads,
     figures: Figures,
     emit: &mut dyn FnMut(&serde_json::Value),
 ) -> anyhow::Result<()> {
+    let emit = &mut |v: &serde_json::Value| match core_round_trip_ns(threads) {
+        Some(ns) => {
+            let mut v = v.clone();
+            v["core_round_trip_ns"] = serde_json::json!(ns);
+            emit(&v)
+        }
+        None => emit(v),
+    };
     if figures.ppo_update {
         ppo_update_figure(threads, emit)?;
     }
@@ -185,6 +194,42 @@ pub fn bench(
         throughput_figures(&quick_spec, threads, emit)?;
     }
     Ok(())
+}
+
+/// The mean time a cache line takes from the first of `threads` to the second and back (an
+/// atomic ping-pong); `None` on one thread. A small VM's two vCPUs sit now on one of the
+/// host's core complexes, now on two, and the two-thread figures follow: on the 2-vCPU Zen 4
+/// of stop 36 the round trip was 50–60 ns or 325–340 ns, and `specs/quick.toml`'s time to
+/// completion on two threads 1.48–1.54 s or 1.93–2.09 s with it (BENCHMARKS.md).
+fn core_round_trip_ns(threads: &Threads) -> Option<f64> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    const ROUNDS: u64 = 100_000;
+    if threads.count() < 2 {
+        return None;
+    }
+    let ball = AtomicU64::new(0);
+    // Thread 0 serves 2r + 1 and waits for 2r + 2; thread 1 returns each; any others idle.
+    let pass = |i: usize| {
+        let started = std::time::Instant::now();
+        if i < 2 {
+            for r in 0..ROUNDS {
+                let (serve, back) = (2 * r + 1, 2 * r + 2);
+                if i == 0 {
+                    ball.store(serve, Ordering::Release);
+                }
+                let want = if i == 0 { back } else { serve };
+                while ball.load(Ordering::Acquire) != want {
+                    std::hint::spin_loop();
+                }
+                if i == 1 {
+                    ball.store(back, Ordering::Release);
+                }
+            }
+        }
+        started.elapsed().as_secs_f64()
+    };
+    let secs = threads.team(pass)[0];
+    Some(secs * 1e9 / ROUNDS as f64)
 }
 
 fn ppo_update_figure(
