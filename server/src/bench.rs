@@ -280,16 +280,7 @@ async fn measure(
 
     // Ingest: 100 calls of 1,000 points (MLflow's batch limit) into one key.
     const CALLS: usize = 100;
-    let started = Instant::now();
-    for c in 0..CALLS {
-        w.report_metrics(pb::ReportMetricsRequest {
-            experiment_id: e.id.clone(),
-            lease_token: job.lease_token.clone(),
-            points: ingest_batch(c),
-        })
-        .await?;
-    }
-    let secs = started.elapsed().as_secs_f64();
+    let secs = sequential_ingest(&mut w, &job, CALLS, ingest_batch).await?;
     figs.push(Figure {
         name: "report_metrics_points_per_s",
         backend,
@@ -303,16 +294,7 @@ async fn measure(
 
     // Ingest as a trainer sends it: one call per iteration, each key once at that step.
     const ITERATIONS: usize = 1_000;
-    let started = Instant::now();
-    for c in 0..ITERATIONS {
-        w.report_metrics(pb::ReportMetricsRequest {
-            experiment_id: e.id.clone(),
-            lease_token: job.lease_token.clone(),
-            points: iteration_batch(c),
-        })
-        .await?;
-    }
-    let secs = started.elapsed().as_secs_f64();
+    let secs = sequential_ingest(&mut w, &job, ITERATIONS, iteration_batch).await?;
     figs.push(Figure {
         name: "report_metrics_iteration_calls_per_s",
         backend,
@@ -412,6 +394,25 @@ async fn measure(
     Ok(figs)
 }
 
+/// Seconds for `calls` sequential ReportMetrics calls of `batch(c)` under `job`'s lease.
+async fn sequential_ingest(
+    w: &mut Workers,
+    job: &pb::Job,
+    calls: usize,
+    batch: fn(usize) -> Vec<pb::MetricPoint>,
+) -> anyhow::Result<f64> {
+    let started = Instant::now();
+    for c in 0..calls {
+        w.report_metrics(pb::ReportMetricsRequest {
+            experiment_id: job.experiment_id.clone(),
+            lease_token: job.lease_token.clone(),
+            points: batch(c),
+        })
+        .await?;
+    }
+    Ok(started.elapsed().as_secs_f64())
+}
+
 /// Points per ingest call (MLflow's batch limit).
 const BATCH: usize = 1_000;
 
@@ -484,17 +485,7 @@ async fn concurrent_ingest(
     let tasks: Vec<_> = jobs
         .into_iter()
         .map(|(mut w, job)| {
-            tokio::spawn(async move {
-                for c in 0..CALLS {
-                    w.report_metrics(pb::ReportMetricsRequest {
-                        experiment_id: job.experiment_id.clone(),
-                        lease_token: job.lease_token.clone(),
-                        points: ingest_batch(c),
-                    })
-                    .await?;
-                }
-                anyhow::Ok(())
-            })
+            tokio::spawn(async move { sequential_ingest(&mut w, &job, CALLS, ingest_batch).await })
         })
         .collect();
     for t in tasks {
