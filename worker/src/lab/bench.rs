@@ -200,7 +200,7 @@ pub fn bench(
 /// atomic ping-pong); `None` on one thread. A small VM's two vCPUs sit now on one of the
 /// host's core complexes, now on two, and the two-thread figures follow: on the 2-vCPU Zen 4
 /// of stop 36 the round trip was 50–60 ns or 325–340 ns, and `specs/quick.toml`'s time to
-/// completion on two threads 1.48–1.54 s or 1.93–2.09 s with it (BENCHMARKS.md).
+/// completion on two threads 1.48–1.61 s or 1.93–2.09 s with it (BENCHMARKS.md).
 fn core_round_trip_ns(threads: &Threads) -> Option<f64> {
     use std::sync::atomic::{AtomicU64, Ordering};
     const ROUNDS: u64 = 100_000;
