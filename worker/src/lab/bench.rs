@@ -52,9 +52,7 @@ fn throughput(
     iterations: usize,
     threads: &Threads,
 ) -> anyhow::Result<(f64, Phases)> {
-    let expert = rl::data::load_expert(cfg, threads)?;
-    let mut t = Trainer::for_sim(cfg.clone(), expert)?;
-    t.set_threads(threads.clone());
+    let mut t = Trainer::new(cfg.clone(), None, threads)?;
     t.run_iteration(&mut rl::NullSink)?;
     let mut rates = Vec::with_capacity(iterations);
     let mut phases = Phases::new();
@@ -99,6 +97,7 @@ fn time_to_completion(
 ) -> anyhow::Result<Option<Completion>> {
     let mut cfg = base.clone();
     cfg.eval_interval = 0;
+    // τ_E is loaded apart from `Trainer::new` so that its recording is timed on its own.
     let start = std::time::Instant::now();
     let expert = rl::data::load_expert(&cfg, threads)?;
     let expert_s = start.elapsed().as_secs_f64();

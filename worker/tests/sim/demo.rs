@@ -83,7 +83,8 @@ fn recording_on_several_threads_gives_one_threads_dataset() {
                 ..rc.sim.clone()
             };
             let (mut attempts, mut kept) = (0, Vec::new());
-            while kept.len() < rc.episodes_per_scenario && attempts < 3 * rc.episodes_per_scenario {
+            let max_attempts = rc.max_attempts_factor * rc.episodes_per_scenario;
+            while kept.len() < rc.episodes_per_scenario && attempts < max_attempts {
                 let seed = episode_seed(rc.seed, si, attempts);
                 attempts += 1;
                 if run_episode(&cfg, seed).unwrap().info.success {
