@@ -126,37 +126,47 @@ impl Threads {
     }
 
     /// `steps` steps, each cut into `pieces` pieces of parallel work, on all threads as one
-    /// [`team`](Self::team) for the whole loop (a sequence of optimiser steps, say): before
-    /// step `k` the first thread runs `prepare(k)`, whose result every thread then reads; the
-    /// pieces run side by side (piece `s` on thread `s % count`, all of a thread's in order);
-    /// then the first thread hands `finish` step `k` and its pieces' results in piece order,
-    /// while the others wait for the next step. The threads meet at a [`SpinBarrier`] twice a
-    /// step instead of a pool section's sleep and wake-up. Stops at the first error of
-    /// `prepare` or `finish` (a piece's own errors are its results, for `finish` to judge); a
-    /// panic on any thread poisons the barrier, so the others stop too and the panic reaches
-    /// the caller (a thread waiting for a member that will never arrive would spin for ever,
-    /// holding its job's lease).
-    pub fn team_steps<P: Send + Sync, S: Send, E: Send>(
+    /// [`team`](Self::team) for the whole loop (a sequence of optimiser steps, say), each
+    /// thread with a member state of its own (`members`, one per thread, handed back in order
+    /// at the end): before step `k` the first thread runs `prepare(k)`, whose result every
+    /// thread then reads; the pieces run side by side (piece `s` on thread `s % count` with
+    /// that thread's member, all of a thread's in order); then every thread hands `finish` its
+    /// member, step `k` and all the pieces' results in piece order. The threads meet at a
+    /// [`SpinBarrier`] twice a step instead of a pool section's sleep and wake-up. Stops at
+    /// the first error of `prepare` or of any thread's `finish` (a piece's own errors are its
+    /// results, for `finish` to judge); a panic on any thread poisons the barrier, so the
+    /// others stop too and the panic reaches the caller (a thread waiting for a member that
+    /// will never arrive would spin for ever, holding its job's lease).
+    pub fn team_steps<M: Send, P: Send + Sync, S: Send + Sync, E: Send>(
         &self,
         (steps, pieces): (usize, usize),
+        members: Vec<M>,
         prepare: impl FnMut(usize) -> Result<P, E> + Send,
-        piece: impl Fn(&P, usize) -> S + Sync,
-        finish: impl FnMut(usize, Vec<S>) -> Result<(), E> + Send,
-    ) -> Result<(), E> {
+        piece: impl Fn(&M, &P, usize) -> S + Sync,
+        finish: impl Fn(&mut M, usize, &[&S]) -> Result<(), E> + Sync,
+    ) -> Result<Vec<M>, E> {
         let team = self.count();
+        assert_eq!(members.len(), team, "one member state per thread");
         let barrier = SpinBarrier::new(team);
-        let lead = Mutex::new(Some((prepare, finish)));
+        let seats: Vec<Mutex<Option<M>>> =
+            members.into_iter().map(|m| Mutex::new(Some(m))).collect();
+        let lead = Mutex::new(Some(prepare));
         let current: RwLock<Option<P>> = RwLock::new(None);
-        let results: Vec<Mutex<Option<S>>> = (0..pieces).map(|_| Mutex::new(None)).collect();
+        let results: Vec<RwLock<Option<S>>> = (0..pieces).map(|_| RwLock::new(None)).collect();
         let stop = AtomicBool::new(false);
-        let member = |i: usize| -> Result<(), E> {
-            let mut own = if i == 0 {
+        let member = |i: usize| -> Result<M, E> {
+            let mut own = seats[i]
+                .lock()
+                .expect("team seat")
+                .take()
+                .expect("one seat each");
+            let mut prepare = if i == 0 {
                 lead.lock().expect("team lead").take()
             } else {
                 None
             };
             for k in 0..steps {
-                if let Some((prepare, _)) = own.as_mut() {
+                if let Some(prepare) = prepare.as_mut() {
                     match prepare(k) {
                         Ok(p) => *current.write().expect("team step") = Some(p),
                         Err(e) => {
@@ -168,46 +178,50 @@ impl Threads {
                 }
                 barrier.wait();
                 if stop.load(Ordering::Relaxed) {
-                    return Ok(());
+                    return Ok(own);
                 }
                 {
                     let p = current.read().expect("team step");
                     let p = p.as_ref().expect("prepared before the barrier");
                     for s in (i..pieces).step_by(team) {
-                        *results[s].lock().expect("team piece") = Some(piece(p, s));
+                        *results[s].write().expect("team piece") = Some(piece(&own, p, s));
                     }
                 }
                 barrier.wait();
-                if let Some((_, finish)) = own.as_mut() {
-                    let done = results
+                // Read, not taken: every member reads every piece. The next writes come after
+                // the next step's first crossing, which each member reaches only when done here.
+                let finished = {
+                    let done: Vec<_> = results
                         .iter()
-                        .map(|r| {
-                            r.lock()
-                                .expect("team piece")
-                                .take()
-                                .expect("every piece ran")
-                        })
+                        .map(|r| r.read().expect("team piece"))
                         .collect();
-                    if let Err(e) = finish(k, done) {
-                        stop.store(true, Ordering::Relaxed);
-                        if k + 1 < steps {
-                            barrier.wait();
-                        }
-                        return Err(e);
+                    let done: Vec<&S> = done
+                        .iter()
+                        .map(|r| r.as_ref().expect("every piece ran"))
+                        .collect();
+                    finish(&mut own, k, &done)
+                };
+                if let Err(e) = finished {
+                    stop.store(true, Ordering::Relaxed);
+                    if k + 1 < steps {
+                        barrier.wait();
                     }
+                    return Err(e);
                 }
             }
-            Ok(())
+            Ok(own)
         };
         let ends = self.team(|i| {
             catch_unwind(AssertUnwindSafe(|| member(i))).inspect_err(|_| barrier.poison())
         });
+        let mut kept = Vec::with_capacity(team);
         let mut outcome = Ok(());
         let mut first_panic: Option<Box<dyn Any + Send>> = None;
         for end in ends {
             match end {
+                Ok(Ok(m)) => kept.push(m),
                 Ok(Err(e)) if outcome.is_ok() => outcome = Err(e),
-                Ok(_) => {}
+                Ok(Err(_)) => {}
                 // The members that only saw the poison are not news; the first real panic is.
                 Err(p) if first_panic.is_none() && !p.is::<Poisoned>() => first_panic = Some(p),
                 Err(_) => {}
@@ -216,7 +230,7 @@ impl Threads {
         if let Some(p) = first_panic {
             resume_unwind(p);
         }
-        outcome
+        outcome.map(|()| kept)
     }
 
     /// `f` of every item, the results in the items' order; on the pool when there is one.
@@ -375,27 +389,34 @@ mod tests {
     }
 
     #[test]
-    fn team_steps_hand_every_step_its_pieces_in_order_and_stop_at_an_error() {
+    fn team_steps_hand_every_member_every_step_its_pieces_in_order_and_stop_at_an_error() {
         for n in [1, 2, 3] {
             let t = Threads::new(n).unwrap();
-            // Step k's pieces see k and return (k, piece): finish gets them in piece order.
-            let mut seen = Vec::new();
-            let ok: Result<(), String> = t.team_steps(
+            // Step k's pieces see k and their member and return (k, piece, member): every
+            // member's finish gets them all in piece order, piece s from member s % n.
+            let members: Vec<(usize, Vec<usize>)> = (0..n).map(|i| (i, Vec::new())).collect();
+            let ends: Result<_, String> = t.team_steps(
                 (50, 5),
+                members,
                 Ok,
-                |&k, s| (k, s),
-                |k, pieces| {
-                    assert_eq!(pieces, (0..5).map(|s| (k, s)).collect::<Vec<_>>());
-                    seen.push(k);
+                |m, &k, s| (k, s, m.0),
+                |m, k, pieces| {
+                    let want: Vec<_> = (0..5).map(|s| (k, s, s % n)).collect();
+                    assert_eq!(pieces.iter().map(|&&p| p).collect::<Vec<_>>(), want);
+                    m.1.push(k);
                     Ok(())
                 },
             );
-            assert_eq!((ok, seen), (Ok(()), (0..50).collect()), "{n} threads");
+            let every: Vec<_> = (0..n).map(|i| (i, (0..50).collect())).collect();
+            assert_eq!(ends, Ok(every), "{n} threads");
+            // A failing prepare, the last member's finish (another thread's than the first,
+            // from two threads on), at the last step too.
             for (fail_prepare, fail_finish) in [(Some(7), None), (None, Some(7)), (None, Some(49))]
             {
-                let mut finished = 0;
+                let finished = AtomicUsize::new(0);
                 let r = t.team_steps(
                     (50, 3),
+                    (0..n).collect(),
                     |k| {
                         if Some(k) == fail_prepare {
                             Err(k)
@@ -403,10 +424,10 @@ mod tests {
                             Ok(k)
                         }
                     },
-                    |_, s| s,
-                    |k, _| {
-                        finished += 1;
-                        if Some(k) == fail_finish {
+                    |_, _, s| s,
+                    |&mut m, k, _| {
+                        finished.fetch_add(1, Ordering::Relaxed);
+                        if Some(k) == fail_finish && m == n - 1 {
                             Err(k)
                         } else {
                             Ok(())
@@ -415,7 +436,8 @@ mod tests {
                 );
                 let at = fail_prepare.or(fail_finish).unwrap();
                 assert_eq!(r, Err(at), "{n} threads");
-                assert_eq!(finished, at + usize::from(fail_finish.is_some()));
+                let steps = at + usize::from(fail_finish.is_some());
+                assert_eq!(finished.into_inner(), n * steps, "{n} threads");
             }
         }
     }
@@ -430,13 +452,14 @@ mod tests {
                 let run = catch_unwind(AssertUnwindSafe(|| {
                     t.team_steps(
                         (20, 3),
+                        vec![(); n],
                         Ok::<usize, ()>,
-                        |&k, s| {
+                        |_, &k, s| {
                             if Some((k, s)) == piece_at {
                                 panic!("piece failed");
                             }
                         },
-                        |k, _| {
+                        |_, k, _| {
                             if Some(k) == finish_at {
                                 panic!("finish failed");
                             }

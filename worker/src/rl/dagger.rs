@@ -14,11 +14,13 @@ pub struct Relabelled {
 }
 
 impl Relabelled {
-    /// An empty aggregate of at most `capacity` rows.
+    /// An empty aggregate of at most `capacity` rows, its memory reserved (not yet touched):
+    /// grown by doubling, the ring was copied whole at every growth, on the rollout's serial
+    /// path.
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
         Self {
-            obs: Vec::new(),
-            actions: Vec::new(),
+            obs: Vec::with_capacity(capacity * obs_dim),
+            actions: Vec::with_capacity(capacity * act_dim),
             obs_dim,
             act_dim,
             capacity,

@@ -331,9 +331,13 @@ pub(crate) fn update(
         policy_score: sum.policy_score / k,
     };
     // The rewards in fixed chunks side by side: the same values on any number of threads.
+    // 512 rows, not more: a rollout of `specs/quick.toml` is 4,096 rows, which as one chunk
+    // left the other threads idle (≈ 2 ms an iteration). On this Zen 4 machine every row's
+    // logit has the same bits in chunks of 512 to 4,096 rows (gemm blocks rows alike there;
+    // at 256 they differ), so the change moved no result.
     let all: Vec<usize> = (0..rows).collect();
     let disc = &*disc;
-    let chunks = threads.map(all.chunks(4096).collect(), |chunk| {
+    let chunks = threads.map(all.chunks(512).collect(), |chunk| {
         let x = disc_rows(&ro.obs, &ro.act_env, d, a, chunk);
         let x = Tensor::from_vec(x, (chunk.len(), d + a), &Device::Cpu)?;
         Ok::<_, candle_core::Error>(

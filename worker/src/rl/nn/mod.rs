@@ -144,6 +144,26 @@ impl Mlp {
     pub fn vars(&self) -> Vec<&Var> {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
     }
+
+    /// A copy whose parameters are variables of its own, holding the same values.
+    pub fn replica(&self) -> candle_core::Result<Self> {
+        let own = |v: &Var| Var::from_tensor(&v.as_tensor().detach());
+        Ok(Self {
+            layers: self
+                .layers
+                .iter()
+                .map(|l| {
+                    Ok(Linear {
+                        w: own(&l.w)?,
+                        b: own(&l.b)?,
+                    })
+                })
+                .collect::<candle_core::Result<_>>()?,
+            in_dim: self.in_dim,
+            out_dim: self.out_dim,
+            hidden: self.hidden.clone(),
+        })
+    }
 }
 
 #[cfg(test)]
