@@ -6,18 +6,17 @@
 //! which fits both the mean and the state-independent log-std, so that BC's own rollouts are
 //! no noisier than its fit. The reported action error is `mean ‖clip(μ(o)) − a_E‖² / A`.
 
-use candle_core::backprop::GradStore;
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Tensor};
 
 use super::config::BcConfig;
 use super::error::{TrainError, check_finite};
 use super::expert::BcRows;
 use super::gaussian;
 use super::metrics::keys;
-use super::nn::Mlp;
 use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{mean_over, shard_ranges};
+use super::replicas::{self, Replica};
 use super::rng::Rng;
 use crate::threads::Threads;
 
@@ -119,15 +118,8 @@ pub(crate) fn update(
 /// first rollout, and on one thread it was a quarter of `specs/quick.toml`'s two-thread
 /// training time. The result depends on the shard count only; one shard is the plain step.
 ///
-/// The threads work as one team for all the updates ([`Threads::team_steps`]), each on a
-/// network of its own — the policy's on the first, a [`Mlp::replica`] with its own AdamW on
-/// each other — and every thread sums the shards' gradients and steps its own copy, the same
-/// sums and the same step, so the copies stay equal bit for bit. When the first thread alone
-/// stepped the one network while the others waited, its step took twice one thread's (38–40
-/// µs for the 18,000 weights of `specs/quick.toml`'s policy against 17–20), most likely as
-/// every weight it wrote had been read into the other thread's cache by its forward, and the
-/// other thread then read them all back; now only the gradients cross between cores
-/// (BENCHMARKS.md, stop 37).
+/// The threads work as one team for all the updates, each on a replica of the network of its
+/// own ([`replicas`]).
 pub(crate) fn pretrain(
     policy: &Policy,
     rows: BcRows<'_>,
@@ -139,102 +131,35 @@ pub(crate) fn pretrain(
     let b = cfg.batch_size.min(rows.expert.len());
     let (d, a) = (rows.expert.obs_dim, rows.expert.act_dim);
     let ranges = shard_ranges(b, shards);
-    let members = (0..threads.count())
-        .map(|i| Member::new(&policy.net, i > 0, cfg.learning_rate, adam_eps))
-        .collect::<candle_core::Result<Vec<_>>>()?;
-    let members = threads.team_steps(
+    let opt = AdamW::for_vars(&policy.net.vars(), cfg.learning_rate, adam_eps, 0.0);
+    let team = Replica::team(&policy.net, &opt, threads)?;
+    let mut mse = 0.0;
+    replicas::steps(
+        threads,
         (cfg.pretrain_updates, ranges.len()),
-        members,
+        team,
+        Some(max_grad_norm),
         |_| {
             if crate::interrupt::requested() {
                 return Err(TrainError::Interrupted);
             }
             Ok(rows.draw(rng, b))
         },
-        |m, idx, s| -> ShardGrad {
+        |net, idx, s| {
             let r = ranges[s].clone();
             let (xo, xa) = rows.rows(&idx[r.clone()]);
             let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
             let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
-            let net = m.net(&policy.net);
             let loss = mean_over(&(net.forward(&xo)? - xa)?.sqr()?, b * a)?;
-            let grads = loss.backward()?;
-            let grads = m.vars.iter().map(|v| grads.get(v.as_tensor()).cloned());
-            Ok((grads.collect(), loss.to_scalar::<f32>()? as f64))
+            Ok(Some((loss.backward()?, loss.to_scalar::<f32>()? as f64)))
         },
-        |m, _, grads| m.step(grads, max_grad_norm),
+        |_, losses, _| {
+            let loss = losses.into_iter().sum();
+            mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
+            Ok(())
+        },
     )?;
-    Ok(members[0].mse)
-}
-
-/// A shard's gradients, one per parameter in [`Mlp::vars`] order, and its part of the loss.
-type ShardGrad = candle_core::Result<(Vec<Option<Tensor>>, f64)>;
-
-/// One thread's part of the warm start: the network it runs (the policy's, or a replica),
-/// that network's parameters, its AdamW, and the last minibatch's MSE.
-struct Member {
-    replica: Option<Mlp>,
-    vars: Vec<Var>,
-    opt: AdamW,
-    mse: f64,
-}
-
-impl Member {
-    /// The member for `net` itself, or for a replica of it.
-    fn new(net: &Mlp, replica: bool, lr: f64, adam_eps: f64) -> candle_core::Result<Self> {
-        let replica = replica.then(|| net.replica()).transpose()?;
-        let vars: Vec<Var> = replica
-            .as_ref()
-            .unwrap_or(net)
-            .vars()
-            .into_iter()
-            .cloned()
-            .collect();
-        let opt = AdamW::for_vars(&vars.iter().collect::<Vec<_>>(), lr, adam_eps, 0.0);
-        Ok(Self {
-            replica,
-            vars,
-            opt,
-            mse: 0.0,
-        })
-    }
-
-    /// The network this member runs.
-    fn net<'a>(&'a self, shared: &'a Mlp) -> &'a Mlp {
-        self.replica.as_ref().unwrap_or(shared)
-    }
-
-    /// The AdamW step on the shards' gradients summed in shard order, on this thread; keeps
-    /// the minibatch's MSE.
-    fn step(&mut self, shards: &[&ShardGrad], max_grad_norm: f64) -> Result<(), TrainError> {
-        let mut sums: Vec<Option<Tensor>> = vec![None; self.vars.len()];
-        let mut loss = 0.0;
-        for shard in shards {
-            let (grads, part) = shard
-                .as_ref()
-                .map_err(|e| candle_core::Error::msg(format!("a warm-start shard: {e}")))?;
-            loss += part;
-            for (sum, g) in sums.iter_mut().zip(grads) {
-                if let Some(g) = g {
-                    *sum = Some(match sum.take() {
-                        Some(s) => (s + g)?,
-                        None => g.clone(),
-                    });
-                }
-            }
-        }
-        self.mse = check_finite(keys::BC_PRETRAIN_MSE, loss, 0)?;
-        let mut grads = GradStore::default();
-        for (v, sum) in self.vars.iter().zip(sums) {
-            if let Some(sum) = sum {
-                grads.insert(v.as_tensor(), sum);
-            }
-        }
-        let vars: Vec<&Var> = self.vars.iter().collect();
-        self.opt
-            .step_on(&vars, &grads, Some(max_grad_norm), &Threads::single())?;
-        Ok(())
-    }
+    Ok(mse)
 }
 
 #[cfg(test)]

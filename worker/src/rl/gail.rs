@@ -22,6 +22,7 @@ use super::nn::Mlp;
 use super::normalizer::ObsNormalizer;
 use super::optim::AdamW;
 use super::ppo::{mean_over, shard_ranges};
+use super::replicas::{self, Replica};
 use super::rng::Rng;
 use super::rollout::Rollout;
 use crate::threads::Threads;
@@ -136,13 +137,29 @@ pub struct DiscShard {
     pub alpha: Vec<f32>,
 }
 
-/// One shard's gradients and its sums of the minibatch's figures.
-struct ShardStep {
-    grads: GradStore,
+/// One shard's sums of the minibatch's figures.
+struct ShardFigures {
     loss: f64,
     gradient_penalty: f64,
     expert_prob_sum: f64,
     policy_prob_sum: f64,
+}
+
+impl DiscStep {
+    /// The minibatch's figures from its `shards`' sums, over `total` rows.
+    fn of(shards: &[&ShardFigures], total: usize) -> Self {
+        let mut out = DiscStep::default();
+        let (mut es, mut ps) = (0.0, 0.0);
+        for s in shards {
+            out.loss += s.loss;
+            out.gradient_penalty += s.gradient_penalty;
+            es += s.expert_prob_sum;
+            ps += s.policy_prob_sum;
+        }
+        out.expert_score = es / total.max(1) as f64;
+        out.policy_score = ps / total.max(1) as f64;
+        out
+    }
 }
 
 impl Discriminator {
@@ -161,55 +178,10 @@ impl Discriminator {
             expert_x: expert_x.clone(),
             alpha: alpha.to_vec(),
         };
-        self.train_sharded(std::slice::from_ref(&shard), gp_weight, &Threads::single())
-    }
-
-    /// [`train_step`](Self::train_step) on a minibatch given as `shards`, each shard's
-    /// passes on its own thread, gradients summed in shard order, one optimiser step (see
-    /// `ppo::update_sharded`; one shard is exactly `train_step`).
-    pub fn train_sharded(
-        &mut self,
-        shards: &[DiscShard],
-        gp_weight: f64,
-        threads: &Threads,
-    ) -> candle_core::Result<DiscStep> {
-        let total: usize = shards.iter().map(|s| s.alpha.len()).sum();
-        let shard = |i: usize| Ok(shards[i].clone());
-        self.step_sharded(total, shards.len(), shard, gp_weight, threads)
-    }
-
-    /// [`train_sharded`](Self::train_sharded) on a minibatch of `total` rows whose shard `i`
-    /// of `count` is made by `shard(i)` on the thread that runs its passes (the training loop's
-    /// shards gather and normalise their own rows).
-    fn step_sharded(
-        &mut self,
-        total: usize,
-        count: usize,
-        shard: impl Fn(usize) -> candle_core::Result<DiscShard> + Sync,
-        gp_weight: f64,
-        threads: &Threads,
-    ) -> candle_core::Result<DiscStep> {
-        let net = &self.net;
-        let steps = threads.map((0..count).collect(), |i| {
-            Self::shard_step(net, &shard(i)?, total, gp_weight)
-        });
-        let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
-        let mut out = DiscStep::default();
-        let (mut es, mut ps) = (0.0, 0.0);
-        for s in &steps {
-            out.loss += s.loss;
-            out.gradient_penalty += s.gradient_penalty;
-            es += s.expert_prob_sum;
-            ps += s.policy_prob_sum;
-        }
-        out.expert_score = es / total.max(1) as f64;
-        out.policy_score = ps / total.max(1) as f64;
-        let vars = self.net.vars();
-        let mut first = steps.remove(0).grads;
-        let rest = steps.into_iter().map(|s| s.grads).collect();
-        super::ppo::sum_grads(&mut first, rest, &vars, threads)?;
-        self.opt.step_on(&vars, &first, None, threads)?;
-        Ok(out)
+        let total = alpha.len();
+        let (grads, figures) = Self::shard_step(&self.net, &shard, total, gp_weight)?;
+        self.opt.step(&self.net.vars(), &grads, None)?;
+        Ok(DiscStep::of(&[&figures], total))
     }
 
     fn shard_step(
@@ -217,7 +189,7 @@ impl Discriminator {
         s: &DiscShard,
         total: usize,
         gp_weight: f64,
-    ) -> candle_core::Result<ShardStep> {
+    ) -> candle_core::Result<(GradStore, ShardFigures)> {
         let zp = net.forward(&s.policy_x)?;
         let ze = net.forward(&s.expert_x)?;
         let loss = discriminator_loss_over(&zp, &ze, total, total)?;
@@ -236,13 +208,13 @@ impl Discriminator {
             let v = z.flatten_all()?.to_vec1::<f32>()?;
             Ok(v.iter().map(|&z| prob(z)).sum::<f64>())
         };
-        Ok(ShardStep {
-            grads: sum.backward()?,
+        let figures = ShardFigures {
             loss: loss.to_scalar::<f32>()? as f64,
             gradient_penalty: gp_v,
             expert_prob_sum: prob_sum(&ze)?,
             policy_prob_sum: prob_sum(&zp)?,
-        })
+        };
+        Ok((sum.backward()?, figures))
     }
 
     /// Logits for a batch of inputs.
@@ -274,6 +246,15 @@ impl DiscUpdate {
     }
 }
 
+/// One minibatch of D's update: its rollout rows, as many τ_E rows and the penalty points'
+/// weights, and its gradient shards.
+struct Minibatch {
+    chunk: Vec<usize>,
+    eidx: Vec<usize>,
+    alpha: Vec<f32>,
+    ranges: Vec<std::ops::Range<usize>>,
+}
+
 /// Algorithm 1 line 4: `update_epochs` × minibatches of D on the rollout's rows against as
 /// many τ_E rows drawn with `rng` (observations normalised with `norm`), each minibatch cut
 /// into `shards`; then the imitation reward of every rollout row (eq. 6).
@@ -293,28 +274,48 @@ pub(crate) fn update(
     let m = expert.len();
     let rows = ro.logp.len();
     let mb = rows.div_ceil(dc.num_minibatches).max(1);
+    let per_epoch = rows.div_ceil(mb);
     let mut perm: Vec<usize> = (0..rows).collect();
     let mut sum = DiscStep::default();
     let mut k = 0.0;
-    for _ in 0..dc.update_epochs {
-        rng.shuffle(&mut perm);
-        for chunk in perm.chunks(mb) {
+    let team = Replica::team(&disc.net, &disc.opt, threads)?;
+    let team = replicas::steps(
+        threads,
+        (dc.update_epochs * per_epoch, shard_ranges(mb, shards).len()),
+        team,
+        None,
+        |step| -> Result<Minibatch, TrainError> {
+            if step % per_epoch == 0 {
+                rng.shuffle(&mut perm);
+            }
+            let j = step % per_epoch;
+            let chunk = perm[j * mb..((j + 1) * mb).min(rows)].to_vec();
             let b = chunk.len();
-            let eidx: Vec<usize> = (0..b).map(|_| rng.below(m)).collect();
-            let alpha: Vec<f32> = (0..b).map(|_| rng.next_f64() as f32).collect();
-            let ranges = shard_ranges(b, shards);
-            let shard = |i: usize| -> candle_core::Result<DiscShard> {
-                let r = ranges[i].clone();
-                let xp = disc_rows(&ro.obs, &ro.act_env, d, a, &chunk[r.clone()]);
-                let xe = expert.disc_rows(norm, &eidx[r.clone()]);
-                let rows = r.len();
-                Ok(DiscShard {
-                    policy_x: Tensor::from_vec(xp, (rows, d + a), &Device::Cpu)?,
-                    expert_x: Tensor::from_vec(xe, (rows, d + a), &Device::Cpu)?,
-                    alpha: alpha[r].to_vec(),
-                })
+            Ok(Minibatch {
+                eidx: (0..b).map(|_| rng.below(m)).collect(),
+                alpha: (0..b).map(|_| rng.next_f64() as f32).collect(),
+                ranges: shard_ranges(b, shards),
+                chunk,
+            })
+        },
+        |net, mbt, i| {
+            let Some(r) = mbt.ranges.get(i).cloned() else {
+                return Ok(None);
             };
-            let s = disc.step_sharded(b, ranges.len(), shard, dc.gradient_penalty, threads)?;
+            let xp = disc_rows(&ro.obs, &ro.act_env, d, a, &mbt.chunk[r.clone()]);
+            let xe = expert.disc_rows(norm, &mbt.eidx[r.clone()]);
+            let n = r.len();
+            let shard = DiscShard {
+                policy_x: Tensor::from_vec(xp, (n, d + a), &Device::Cpu)?,
+                expert_x: Tensor::from_vec(xe, (n, d + a), &Device::Cpu)?,
+                alpha: mbt.alpha[r].to_vec(),
+            };
+            let total = mbt.chunk.len();
+            Discriminator::shard_step(net, &shard, total, dc.gradient_penalty).map(Some)
+        },
+        |step, figures, _| {
+            let total = (rows - (step % per_epoch) * mb).min(mb);
+            let s = DiscStep::of(&figures, total);
             check_finite(keys::DISC_LOSS, s.loss, iteration)?;
             check_finite(keys::GRADIENT_PENALTY, s.gradient_penalty, iteration)?;
             sum.loss += s.loss;
@@ -322,8 +323,10 @@ pub(crate) fn update(
             sum.expert_score += s.expert_score;
             sum.policy_score += s.policy_score;
             k += 1.0;
-        }
-    }
+            Ok(())
+        },
+    )?;
+    disc.opt = team.into_iter().next().expect("a team has a first").opt;
     let mean = DiscStep {
         loss: sum.loss / k,
         gradient_penalty: sum.gradient_penalty / k,

@@ -30,6 +30,7 @@ pub mod optim;
 pub mod plot;
 pub mod policy;
 pub mod ppo;
+pub(crate) mod replicas;
 pub mod rng;
 pub(crate) mod rollout;
 pub mod sim_env;
