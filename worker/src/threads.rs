@@ -184,7 +184,11 @@ impl Threads {
                     let p = current.read().expect("team step");
                     let p = p.as_ref().expect("prepared before the barrier");
                     for s in (i..pieces).step_by(team) {
-                        *results[s].write().expect("team piece") = Some(piece(&own, p, s));
+                        // The last step's result goes first (every member has read it by now),
+                        // so that the piece's allocations can reuse its memory, still in cache.
+                        drop(results[s].write().expect("team piece").take());
+                        let done = piece(&own, p, s);
+                        *results[s].write().expect("team piece") = Some(done);
                     }
                 }
                 barrier.wait();

@@ -16,6 +16,7 @@ use super::metrics::keys;
 use super::nn::Mlp;
 use super::optim::AdamW;
 use super::policy::Policy;
+use super::replicas::{self, ActorCritic, Replica};
 use super::rng::Rng;
 use super::rollout::Rollout;
 use crate::threads::{Threads, split_ranges};
@@ -233,10 +234,60 @@ enum Part {
 /// One piece's gradients and its parts of the minibatch's figures.
 struct ShardStep {
     grads: GradStore,
+    figures: ShardFigures,
+}
+
+/// One piece's parts of the minibatch's figures.
+#[derive(Debug, Clone, Copy)]
+struct ShardFigures {
     policy_loss: f64,
     value_loss: f64,
     approx_kl: f64,
     clip_frac: f64,
+}
+
+impl StepStats {
+    /// A minibatch step's figures from its pieces' parts.
+    fn of<'a>(
+        pieces: impl Iterator<Item = &'a ShardFigures>,
+        entropy: f64,
+        grad_norm: f64,
+    ) -> Self {
+        let mut stats = StepStats {
+            entropy,
+            grad_norm,
+            ..StepStats::default()
+        };
+        for s in pieces {
+            stats.policy_loss += s.policy_loss;
+            stats.value_loss += s.value_loss;
+            stats.approx_kl += s.approx_kl;
+            stats.clip_frac += s.clip_frac;
+        }
+        stats
+    }
+}
+
+/// One minibatch of an update, drawn before its step: its rollout rows, their advantages
+/// (normalised over the minibatch), the BC term's τ_E rows, and its pieces.
+struct Planned {
+    chunk: Vec<usize>,
+    ad: Vec<f32>,
+    expert: Option<Vec<usize>>,
+    totals: Totals,
+    ranges: Vec<std::ops::Range<usize>>,
+    split_nets: bool,
+}
+
+impl Planned {
+    /// The part of the loss of a row range's `j`-th piece.
+    fn part(&self, j: usize) -> Part {
+        match (self.split_nets, j) {
+            (false, _) => Part::Both,
+            (true, 0) => Part::Policy,
+            (true, _) => Part::Critic,
+        }
+    }
 }
 
 /// `part` of the loss of one shard (its sums over the minibatch's totals) and its gradients.
@@ -259,10 +310,12 @@ fn shard_step(
         let vl = value()?;
         return Ok(ShardStep {
             grads: vl.affine(p.vf_coef, 0.0)?.backward()?,
-            policy_loss: 0.0,
-            value_loss: vl.to_scalar::<f32>()? as f64,
-            approx_kl: 0.0,
-            clip_frac: 0.0,
+            figures: ShardFigures {
+                policy_loss: 0.0,
+                value_loss: vl.to_scalar::<f32>()? as f64,
+                approx_kl: 0.0,
+                clip_frac: 0.0,
+            },
         });
     }
     let mean = policy.net.forward(&mb.obs)?;
@@ -286,13 +339,15 @@ fn shard_step(
     }
     Ok(ShardStep {
         grads: loss.backward()?,
-        policy_loss: pl.loss.to_scalar::<f32>()? as f64,
-        value_loss: match vl {
-            Some(vl) => vl.to_scalar::<f32>()? as f64,
-            None => 0.0,
+        figures: ShardFigures {
+            policy_loss: pl.loss.to_scalar::<f32>()? as f64,
+            value_loss: match vl {
+                Some(vl) => vl.to_scalar::<f32>()? as f64,
+                None => 0.0,
+            },
+            approx_kl: pl.approx_kl,
+            clip_frac: pl.clip_frac,
         },
-        approx_kl: pl.approx_kl,
-        clip_frac: pl.clip_frac,
     })
 }
 
@@ -370,16 +425,8 @@ fn step_sharded(
     let mut vars = policy.vars();
     vars.extend(critic.vars());
     let mut steps = steps.into_iter().collect::<candle_core::Result<Vec<_>>>()?;
-    let mut stats = StepStats {
-        entropy: entropy.to_scalar::<f32>()? as f64,
-        ..StepStats::default()
-    };
-    for s in &steps {
-        stats.policy_loss += s.policy_loss;
-        stats.value_loss += s.value_loss;
-        stats.approx_kl += s.approx_kl;
-        stats.clip_frac += s.clip_frac;
-    }
+    let entropy = entropy.to_scalar::<f32>()? as f64;
+    let figures: Vec<ShardFigures> = steps.iter().map(|s| s.figures).collect();
     let mut first = steps.remove(0).grads;
     sum_grads(
         &mut first,
@@ -387,8 +434,8 @@ fn step_sharded(
         &vars,
         threads,
     )?;
-    stats.grad_norm = opt.step_on(&vars, &first, Some(p.max_grad_norm), threads)?;
-    Ok(stats)
+    let grad_norm = opt.step_on(&vars, &first, Some(p.max_grad_norm), threads)?;
+    Ok(StepStats::of(figures.iter(), entropy, grad_norm))
 }
 
 /// Adds the gradients of `rest` to `first` in order, the variables side by side on `threads`
@@ -490,6 +537,9 @@ pub(crate) struct PpoLearner<'a> {
     /// Gradient shards per minibatch.
     pub shards: usize,
     pub threads: &'a Threads,
+    /// Networks with at most this many parameters in all train on a replica per thread
+    /// ([`replicas::MAX_PARAMS`]; the same steps either way).
+    pub replicate_up_to: usize,
 }
 
 /// Algorithm 1 lines 5–6: GAE over the rollout of `agents` agents, then `update_epochs` ×
@@ -516,78 +566,147 @@ pub(crate) fn update(
     );
     let rows = adv.len();
     let mb = rows.div_ceil(p.num_minibatches).max(1);
+    let per_epoch = rows.div_ceil(mb);
     let mut perm: Vec<usize> = (0..rows).collect();
-    let mut sum = StepStats::default();
-    let mut k = 0.0;
-    for _ in 0..p.update_epochs {
-        rng.shuffle(&mut perm);
-        for chunk in perm.chunks(mb) {
-            let b = chunk.len();
-            // Serial: the draws (one stream) and the advantages' normalisation (over the
-            // whole minibatch). Each shard gathers its rows itself.
-            let mut ad: Vec<f32> = chunk.iter().map(|&r| adv[r]).collect();
-            if p.norm_adv {
-                normalize_advantages(&mut ad);
-            }
-            let expert = learner
-                .bc
-                .as_ref()
-                .map(|(rows, coef)| (rows, rows.draw(rng, b), *coef));
-            let totals = Totals {
+    // Serial, on the first thread: the draws (one stream) and the advantages' normalisation
+    // (over the whole minibatch). Each shard gathers its rows itself.
+    let mut plan = |step: usize| -> Planned {
+        if step % per_epoch == 0 {
+            rng.shuffle(&mut perm);
+        }
+        let j = step % per_epoch;
+        let chunk = perm[j * mb..((j + 1) * mb).min(rows)].to_vec();
+        let b = chunk.len();
+        let mut ad: Vec<f32> = chunk.iter().map(|&r| adv[r]).collect();
+        if p.norm_adv {
+            normalize_advantages(&mut ad);
+        }
+        let expert = learner.bc.as_ref().map(|(rows, _)| rows.draw(rng, b));
+        let (ranges, split_nets) = pieces(b, learner.shards, expert.is_some());
+        Planned {
+            totals: Totals {
                 rows: b,
                 expert_elems: expert.as_ref().map_or(0, |_| b * a),
-            };
-            let (ranges, split_nets) = pieces(b, learner.shards, expert.is_some());
-            let dev = &Device::Cpu;
-            let shard = |i: usize, part: Part| -> candle_core::Result<Minibatch> {
-                let r = ranges[i].clone();
-                let (rows, n) = (&chunk[r.clone()], r.len());
-                let gather = |v: &[f32], w: usize| -> Vec<f32> {
-                    let mut out = Vec::with_capacity(n * w);
-                    for &k in rows {
-                        out.extend_from_slice(&v[k * w..(k + 1) * w]);
-                    }
-                    out
+            },
+            chunk,
+            ad,
+            expert,
+            ranges,
+            split_nets,
+        }
+    };
+    let dev = &Device::Cpu;
+    let shard = |m: &Planned, i: usize, part: Part| -> candle_core::Result<Minibatch> {
+        let r = m.ranges[i].clone();
+        let (rows, n) = (&m.chunk[r.clone()], r.len());
+        let gather = |v: &[f32], w: usize| -> Vec<f32> {
+            let mut out = Vec::with_capacity(n * w);
+            for &k in rows {
+                out.extend_from_slice(&v[k * w..(k + 1) * w]);
+            }
+            out
+        };
+        Ok(Minibatch {
+            expert: match (&learner.bc, &m.expert) {
+                (Some((bc, coef)), Some(idx)) if part != Part::Critic => {
+                    let (eo, ea) = bc.rows(&idx[r.clone()]);
+                    Some((
+                        Tensor::from_vec(eo, (n, d), dev)?,
+                        Tensor::from_vec(ea, (n, a), dev)?,
+                        *coef,
+                    ))
+                }
+                _ => None,
+            },
+            obs: Tensor::from_vec(gather(&ro.obs, d), (n, d), dev)?,
+            actions: Tensor::from_vec(gather(&ro.act_raw, a), (n, a), dev)?,
+            old_logp: Tensor::from_vec(gather(&ro.logp, 1), n, dev)?,
+            adv: Tensor::from_slice(&m.ad[r], n, dev)?,
+            returns: Tensor::from_vec(gather(&ret, 1), n, dev)?,
+            old_values: Tensor::from_vec(gather(&ro.values, 1), n, dev)?,
+        })
+    };
+    let mut sum = StepStats::default();
+    let mut k = 0.0;
+    let mut record = |st: StepStats| -> Result<(), TrainError> {
+        check_finite(keys::POLICY_LOSS, st.policy_loss, iteration)?;
+        check_finite(keys::VALUE_LOSS, st.value_loss, iteration)?;
+        check_finite(keys::GRAD_NORM, st.grad_norm, iteration)?;
+        sum.policy_loss += st.policy_loss;
+        sum.value_loss += st.value_loss;
+        sum.entropy += st.entropy;
+        sum.approx_kl += st.approx_kl;
+        sum.clip_frac += st.clip_frac;
+        sum.grad_norm += st.grad_norm;
+        k += 1.0;
+        Ok(())
+    };
+    let steps = p.update_epochs * per_epoch;
+    let params: usize = (learner.policy.vars().into_iter())
+        .chain(learner.critic.vars())
+        .map(|v| v.elem_count())
+        .sum();
+    if params <= learner.replicate_up_to {
+        // Small networks: a replica of both on every thread (`replicas`).
+        let nets = ActorCritic {
+            policy: Policy {
+                net: learner.policy.net.sharing(),
+                log_std: learner.policy.log_std.clone(),
+            },
+            critic: learner.critic.sharing(),
+        };
+        let most = pieces(mb, learner.shards, learner.bc.is_some());
+        let most = most.0.len() * if most.1 { 2 } else { 1 };
+        let team = Replica::team(&nets, learner.opt, learner.threads)?;
+        let team = replicas::steps(
+            learner.threads,
+            (steps, most),
+            team,
+            Some(p.max_grad_norm),
+            |step| Ok::<_, TrainError>(plan(step)),
+            |nets, m, s| {
+                let split = if m.split_nets { 2 } else { 1 };
+                if s >= m.ranges.len() * split {
+                    return Ok(None);
+                }
+                let (i, part) = (s / split, m.part(s % split));
+                // The entropy bonus, which does not depend on the rows, in the first shard.
+                let entropy = match i {
+                    0 => Some(gaussian::entropy(nets.policy.log_std.as_tensor())?),
+                    _ => None,
                 };
-                Ok(Minibatch {
-                    expert: match &expert {
-                        Some((bc, idx, coef)) if part != Part::Critic => {
-                            let (eo, ea) = bc.rows(&idx[r.clone()]);
-                            Some((
-                                Tensor::from_vec(eo, (n, d), dev)?,
-                                Tensor::from_vec(ea, (n, a), dev)?,
-                                *coef,
-                            ))
-                        }
-                        _ => None,
-                    },
-                    obs: Tensor::from_vec(gather(&ro.obs, d), (n, d), dev)?,
-                    actions: Tensor::from_vec(gather(&ro.act_raw, a), (n, a), dev)?,
-                    old_logp: Tensor::from_vec(gather(&ro.logp, 1), n, dev)?,
-                    adv: Tensor::from_slice(&ad[r], n, dev)?,
-                    returns: Tensor::from_vec(gather(&ret, 1), n, dev)?,
-                    old_values: Tensor::from_vec(gather(&ro.values, 1), n, dev)?,
-                })
-            };
-            let opt = &mut *learner.opt;
+                let batch = shard(m, i, part)?;
+                let (policy, critic) = (&nets.policy, &nets.critic);
+                let st = shard_step(policy, critic, &batch, m.totals, entropy.as_ref(), p, part)?;
+                let entropy = match entropy {
+                    Some(e) => Some(e.to_scalar::<f32>()? as f64),
+                    None => None,
+                };
+                Ok(Some((st.grads, (st.figures, entropy))))
+            },
+            |_, figures, grad_norm| {
+                let entropy = figures.iter().find_map(|f| f.1).unwrap_or_default();
+                record(StepStats::of(
+                    figures.iter().map(|f| &f.0),
+                    entropy,
+                    grad_norm,
+                ))
+            },
+        )?;
+        *learner.opt = team.into_iter().next().expect("a team has a first").opt;
+    } else {
+        // Large networks: one copy, each step's loops split among the threads.
+        for step in 0..steps {
+            let m = plan(step);
             let st = step_sharded(
-                (learner.policy, learner.critic, opt),
-                totals,
-                (ranges.len(), split_nets),
-                shard,
+                (learner.policy, learner.critic, &mut *learner.opt),
+                m.totals,
+                (m.ranges.len(), m.split_nets),
+                |i, part| shard(&m, i, part),
                 p,
                 learner.threads,
             )?;
-            check_finite(keys::POLICY_LOSS, st.policy_loss, iteration)?;
-            check_finite(keys::VALUE_LOSS, st.value_loss, iteration)?;
-            check_finite(keys::GRAD_NORM, st.grad_norm, iteration)?;
-            sum.policy_loss += st.policy_loss;
-            sum.value_loss += st.value_loss;
-            sum.entropy += st.entropy;
-            sum.approx_kl += st.approx_kl;
-            sum.clip_frac += st.clip_frac;
-            sum.grad_norm += st.grad_norm;
-            k += 1.0;
+            record(st)?;
         }
     }
     let var = |x: &mut dyn Iterator<Item = f64>| {
@@ -617,6 +736,83 @@ pub(crate) fn update(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rl::expert::ExpertData;
+    use crate::rl::normalizer::ObsNormalizer;
+
+    /// A PPO update on replicas per thread and on one copy split among the threads: the same
+    /// parameters and figures, bit for bit, with the BC term (pieces by rows) and without it
+    /// (pieces by network), on one, two and three threads.
+    #[test]
+    fn replicas_and_one_shared_copy_take_the_same_steps() {
+        // Minibatches of 128 rows: four shards of rows with the BC term, two × two networks
+        // without.
+        let (t, n, d, a) = (64, 4, 6, 2);
+        let rows = t * n;
+        let mut g = Rng::new(11);
+        let mut normal = |k: usize| -> Vec<f32> { (0..k).map(|_| g.normal()).collect() };
+        let ro = Rollout {
+            obs: normal(rows * d),
+            act_raw: normal(rows * a),
+            logp: normal(rows),
+            values: normal(rows),
+            rewards: normal(rows),
+            terminated: (0..rows).map(|r| r % 13 == 0).collect(),
+            truncated: (0..rows).map(|r| r % 17 == 0).collect(),
+            final_values: normal(rows),
+            last_values: normal(n),
+            ..Rollout::default()
+        };
+        let expert = ExpertData::new(normal(50 * d), normal(50 * a), d, a).unwrap();
+        let norm = ObsNormalizer::new(d, 10.0);
+        let p = PpoConfig {
+            num_minibatches: 2,
+            update_epochs: 2,
+            ..PpoConfig::default()
+        };
+        let run = |threads: usize, replicate_up_to: usize, bc: bool| {
+            let mut init = Rng::new(5);
+            let policy = Policy::new(d, &[16, 16], a, -0.5, &mut init).unwrap();
+            let critic = Mlp::new(d, &[16, 16], 1, 1.0, &mut init).unwrap();
+            let mut vars = policy.vars();
+            vars.extend(critic.vars());
+            let mut opt = AdamW::for_vars(&vars, 1e-2, 1e-5, 0.0);
+            let rows = BcRows {
+                expert: &expert,
+                dagger: None,
+                norm: &norm,
+            };
+            let threads = Threads::new(threads).unwrap();
+            let learner = PpoLearner {
+                policy: &policy,
+                critic: &critic,
+                opt: &mut opt,
+                bc: bc.then_some((rows, 2.0)),
+                shards: 4,
+                threads: &threads,
+                replicate_up_to,
+            };
+            let u = update(learner, &ro, n, &p, &mut Rng::new(9), 0).unwrap();
+            let params: Vec<Vec<f32>> = vars
+                .iter()
+                .map(|v| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+                .collect();
+            let figures = format!("{:?}", u.mean);
+            (params, figures, opt.m, opt.v)
+        };
+        for bc in [false, true] {
+            let shared = run(2, 0, bc);
+            for threads in [1, 2, 3] {
+                assert!(
+                    run(threads, usize::MAX, bc) == shared,
+                    "bc {bc}, {threads} threads"
+                );
+            }
+            assert!(
+                run(1, 0, bc) == shared,
+                "bc {bc}, one shared copy on one thread"
+            );
+        }
+    }
 
     /// Without the BC term a minibatch is cut into the two networks first (one and two shards
     /// give one full-height range), rows only beyond; with it, rows as D's are.

@@ -1,57 +1,121 @@
-//! Minibatch steps of one small network on all threads as a team, each thread with a replica
-//! of its own: the BC warm start's policy and the discriminator.
+//! Minibatch steps of small networks on all threads as a team, each thread with a replica of
+//! its own: the BC warm start's policy, the discriminator, and PPO's policy and critic below
+//! [`MAX_PARAMS`].
 //!
 //! A step's minibatch is cut into gradient pieces run side by side ([`Threads::team_steps`]);
 //! then every thread sums all pieces' gradients in piece order and takes the same AdamW step
-//! on its own copy of the network (the caller's on the first thread), so the copies stay
+//! on its own copy of the networks (the caller's on the first thread), so the copies stay
 //! equal bit for bit and only the gradients cross between cores. When one thread stepped the
-//! one shared network while the others waited, the step took twice one thread's (at
+//! one shared copy while the others waited, the step took twice one thread's (at
 //! `specs/quick.toml`'s sizes, 38–40 µs for the policy's 18,000 weights against 17–20),
 //! most likely as every weight it wrote had been read into the other threads' caches by
-//! their forwards, which then read them all back (BENCHMARKS.md, stop 37). Every thread doing
-//! the whole step is cheap only while the network is small: the PPO networks, 1.3 million
-//! parameters at the paper's sizes, share one copy and split the step instead.
+//! their forwards, which then read them all back (BENCHMARKS.md, stop 37).
 
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
 use super::nn::Mlp;
 use super::optim::AdamW;
+use super::policy::Policy;
 use crate::threads::Threads;
 
-/// One thread's network and optimiser.
-pub(crate) struct Replica<'a> {
-    own: Option<Mlp>,
-    shared: &'a Mlp,
+/// The most parameters for which every thread taking the whole step on a replica of its own
+/// beats one copy whose step the threads split (the PPO networks at the paper's sizes have
+/// 1.3 million): a replica's step repeats the loops over all parameters on every thread, so
+/// past this it costs more than the cache traffic it saves.
+pub(crate) const MAX_PARAMS: usize = 1 << 17;
+
+/// Networks a team can replicate.
+pub(crate) trait Nets: Send + Sync + Sized {
+    /// The same networks, their parameters shared (the caller's, for the first thread).
+    fn sharing(&self) -> Self;
+    /// Networks whose parameters are variables of their own, holding the same values.
+    fn copied(&self) -> candle_core::Result<Self>;
+    /// The parameters, in the order the optimiser's moments follow.
+    fn vars(&self) -> Vec<&Var>;
+}
+
+impl Nets for Mlp {
+    fn sharing(&self) -> Self {
+        Mlp::sharing(self)
+    }
+
+    fn copied(&self) -> candle_core::Result<Self> {
+        self.replica()
+    }
+
+    fn vars(&self) -> Vec<&Var> {
+        Mlp::vars(self)
+    }
+}
+
+/// PPO's networks: the policy, then the critic.
+pub(crate) struct ActorCritic {
+    pub policy: Policy,
+    pub critic: Mlp,
+}
+
+impl Nets for ActorCritic {
+    fn sharing(&self) -> Self {
+        Self {
+            policy: Policy {
+                net: self.policy.net.sharing(),
+                log_std: self.policy.log_std.clone(),
+            },
+            critic: self.critic.sharing(),
+        }
+    }
+
+    fn copied(&self) -> candle_core::Result<Self> {
+        let log_std = self.policy.log_std.as_tensor().detach();
+        Ok(Self {
+            policy: Policy {
+                net: self.policy.net.replica()?,
+                log_std: Var::from_tensor(&log_std)?,
+            },
+            critic: self.critic.replica()?,
+        })
+    }
+
+    fn vars(&self) -> Vec<&Var> {
+        let mut v = self.policy.vars();
+        v.extend(self.critic.vars());
+        v
+    }
+}
+
+/// One thread's networks and optimiser.
+pub(crate) struct Replica<N> {
+    nets: N,
+    /// The first thread's: its networks share the caller's parameters.
+    first: bool,
     vars: Vec<Var>,
     /// This replica's AdamW (the first replica's is the one to keep).
     pub opt: AdamW,
 }
 
-impl<'a> Replica<'a> {
-    /// One replica per thread of `threads`: the first runs `net` itself, the others copies
-    /// of it; every one starts from a copy of `opt`.
-    pub fn team(net: &'a Mlp, opt: &AdamW, threads: &Threads) -> candle_core::Result<Vec<Self>> {
+impl<N: Nets> Replica<N> {
+    /// One replica per thread of `threads`: the first on `nets`' own parameters, the others
+    /// on copies; every one starts from a copy of `opt`.
+    pub fn team(nets: &N, opt: &AdamW, threads: &Threads) -> candle_core::Result<Vec<Self>> {
         (0..threads.count())
             .map(|i| {
-                let own = if i == 0 { None } else { Some(net.replica()?) };
-                let vars = own.as_ref().unwrap_or(net).vars().into_iter().cloned();
+                let nets = if i == 0 {
+                    nets.sharing()
+                } else {
+                    nets.copied()?
+                };
                 Ok(Self {
-                    vars: vars.collect(),
-                    own,
-                    shared: net,
+                    vars: nets.vars().into_iter().cloned().collect(),
+                    nets,
+                    first: i == 0,
                     opt: opt.clone(),
                 })
             })
             .collect()
     }
 
-    /// The network this replica runs.
-    pub fn net(&self) -> &Mlp {
-        self.own.as_ref().unwrap_or(self.shared)
-    }
-
-    /// The gradients of this replica's parameters in `grads`, in [`Mlp::vars`] order.
+    /// The gradients of this replica's parameters in `grads`, in [`Nets::vars`] order.
     fn grads_of(&self, grads: &GradStore) -> Vec<Option<Tensor>> {
         self.vars
             .iter()
@@ -99,16 +163,17 @@ type PieceResult<F> = candle_core::Result<Option<(Vec<Option<Tensor>>, F)>>;
 /// has fewer pieces; then every replica takes the step, and the first thread hands
 /// `on_step(k, figures, gradient norm)` the pieces' figures in piece order.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn steps<'a, P, F, E>(
+pub(crate) fn steps<N, P, F, E>(
     threads: &Threads,
     (steps, pieces): (usize, usize),
-    team: Vec<Replica<'a>>,
+    team: Vec<Replica<N>>,
     max_grad_norm: Option<f64>,
     prepare: impl FnMut(usize) -> Result<P, E> + Send,
-    piece: impl Fn(&Mlp, &P, usize) -> candle_core::Result<Option<(GradStore, F)>> + Sync,
+    piece: impl Fn(&N, &P, usize) -> candle_core::Result<Option<(GradStore, F)>> + Sync,
     on_step: impl FnMut(usize, Vec<&F>, f64) -> Result<(), E> + Send,
-) -> Result<Vec<Replica<'a>>, E>
+) -> Result<Vec<Replica<N>>, E>
 where
+    N: Nets,
     P: Send + Sync,
     F: Send + Sync,
     E: Send + From<candle_core::Error>,
@@ -118,8 +183,8 @@ where
         (steps, pieces),
         team,
         prepare,
-        |r: &Replica<'a>, p: &P, s| -> PieceResult<F> {
-            Ok(piece(r.net(), p, s)?.map(|(g, f)| (r.grads_of(&g), f)))
+        |r: &Replica<N>, p: &P, s| -> PieceResult<F> {
+            Ok(piece(&r.nets, p, s)?.map(|(g, f)| (r.grads_of(&g), f)))
         },
         |r, k, done| {
             let mut grads = Vec::with_capacity(done.len());
@@ -136,7 +201,7 @@ where
                 }
             }
             let norm = r.step(&grads, max_grad_norm)?;
-            if r.own.is_none() {
+            if r.first {
                 (on_step.lock().expect("the first replica's"))(k, figures, norm)?;
             }
             Ok(())

@@ -145,6 +145,23 @@ impl Mlp {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
     }
 
+    /// The same network: its parameters are this one's (a step on either moves both).
+    pub(crate) fn sharing(&self) -> Self {
+        Self {
+            layers: self
+                .layers
+                .iter()
+                .map(|l| Linear {
+                    w: l.w.clone(),
+                    b: l.b.clone(),
+                })
+                .collect(),
+            in_dim: self.in_dim,
+            out_dim: self.out_dim,
+            hidden: self.hidden.clone(),
+        }
+    }
+
     /// A copy whose parameters are variables of its own, holding the same values.
     pub fn replica(&self) -> candle_core::Result<Self> {
         let own = |v: &Var| Var::from_tensor(&v.as_tensor().detach());

@@ -25,6 +25,7 @@ use super::normalizer::{ObsNormalizer, RewardScaler};
 use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo;
+use super::replicas;
 use super::rng::Rng;
 use super::rollout::{self, Rollout};
 use crate::threads::Threads;
@@ -433,6 +434,7 @@ impl Trainer {
             bc,
             shards,
             threads: &self.threads,
+            replicate_up_to: replicas::MAX_PARAMS,
         };
         let u = ppo::update(learner, ro, self.agents, &self.cfg.ppo, &mut self.rng, it)?;
         metrics.extend(u.metrics());
