@@ -285,7 +285,7 @@ pub(crate) fn update(
         team,
         None,
         |step| -> Result<Minibatch, TrainError> {
-            if step % per_epoch == 0 {
+            if step.is_multiple_of(per_epoch) {
                 rng.shuffle(&mut perm);
             }
             let j = step % per_epoch;

@@ -571,7 +571,7 @@ pub(crate) fn update(
     // Serial, on the first thread: the draws (one stream) and the advantages' normalisation
     // (over the whole minibatch). Each shard gathers its rows itself.
     let mut plan = |step: usize| -> Planned {
-        if step % per_epoch == 0 {
+        if step.is_multiple_of(per_epoch) {
             rng.shuffle(&mut perm);
         }
         let j = step % per_epoch;
