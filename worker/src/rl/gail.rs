@@ -257,7 +257,8 @@ struct Minibatch {
 
 /// Algorithm 1 line 4: `update_epochs` × minibatches of D on the rollout's rows against as
 /// many τ_E rows drawn with `rng` (observations normalised with `norm`), each minibatch cut
-/// into `shards`; then the imitation reward of every rollout row (eq. 6).
+/// into `shards`, on a replica of D per thread (`replicas`: D is small, 44,000 parameters at
+/// the paper's 2 × 128); then the imitation reward of every rollout row (eq. 6).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn update(
     disc: &mut Discriminator,
