@@ -648,13 +648,7 @@ pub(crate) fn update(
         .sum();
     if params <= learner.replicate_up_to {
         // Small networks: a replica of both on every thread (`replicas`).
-        let nets = ActorCritic {
-            policy: Policy {
-                net: learner.policy.net.sharing(),
-                log_std: learner.policy.log_std.clone(),
-            },
-            critic: learner.critic.sharing(),
-        };
+        let nets = ActorCritic::of(learner.policy, learner.critic);
         let most = pieces(mb, learner.shards, learner.bc.is_some());
         let most = most.0.len() * if most.1 { 2 } else { 1 };
         let team = Replica::team(&nets, learner.opt, learner.threads)?;

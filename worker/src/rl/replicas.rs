@@ -55,15 +55,22 @@ pub(crate) struct ActorCritic {
     pub critic: Mlp,
 }
 
-impl Nets for ActorCritic {
-    fn sharing(&self) -> Self {
+impl ActorCritic {
+    /// `policy` and `critic` themselves (their parameters shared).
+    pub fn of(policy: &Policy, critic: &Mlp) -> Self {
         Self {
             policy: Policy {
-                net: self.policy.net.sharing(),
-                log_std: self.policy.log_std.clone(),
+                net: policy.net.sharing(),
+                log_std: policy.log_std.clone(),
             },
-            critic: self.critic.sharing(),
+            critic: critic.sharing(),
         }
+    }
+}
+
+impl Nets for ActorCritic {
+    fn sharing(&self) -> Self {
+        Self::of(&self.policy, &self.critic)
     }
 
     fn copied(&self) -> candle_core::Result<Self> {
@@ -162,7 +169,6 @@ type PieceResult<F> = candle_core::Result<Option<(Vec<Option<Tensor>>, F)>>;
 /// thread `s % count` and gives its loss's gradients and its figures, or `None` when the step
 /// has fewer pieces; then every replica takes the step, and the first thread hands
 /// `on_step(k, figures, gradient norm)` the pieces' figures in piece order.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn steps<N, P, F, E>(
     threads: &Threads,
     (steps, pieces): (usize, usize),
