@@ -413,10 +413,15 @@ mod tests {
             );
             let every: Vec<_> = (0..n).map(|i| (i, (0..50).collect())).collect();
             assert_eq!(ends, Ok(every), "{n} threads");
-            // A failing prepare, the last member's finish (another thread's than the first,
+            // A failing prepare (the first step's too), the last member's finish (another thread's than the first,
             // from two threads on), at the last step too.
-            for (fail_prepare, fail_finish) in [(Some(7), None), (None, Some(7)), (None, Some(49))]
-            {
+            for (fail_prepare, fail_finish) in [
+                (Some(0), None),
+                (Some(7), None),
+                (Some(49), None),
+                (None, Some(7)),
+                (None, Some(49)),
+            ] {
                 let finished = AtomicUsize::new(0);
                 let r = t.team_steps(
                     (50, 3),
