@@ -131,8 +131,11 @@ impl Threads {
     /// at the end): before step `k` the first thread runs `prepare(k)`, whose result every
     /// thread then reads; the pieces run side by side (piece `s` on thread `s % count` with
     /// that thread's member, all of a thread's in order); then every thread hands `finish` its
-    /// member, step `k` and all the pieces' results in piece order. The threads meet at a
-    /// [`SpinBarrier`] twice a step instead of a pool section's sleep and wake-up. Stops at
+    /// member, step `k`, all the pieces' results in piece order and a crossing of the team's
+    /// barrier: a `finish` may cross it (to share partial results of its own with the others'
+    /// `finish`), as long as every member's does so equally often, errors or not. The threads
+    /// meet at a [`SpinBarrier`] twice a step instead of a pool section's sleep and wake-up.
+    /// Stops at
     /// the first error of `prepare` or of any thread's `finish` (a piece's own errors are its
     /// results, for `finish` to judge); a panic on any thread poisons the barrier, so the
     /// others stop too and the panic reaches the caller (a thread waiting for a member that
@@ -143,7 +146,7 @@ impl Threads {
         members: Vec<M>,
         prepare: impl FnMut(usize) -> Result<P, E> + Send,
         piece: impl Fn(&M, &P, usize) -> S + Sync,
-        finish: impl Fn(&mut M, usize, &[&S]) -> Result<(), E> + Sync,
+        finish: impl Fn(&mut M, usize, &[&S], &dyn Fn()) -> Result<(), E> + Sync,
     ) -> Result<Vec<M>, E> {
         let team = self.count();
         assert_eq!(members.len(), team, "one member state per thread");
@@ -203,7 +206,7 @@ impl Threads {
                         .iter()
                         .map(|r| r.as_ref().expect("every piece ran"))
                         .collect();
-                    finish(&mut own, k, &done)
+                    finish(&mut own, k, &done, &|| barrier.wait())
                 };
                 if let Err(e) = finished {
                     stop.store(true, Ordering::Relaxed);
@@ -404,7 +407,9 @@ mod tests {
                 members,
                 Ok,
                 |m, &k, s| (k, s, m.0),
-                |m, k, pieces| {
+                |m, k, pieces, cross| {
+                    // Crossing once more is every member's to make: it returns for all.
+                    cross();
                     let want: Vec<_> = (0..5).map(|s| (k, s, s % n)).collect();
                     assert_eq!(pieces.iter().map(|&&p| p).collect::<Vec<_>>(), want);
                     m.1.push(k);
@@ -434,7 +439,7 @@ mod tests {
                         }
                     },
                     |_, _, s| s,
-                    |&mut m, k, _| {
+                    |&mut m, k, _, _| {
                         finished.fetch_add(1, Ordering::Relaxed);
                         if Some(k) == fail_finish && m == n - 1 {
                             Err(k)
@@ -468,7 +473,7 @@ mod tests {
                                 panic!("piece failed");
                             }
                         },
-                        |_, k, _| {
+                        |_, k, _, _| {
                             if Some(k) == finish_at {
                                 panic!("finish failed");
                             }

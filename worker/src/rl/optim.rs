@@ -2,6 +2,7 @@
 //! clipping, and the parameters updated side by side on the compute threads.
 
 use std::cell::{Cell, RefCell};
+use std::ops::Range;
 
 use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Var, backprop::GradStore};
 
@@ -127,24 +128,7 @@ impl AdamW {
             }
         }
         let norm = sq.get().sqrt();
-        let scale = match max_grad_norm {
-            Some(max) if norm > max => (max / (norm + 1e-6)) as f32,
-            _ => 1.0,
-        };
-        self.t += 1;
-        let t = self.t as i32;
-        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let bc1 = 1.0 - self.beta1.powi(t);
-        let bc2 = 1.0 - self.beta2.powi(t);
-        let k = AdamConsts {
-            scale,
-            b1,
-            b2,
-            step_size: (self.lr / bc1) as f32,
-            bc2_sqrt: bc2.sqrt() as f32,
-            eps: self.eps as f32,
-            decay: (1.0 - self.lr * self.weight_decay) as f32,
-        };
+        let k = self.begin_step(norm, max_grad_norm);
         // Pass 2: one fused loop per parameter, writing the parameter in place.
         let jobs: Vec<_> = vars
             .iter()
@@ -165,10 +149,61 @@ impl AdamW {
             .collect::<candle_core::Result<()>>()?;
         Ok(norm)
     }
+
+    /// Counts a step whose gradients have the global norm `norm` and gives its constants:
+    /// the clipping scale for `max_grad_norm` and the bias corrections of step `t`.
+    pub(crate) fn begin_step(&mut self, norm: f64, max_grad_norm: Option<f64>) -> AdamConsts {
+        let scale = match max_grad_norm {
+            Some(max) if norm > max => (max / (norm + 1e-6)) as f32,
+            _ => 1.0,
+        };
+        self.t += 1;
+        let t = self.t as i32;
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        AdamConsts {
+            scale,
+            b1: self.beta1 as f32,
+            b2: self.beta2 as f32,
+            step_size: (self.lr / bc1) as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+            eps: self.eps as f32,
+            decay: (1.0 - self.lr * self.weight_decay) as f32,
+        }
+    }
+
+    /// The moments of parameter `i`, elements `range`.
+    pub(crate) fn moments(&mut self, i: usize, range: Range<usize>) -> (&mut [f32], &mut [f32]) {
+        (&mut self.m[i][range.clone()], &mut self.v[i][range])
+    }
 }
 
-/// Adds `Σ g²` (in f64) of a tensor to the cell; reads only (an in-place op just to reach the
-/// storage without copying it out).
+/// Elements whose squares are summed as one f64 partial sum of the global gradient norm, the
+/// partials then added in order: so the norm has the same bits whichever threads take which
+/// blocks ([`super::replicas`]).
+pub(crate) const NORM_BLOCK: usize = 1024;
+
+/// `Σ g²` of `g` block by block of [`NORM_BLOCK`], each block's partial handed to `add` in
+/// order.
+pub(crate) fn block_sum_squares(g: &[f32], mut add: impl FnMut(f64)) {
+    for block in g.chunks(NORM_BLOCK) {
+        add(simd::dispatch(k_sum_squares, block));
+    }
+}
+
+/// One AdamW update of the parameter elements `p` with their moments and gradient
+/// (`None`: zero), constants from [`AdamW::begin_step`].
+pub(crate) fn update(
+    k: AdamConsts,
+    p: &mut [f32],
+    (m, s): (&mut [f32], &mut [f32]),
+    g: Option<&[f32]>,
+) {
+    simd::dispatch(k_adam, (p, m, s, g, k));
+}
+
+/// Adds `Σ g²` (in f64) of a tensor to the cell, [`NORM_BLOCK`] by [`NORM_BLOCK`]; reads only
+/// (an in-place op just to reach the storage without copying it out).
 struct SumSquares<'a>(&'a Cell<f64>);
 
 impl InplaceOp1 for SumSquares<'_> {
@@ -178,14 +213,14 @@ impl InplaceOp1 for SumSquares<'_> {
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
         let g = f32_slice(s, l, "sum-squares")?;
-        self.0.set(self.0.get() + simd::dispatch(k_sum_squares, g));
+        block_sum_squares(g, |x| self.0.set(self.0.get() + x));
         Ok(())
     }
 }
 
 /// The per-step constants of [`AdamW::step`].
 #[derive(Debug, Clone, Copy)]
-struct AdamConsts {
+pub(crate) struct AdamConsts {
     scale: f32,
     b1: f32,
     b2: f32,
@@ -203,7 +238,7 @@ struct AdamUpdate<'a> {
     moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
 }
 
-fn f32_slice_mut<'a>(
+pub(crate) fn f32_slice_mut<'a>(
     s: &'a mut CpuStorage,
     l: &Layout,
     what: &str,
@@ -224,7 +259,7 @@ impl AdamUpdate<'_> {
         if m.len() != p.len() || s.len() != p.len() || g.is_some_and(|g| g.len() != p.len()) {
             candle_core::bail!("adamw: moment or gradient size does not match the parameter");
         }
-        simd::dispatch(k_adam, (p, &mut m[..], &mut s[..], g, self.k));
+        update(self.k, p, (&mut m[..], &mut s[..]), g);
         Ok(())
     }
 }

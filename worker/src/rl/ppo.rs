@@ -735,11 +735,12 @@ mod tests {
 
     /// A PPO update on replicas per thread and on one copy split among the threads: the same
     /// parameters and figures, bit for bit, with the BC term (pieces by rows) and without it
-    /// (pieces by network), on one, two and three threads.
+    /// (pieces by network), on one, two and three threads (each replica stepping its share of
+    /// the elements, one parameter's blocks split between two of them).
     #[test]
     fn replicas_and_one_shared_copy_take_the_same_steps() {
         // Minibatches of 128 rows: four shards of rows with the BC term, two × two networks
-        // without.
+        // without (or one × two at two shards).
         let (t, n, d, a) = (64, 4, 6, 2);
         let rows = t * n;
         let mut g = Rng::new(11);
@@ -763,10 +764,11 @@ mod tests {
             update_epochs: 2,
             ..PpoConfig::default()
         };
-        let run = |threads: usize, replicate_up_to: usize, bc: bool| {
+        let run = |threads: usize, replicate_up_to: usize, (bc, shards): (bool, usize)| {
             let mut init = Rng::new(5);
-            let policy = Policy::new(d, &[16, 16], a, -0.5, &mut init).unwrap();
-            let critic = Mlp::new(d, &[16, 16], 1, 1.0, &mut init).unwrap();
+            // 40 × 48 weights: two blocks of the gradient norm's, which three threads split.
+            let policy = Policy::new(d, &[40, 48], a, -0.5, &mut init).unwrap();
+            let critic = Mlp::new(d, &[40, 48], 1, 1.0, &mut init).unwrap();
             let mut vars = policy.vars();
             vars.extend(critic.vars());
             let mut opt = AdamW::for_vars(&vars, 1e-2, 1e-5, 0.0);
@@ -781,7 +783,7 @@ mod tests {
                 critic: &critic,
                 opt: &mut opt,
                 bc: bc.then_some((rows, 2.0)),
-                shards: 4,
+                shards,
                 threads: &threads,
                 replicate_up_to,
             };
@@ -793,17 +795,18 @@ mod tests {
             let figures = format!("{:?}", u.mean);
             (params, figures, opt.m, opt.v)
         };
-        for bc in [false, true] {
-            let shared = run(2, 0, bc);
+        // Two shards without the BC term: each parameter's gradient comes from one piece alone.
+        for cut in [(false, 4), (true, 4), (false, 2)] {
+            let shared = run(2, 0, cut);
             for threads in [1, 2, 3] {
                 assert!(
-                    run(threads, usize::MAX, bc) == shared,
-                    "bc {bc}, {threads} threads"
+                    run(threads, usize::MAX, cut) == shared,
+                    "{cut:?}, {threads} threads"
                 );
             }
             assert!(
-                run(1, 0, bc) == shared,
-                "bc {bc}, one shared copy on one thread"
+                run(1, 0, cut) == shared,
+                "{cut:?}, one shared copy on one thread"
             );
         }
     }
