@@ -256,8 +256,8 @@ impl Threads {
 /// A barrier for the threads of a [`Threads::team`] that spins instead of sleeping: a team
 /// meets at it thousands of times a second (two or three times a minibatch step), and every
 /// wake of a sleeping thread is a round trip through the kernel, at ≈ 0.1 ms of work per
-/// crossing a large part of it (BENCHMARKS.md, the BC warm start). After a while of spinning it yields,
-/// so that more threads than cores still progress. Every thread of the team must cross it
+/// crossing a large part of it (BENCHMARKS.md, the BC warm start). After a while of spinning
+/// it yields, so that more threads than cores still progress. Every thread of the team must cross it
 /// equally often, or [`poison`](Self::poison) it.
 #[derive(Debug)]
 pub struct SpinBarrier {
@@ -418,8 +418,8 @@ mod tests {
             );
             let every: Vec<_> = (0..n).map(|i| (i, (0..50).collect())).collect();
             assert_eq!(ends, Ok(every), "{n} threads");
-            // A failing prepare (the first step's too), the last member's finish (another thread's than the first,
-            // from two threads on), at the last step too.
+            // A failing prepare (the first step's and the last's too), the last member's finish
+            // (another thread's than the first, from two threads on), at the last step too.
             for (fail_prepare, fail_finish) in [
                 (Some(0), None),
                 (Some(7), None),
