@@ -257,8 +257,8 @@ impl Threads {
 /// meets at it thousands of times a second (two or three times a minibatch step), and every
 /// wake of a sleeping thread is a round trip through the kernel, at ≈ 0.1 ms of work per
 /// crossing a large part of it (BENCHMARKS.md, the BC warm start). After a while of spinning
-/// it yields, so that more threads than cores still progress. Every thread of the team must cross it
-/// equally often, or [`poison`](Self::poison) it.
+/// it yields, so that more threads than cores still progress. Every thread of the team must
+/// cross it equally often, or [`poison`](Self::poison) it.
 #[derive(Debug)]
 pub struct SpinBarrier {
     threads: usize,
