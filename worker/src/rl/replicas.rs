@@ -213,11 +213,25 @@ impl<N: Nets> Replica<N> {
         blocks: &Blocks,
         partials: &[AtomicU64],
     ) -> candle_core::Result<()> {
+        // A span starts at a block's start, so its chunks of `NORM_BLOCK` are its blocks: the
+        // partials of this replica's run, in order.
+        let mut block = blocks.runs[self.index].start;
+        let mut store = |sq: f64| {
+            partials[block].store(sq.to_bits(), Ordering::Relaxed);
+            block += 1;
+        };
         for (k, (i, span, at)) in self.spans.iter().enumerate() {
             let mut with = (0..pieces.len()).filter(|&p| pieces[p][*i].is_some());
             self.sources[k] = match (with.next(), with.next()) {
-                (None, _) => Source::None,
-                (Some(p), None) => Source::Piece(p),
+                (None, _) => {
+                    span.clone().step_by(NORM_BLOCK).for_each(|_| store(0.0));
+                    Source::None
+                }
+                (Some(p), None) => {
+                    let g = pieces[p][*i].as_ref().expect("a gradient");
+                    with_f32(g, |g| block_sum_squares(&g[span.clone()], &mut store))?;
+                    Source::Piece(p)
+                }
                 (Some(_), Some(_)) => {
                     let out = &mut self.sums[*at..*at + span.len()];
                     for (n, g) in pieces.iter().filter_map(|p| p[*i].as_ref()).enumerate() {
@@ -226,28 +240,12 @@ impl<N: Nets> Replica<N> {
                             _ => simd::dispatch(k_add, (&mut *out, &g[span.clone()])),
                         })?;
                     }
+                    block_sum_squares(out, &mut store);
                     Source::Own
                 }
             };
         }
-        for b in blocks.runs[self.index].clone() {
-            let (i, r) = &blocks.all[b];
-            let (k, (_, span, at)) = (self.spans.iter().enumerate())
-                .find(|(_, (j, span, _))| j == i && span.contains(&r.start))
-                .expect("a block of this replica's run");
-            let mut sq = 0.0;
-            match self.sources[k] {
-                Source::None => {}
-                Source::Piece(p) => with_f32(pieces[p][*i].as_ref().expect("a gradient"), |g| {
-                    block_sum_squares(&g[r.clone()], |x| sq += x)
-                })?,
-                Source::Own => {
-                    let from = at + r.start - span.start;
-                    block_sum_squares(&self.sums[from..from + r.len()], |x| sq += x);
-                }
-            }
-            partials[b].store(sq.to_bits(), Ordering::Relaxed);
-        }
+        debug_assert_eq!(block, blocks.runs[self.index].end, "a partial per block");
         Ok(())
     }
 
