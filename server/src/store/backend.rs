@@ -14,13 +14,14 @@ use sqlx::{AnyPool, ConnectOptions, Executor};
 
 use crate::error::{Error, Result};
 
-/// The store's database.
+/// The store's database. `backend as usize` indexes the statements kept per backend, in
+/// this order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     /// One file, `coalition.db`, in the server's data directory; one server process.
-    Sqlite,
+    Sqlite = 0,
     /// A PostgreSQL database any number of servers share.
-    Postgres,
+    Postgres = 1,
 }
 
 /// Readers and the writer of one database.
@@ -176,6 +177,16 @@ impl Backend {
         let native = PgPoolOptions::new()
             .max_connections(8)
             .acquire_timeout(Duration::from_secs(30))
+            // The ingest statement's plan, once per connection: a custom plan for each call's
+            // arrays took ≈ 1 ms to make, more than a 40-key call's execution, and comes out
+            // the same (index seeks per key, whatever the arrays hold).
+            .after_connect(|conn, _| {
+                Box::pin(async move {
+                    conn.execute("SET plan_cache_mode = force_generic_plan")
+                        .await?;
+                    Ok(())
+                })
+            })
             .connect(url)
             .await?;
         Ok(Pools {

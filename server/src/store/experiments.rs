@@ -8,7 +8,7 @@ use std::sync::LazyLock;
 use sqlx::{FromRow, Row};
 
 use super::TenantId;
-use super::metrics::{SUMMARY_COLUMNS, Summary};
+use super::metrics::{Summary, summary_columns};
 use super::sha256_hex;
 use super::tenants::{Tenant, unknown_key};
 use super::{Backend, Store, new_id};
@@ -170,22 +170,24 @@ impl From<Flag> for bool {
 /// Every column, in [`Experiment`]'s order.
 pub(crate) const COLUMNS: &str = "id, tenant_id, request_id, name, spec_toml, dataset_id, priority, tags_json, state, attempt, max_attempts, lease_token, lease_expires_at, worker_id, cancel_requested, env_steps, budget_env_steps, error, scheduled_at, created_at, started_at, finished_at, updated_at";
 
-/// [`Store::experiment_with_summary`]'s statement. Binds: the experiment id, the tenant.
-static EXPERIMENT_WITH_SUMMARY_SQL: LazyLock<String> = LazyLock::new(|| {
-    format!(
-        "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
-        *SUMMARY_COLUMNS
-    )
+/// [`Store::experiment_with_summary`]'s statement, for SQLite then PostgreSQL. Binds: the
+/// experiment id, the tenant.
+static EXPERIMENT_WITH_SUMMARY_SQL: LazyLock<[String; 2]> = LazyLock::new(|| {
+    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+        format!(
+            "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
+            summary_columns(backend)
+        )
+    })
 });
 
-/// [`Store::authenticated_experiment`]'s statement, with or without the summary columns.
-/// Binds: the key's hash, the experiment id.
-fn authenticated_experiment_sql(summary: bool) -> String {
+/// [`Store::authenticated_experiment`]'s statement, with the summary columns of `summary`'s
+/// backend or without them. Binds: the key's hash, the experiment id.
+fn authenticated_experiment_sql(summary: Option<Backend>) -> String {
     let experiment: Vec<String> = COLUMNS.split(", ").map(|c| format!("e.{c}")).collect();
-    let summary = if summary {
-        format!(", {}", *SUMMARY_COLUMNS)
-    } else {
-        String::new()
+    let summary = match summary {
+        Some(backend) => format!(", {}", summary_columns(backend)),
+        None => String::new(),
     };
     format!(
         "SELECT t.id AS t_id, t.name AS t_name, t.max_running AS t_max_running,
@@ -197,8 +199,10 @@ fn authenticated_experiment_sql(summary: bool) -> String {
         experiment.join(", ")
     )
 }
-static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[String; 2]> =
-    LazyLock::new(|| [false, true].map(authenticated_experiment_sql));
+/// Without the summary, then with SQLite's, then with PostgreSQL's.
+static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[String; 3]> = LazyLock::new(|| {
+    [None, Some(Backend::Sqlite), Some(Backend::Postgres)].map(authenticated_experiment_sql)
+});
 
 /// [`Store::list_experiments_named`]'s statement, for SQLite then PostgreSQL (their one
 /// difference: the substring function). Keyset paging on (created_at, rowid): stable under
@@ -213,7 +217,7 @@ static LIST_SQL: LazyLock<[String; 2]> = LazyLock::new(|| {
                AND ($6 IS NULL OR {position}(lower(name), lower($6)) > 0)
              ORDER BY created_at DESC, rowid DESC LIMIT $5",
             position = backend.position(),
-            summary = *SUMMARY_COLUMNS,
+            summary = summary_columns(backend),
         )
     })
 });
@@ -429,12 +433,14 @@ impl Store {
         tenant_id: &TenantId,
         id: &str,
     ) -> Result<(Experiment, Summary)> {
-        let row = sqlx::query(sqlx::AssertSqlSafe(EXPERIMENT_WITH_SUMMARY_SQL.as_str()))
-            .bind(id)
-            .bind(tenant_id)
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
+        let row = sqlx::query(sqlx::AssertSqlSafe(
+            EXPERIMENT_WITH_SUMMARY_SQL[self.backend as usize].as_str(),
+        ))
+        .bind(id)
+        .bind(tenant_id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| Error::NotFound(format!("experiment `{id}`")))?;
         Ok((Experiment::from_row(&row)?, Summary::from_row(&row)?))
     }
 
@@ -448,7 +454,11 @@ impl Store {
         id: &str,
         with_summary: bool,
     ) -> Result<(Tenant, Experiment, Summary)> {
-        let sql = &AUTHENTICATED_EXPERIMENT_SQL[usize::from(with_summary)];
+        let sql = &AUTHENTICATED_EXPERIMENT_SQL[if with_summary {
+            1 + self.backend as usize
+        } else {
+            0
+        }];
         let row = sqlx::query(sqlx::AssertSqlSafe(sql.as_str()))
             .bind(sha256_hex(key.as_bytes()))
             .bind(id)
@@ -532,7 +542,7 @@ impl Store {
             None => (i64::MAX, i64::MAX),
         };
         let rows = sqlx::query(sqlx::AssertSqlSafe(
-            LIST_SQL[usize::from(self.backend == Backend::Postgres)].as_str(),
+            LIST_SQL[self.backend as usize].as_str(),
         ))
         .bind(tenant_id)
         .bind(state.map(|s| s.as_str()))

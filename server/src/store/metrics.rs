@@ -1,6 +1,7 @@
-//! Metric points: batched, lease-fenced ingest (one transaction, multi-row upserts, so a
-//! resumed run overwrites a (key, step) instead of duplicating it) and series queries, raw or
-//! down-sampled in SQL keeping each bucket's extremes.
+//! Metric points: batched, lease-fenced ingest, a resumed run overwriting a (key, step)
+//! instead of duplicating it (on SQLite one transaction of multi-row upserts into a row per
+//! point; on PostgreSQL one statement storing each key's points of a call as one chunk), and
+//! series queries, raw or down-sampled in SQL keeping each bucket's extremes.
 
 use std::collections::HashMap;
 use std::sync::LazyLock;
@@ -70,42 +71,53 @@ const EVAL_KEYS: [&str; 3] = [
 ];
 
 /// An experiment's [`Summary`] as columns of a SELECT over `experiments e` (named `s_…`; the
-/// keys are our own constants, written into the text): one primary-key seek each, so a
-/// GetExperiment or a list page reads its summaries in the statement that reads its rows.
+/// keys are our own constants, written into the text), for SQLite then PostgreSQL: one
+/// primary-key seek each, so a GetExperiment or a list page reads its summaries in the
+/// statement that reads its rows. On PostgreSQL a key's latest point is the last of its latest
+/// chunk.
 ///
 /// Every first or last step here and below is `ORDER BY … LIMIT 1`, not `MIN`/`MAX`: on a
 /// PostgreSQL table not yet analysed (points just written) the planner estimated one matching
 /// row and kept `MAX(step)` as an aggregate over every point of the series (100,000 heap
 /// fetches, 25 ms each for MIN and MAX) instead of one index seek.
-pub(crate) static SUMMARY_COLUMNS: LazyLock<String> = LazyLock::new(|| {
-    let latest = |i: usize, key: &str| {
-        debug_assert!(
-            key.chars()
-                .all(|c| c.is_ascii_alphanumeric() || "/_".contains(c))
-        );
+static SUMMARY_COLUMNS: LazyLock<[String; 2]> = LazyLock::new(|| {
+    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+        let (table, step, value) = match backend {
+            Backend::Sqlite => ("metric_points", "step", "value"),
+            Backend::Postgres => ("metric_chunks", "last_step", "vals[cardinality(vals)]"),
+        };
+        let latest = |column: &str, key: &str, name: &str| {
+            debug_assert!(
+                key.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "/_".contains(c))
+            );
+            format!(
+                "(SELECT {column} FROM {table} WHERE experiment_id = e.id AND key = '{key}'
+                   ORDER BY {step} DESC LIMIT 1) AS {name}"
+            )
+        };
+        let evals: Vec<String> = EVAL_KEYS
+            .iter()
+            .zip(EVAL_COLUMNS)
+            .map(|(key, (s, v))| format!("{}, {}", latest(step, key, s), latest(value, key, v)))
+            .collect();
         format!(
-            "(SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
-               ORDER BY step DESC LIMIT 1) AS {},
-             (SELECT value FROM metric_points WHERE experiment_id = e.id AND key = '{key}'
-               ORDER BY step DESC LIMIT 1) AS {}",
-            EVAL_COLUMNS[i].0, EVAL_COLUMNS[i].1
+            "(SELECT MAX(step) FROM checkpoints
+                WHERE experiment_id = e.id AND kind = 'checkpoint') AS s_checkpoint,
+             CASE WHEN EXISTS (SELECT 1 FROM checkpoints
+                               WHERE experiment_id = e.id AND kind = 'policy')
+                  THEN 1 ELSE 0 END AS s_policy,
+             {}, {}",
+            evals.join(", "),
+            latest(step, keys::SPS, "s_reported")
         )
-    };
-    format!(
-        "(SELECT MAX(step) FROM checkpoints
-            WHERE experiment_id = e.id AND kind = 'checkpoint') AS s_checkpoint,
-         CASE WHEN EXISTS (SELECT 1 FROM checkpoints
-                           WHERE experiment_id = e.id AND kind = 'policy')
-              THEN 1 ELSE 0 END AS s_policy,
-         {}, {}, {},
-         (SELECT step FROM metric_points WHERE experiment_id = e.id AND key = '{}'
-            ORDER BY step DESC LIMIT 1) AS s_reported",
-        latest(0, EVAL_KEYS[0]),
-        latest(1, EVAL_KEYS[1]),
-        latest(2, EVAL_KEYS[2]),
-        keys::SPS
-    )
+    })
 });
+
+/// [`SUMMARY_COLUMNS`] on `backend`.
+pub(crate) fn summary_columns(backend: Backend) -> &'static str {
+    &SUMMARY_COLUMNS[backend as usize]
+}
 
 /// The step and value columns of each evaluation key in [`SUMMARY_COLUMNS`].
 const EVAL_COLUMNS: [(&str, &str); 3] = [
@@ -167,84 +179,149 @@ fn upsert_sql(rows: usize) -> String {
     s
 }
 
-/// A whole batch in one statement on PostgreSQL, committed on its own: the lease check (the
-/// experiment's row share-locked until the statement commits) and the points as typed arrays,
-/// bound in binary through the native driver (±inf and every f64 bit travel exactly). Returns
-/// 1 if the lease is held, else 0 and nothing is written. This check is also what keeps points
-/// of unknown experiments out: PostgreSQL's `metric_points` has no foreign key (its per-row
-/// check cost 5× the insert; `migrations/postgres/20261218000001_…`).
-/// Binds: experiment, lease token, keys, steps, values.
-macro_rules! insert_postgres {
-    ($on_conflict:literal) => {
-        concat!(
-            "WITH lease AS (
-                SELECT id FROM experiments
-                WHERE id = $1 AND lease_token = $2 AND state = 'running' FOR SHARE),
-            ins AS (
-                INSERT INTO metric_points (experiment_id, key, step, value)
-                SELECT lease.id, p.key, p.step, p.value
-                FROM lease, unnest($3::text[], $4::int8[], $5::float8[]) AS p(key, step, value) ",
-            $on_conflict,
-            ")
-            SELECT count(*) FROM lease"
-        )
+/// The lease check and the batch as one chunk per key, on PostgreSQL: the start of both ingest
+/// statements. The experiment's row is share-locked until the statement commits; the batch
+/// comes as [`KeyChunks`], arrays bound in binary through the native driver (±inf and every
+/// f64 bit travel exactly). The lease check is also what keeps points of unknown experiments
+/// out: `metric_chunks` has no foreign key (its per-row check cost 5× the insert;
+/// `20261218000001_…`). Binds: experiment, lease token, then [`KeyChunks`]' keys, firsts,
+/// lasts, steps, values.
+macro_rules! lease_and_new {
+    () => {
+        "WITH lease AS (
+            SELECT id FROM experiments
+            WHERE id = $1 AND lease_token = $2 AND state = 'running' FOR SHARE),
+        new AS (
+            SELECT k.key, ($6::int8[])[k.a] AS lo, ($6::int8[])[k.b] AS hi,
+                   ($6::int8[])[k.a:k.b] AS steps, ($7::float8[])[k.a:k.b] AS vals
+            FROM lease, unnest($3::text[], $4::int4[], $5::int4[]) AS k(key, a, b))"
     };
 }
 
-/// `insert_postgres!` without an upsert clause: tried first, since the speculative insertion
-/// behind ON CONFLICT costs about twice a plain insert per row (measured in psql, 1,000 rows:
-/// 5.5–6 ms against 3 ms), and points collide only when a resumed run replays the steps after
-/// its checkpoint.
-const INSERT_ONLY_POSTGRES: &str = insert_postgres!("");
-/// `insert_postgres!` as an upsert, sent when the plain insert met a duplicate.
-const UPSERT_POSTGRES: &str =
-    insert_postgres!("ON CONFLICT (experiment_id, key, step) DO UPDATE SET value = excluded.value");
+/// A batch on PostgreSQL, committed on its own, when no key's steps reach into its stored
+/// chunks (`migrations/postgres/20261224000001_metric_chunks.sql`): each key's chunk inserted
+/// as it comes. Returns whether the lease is held (else nothing is written) and whether some
+/// key's steps reach into a stored chunk, in which case nothing is written either and the
+/// batch goes as [`MERGE_POSTGRES`]. Each key's look is one index seek (its `LIMIT` keeps it a
+/// seek per key: flattened into a join it could be planned as a scan of the whole table).
+const INSERT_POSTGRES: &str = concat!(
+    lease_and_new!(),
+    ",
+    reach AS (
+        SELECT 1 FROM new, LATERAL (
+            SELECT 1 FROM metric_chunks
+            WHERE experiment_id = $1 AND key = new.key
+              AND last_step >= new.lo AND first_step <= new.hi LIMIT 1) AS h
+        LIMIT 1),
+    ins AS (
+        INSERT INTO metric_chunks (experiment_id, key, first_step, last_step, steps, vals)
+        SELECT $1, key, lo, hi, steps, vals FROM new WHERE NOT EXISTS (SELECT 1 FROM reach))
+    SELECT (SELECT count(*) FROM lease), (SELECT count(*) FROM reach)"
+);
 
-/// PostgreSQL's `unique_violation`.
+/// A batch on PostgreSQL whose steps reach into stored chunks (a resumed run replaying the
+/// steps after its checkpoint): the chunks each key's steps reach are deleted and merged into
+/// its new chunk, the new values winning, so a series' chunks stay disjoint and a step is
+/// stored once. The delete finds them by index from the batch's lowest step, each key's own
+/// range checked after. Returns whether the lease is held. Binds as [`INSERT_POSTGRES`].
+const MERGE_POSTGRES: &str = concat!(
+    lease_and_new!(),
+    ",
+    old AS (
+        DELETE FROM metric_chunks c
+        WHERE c.experiment_id = $1 AND c.key = ANY ($3::text[])
+          AND c.last_step >= (SELECT min(lo) FROM new)
+          AND EXISTS (SELECT 1 FROM new
+                      WHERE new.key = c.key AND c.last_step >= new.lo AND c.first_step <= new.hi)
+        RETURNING c.key, c.steps, c.vals),
+    merged AS (
+        SELECT n.key, u.step, u.value FROM new n, unnest(n.steps, n.vals) AS u(step, value)
+        UNION ALL
+        SELECT o.key, u.step, u.value FROM old o, unnest(o.steps, o.vals) AS u(step, value)
+        WHERE NOT EXISTS (SELECT 1 FROM new n WHERE n.key = o.key AND u.step = ANY (n.steps))),
+    ins AS (
+        INSERT INTO metric_chunks (experiment_id, key, first_step, last_step, steps, vals)
+        SELECT $1, key, min(step), max(step),
+               array_agg(step ORDER BY step), array_agg(value ORDER BY step)
+        FROM merged GROUP BY key)
+    SELECT count(*) FROM lease"
+);
+
+/// PostgreSQL's `unique_violation`: a chunk with the same last step committed meanwhile (a
+/// retried call's first try); the batch then goes as [`MERGE_POSTGRES`].
 const UNIQUE_VIOLATION: &str = "23505";
 
-/// The last of each `(key, step)` repeated in one batch, in batch order: what the row holds on
-/// SQLite, whose upsert takes the repeats one by one; PostgreSQL refuses to touch one row
-/// twice in a statement.
-fn last_of_each(points: &[MetricPoint]) -> Vec<&MetricPoint> {
-    let last: HashMap<(&str, u64), usize> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| ((p.key.as_str(), p.step), i))
-        .collect();
-    points
-        .iter()
-        .enumerate()
-        .filter(|(i, p)| last[&(p.key.as_str(), p.step)] == *i)
-        .map(|(_, p)| p)
-        .collect()
+/// A batch grouped by key, as [`INSERT_POSTGRES`] takes it: the keys, each once; all steps
+/// and values, each key's in ascending step, a step repeated in the batch kept once with its
+/// last value (what SQLite's upsert, taking the points one by one, leaves; PostgreSQL refuses
+/// to touch a row twice in a statement); and each key's 1-based slice `firsts[i]..=lasts[i]`
+/// of them.
+#[derive(Debug, Default, PartialEq)]
+struct KeyChunks<'a> {
+    keys: Vec<&'a str>,
+    firsts: Vec<i32>,
+    lasts: Vec<i32>,
+    steps: Vec<i64>,
+    values: Vec<f64>,
 }
 
-/// Stores `points` on PostgreSQL under the lease (see `insert_postgres!`).
+impl<'a> KeyChunks<'a> {
+    fn of(points: &'a [MetricPoint]) -> Self {
+        let at = |i: usize| (points[i].key.as_str(), points[i].step);
+        let mut order: Vec<usize> = (0..points.len()).collect();
+        // Stable, so of a repeated (key, step) the batch's last comes last.
+        order.sort_by(|&a, &b| at(a).cmp(&at(b)));
+        let mut c = KeyChunks::default();
+        for (n, &i) in order.iter().enumerate() {
+            if order.get(n + 1).is_some_and(|&next| at(next) == at(i)) {
+                continue;
+            }
+            let (key, step) = at(i);
+            if c.keys.last() != Some(&key) {
+                c.keys.push(key);
+                c.firsts.push(c.steps.len() as i32 + 1);
+                c.lasts.push(0);
+            }
+            c.steps.push(step as i64);
+            c.values.push(points[i].value);
+            *c.lasts.last_mut().expect("a key was pushed") = c.steps.len() as i32;
+        }
+        c
+    }
+}
+
+/// Stores `points` on PostgreSQL under the lease: [`INSERT_POSTGRES`], or [`MERGE_POSTGRES`]
+/// when that finds stored chunks in the way.
 async fn report_postgres(
     pg: &sqlx::PgPool,
     experiment_id: &str,
     lease_token: &LeaseToken,
     points: &[MetricPoint],
 ) -> Result<()> {
-    let points = last_of_each(points);
-    let keys: Vec<&str> = points.iter().map(|p| p.key.as_str()).collect();
-    let steps: Vec<i64> = points.iter().map(|p| p.step as i64).collect();
-    let values: Vec<f64> = points.iter().map(|p| p.value).collect();
-    let run = |sql: &'static str| {
-        sqlx::query_scalar::<_, i64>(sql)
-            .bind(experiment_id)
-            .bind(lease_token.as_str())
-            .bind(&keys)
-            .bind(&steps)
-            .bind(&values)
-            .fetch_one(pg)
-    };
-    let held = match run(INSERT_ONLY_POSTGRES).await {
+    let c = KeyChunks::of(points);
+    macro_rules! bound {
+        ($query:expr) => {
+            $query
+                .bind(experiment_id)
+                .bind(lease_token.as_str())
+                .bind(&c.keys)
+                .bind(&c.firsts)
+                .bind(&c.lasts)
+                .bind(&c.steps)
+                .bind(&c.values)
+        };
+    }
+    let merge = || bound!(sqlx::query_scalar::<_, i64>(MERGE_POSTGRES)).fetch_one(pg);
+    let held = match bound!(sqlx::query_as::<_, (i64, i64)>(INSERT_POSTGRES))
+        .fetch_one(pg)
+        .await
+    {
+        Ok((held, 0)) => held,
+        Ok(_) => merge().await?,
         Err(sqlx::Error::Database(e)) if e.code().as_deref() == Some(UNIQUE_VIOLATION) => {
-            run(UPSERT_POSTGRES).await?
+            merge().await?
         }
-        other => other?,
+        Err(e) => return Err(e.into()),
     };
     if held == 0 {
         return Err(Error::LeaseLost);
@@ -252,25 +329,39 @@ async fn report_postgres(
     Ok(())
 }
 
-/// An experiment's distinct keys by skip-scan over the primary key (one seek per key), as the
-/// table `k(key)` ending in one NULL row; bind 1: the experiment.
+/// An experiment's distinct keys by skip-scan over the primary key of `$table` (one seek per
+/// key), as the table `k(key)` ending in one NULL row; bind 1: the experiment.
 macro_rules! keys_cte {
-    () => {
-        "RECURSIVE k(key) AS (
-            SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 ORDER BY key LIMIT 1)
-            UNION ALL
-            SELECT (SELECT key FROM metric_points WHERE experiment_id = $1 AND key > k.key
-                    ORDER BY key LIMIT 1)
-            FROM k WHERE k.key IS NOT NULL)"
+    ($table:literal) => {
+        concat!(
+            "RECURSIVE k(key) AS (
+                SELECT (SELECT key FROM ",
+            $table,
+            " WHERE experiment_id = $1
+                        ORDER BY key LIMIT 1)
+                UNION ALL
+                SELECT (SELECT key FROM ",
+            $table,
+            " WHERE experiment_id = $1 AND key > k.key
+                        ORDER BY key LIMIT 1)
+                FROM k WHERE k.key IS NOT NULL)"
+        )
     };
 }
 
-/// The experiment's distinct keys, sorted; bind 1: the experiment.
-const KEYS_SQL: &str = concat!(
-    "WITH ",
-    keys_cte!(),
-    " SELECT key FROM k WHERE key IS NOT NULL"
-);
+/// The experiment's distinct keys, sorted, on SQLite then PostgreSQL; bind 1: the experiment.
+const KEYS_SQL: [&str; 2] = [
+    concat!(
+        "WITH ",
+        keys_cte!("metric_points"),
+        " SELECT key FROM k WHERE key IS NOT NULL"
+    ),
+    concat!(
+        "WITH ",
+        keys_cte!("metric_chunks"),
+        " SELECT key FROM k WHERE key IS NOT NULL"
+    ),
+];
 
 /// Each bucket `[lo + i·w, lo + (i+1)·w)` keeps the step of its minimum and of its maximum
 /// (SQLite's bare column of a lone `MIN`/`MAX` aggregate is taken from that row); the points
@@ -286,20 +377,44 @@ const DOWNSAMPLE_SQLITE: &str = "WITH RECURSIVE b(lo) AS (
     SELECT m.step, m.value FROM ext CROSS JOIN metric_points m
     WHERE m.experiment_id = $1 AND m.key = $2 AND m.step = ext.s ORDER BY m.step";
 
-/// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: one range scan grouped by
-/// bucket, each keeping `min`/`max` of `[value, ±step]` — the extreme's value and step
-/// together (ties: the lowest step, the row SQLite's `MIN`/`MAX` keep; steps are exact in a
-/// float8 below 2^53). No per-bucket subquery and no join back to the table: with the generic
-/// plan of a prepared statement, or before the table's first ANALYZE, PostgreSQL planned
-/// those as a scan each (5–20 s instead of 0.15 s for 100k points). Binds as there.
+/// [`DOWNSAMPLE_SQLITE`] on PostgreSQL, which has no bare columns: one range scan of the
+/// chunks' points grouped by bucket, each keeping `min`/`max` of `[value, ±step]` — the
+/// extreme's value and step together (ties: the lowest step, the row SQLite's `MIN`/`MAX`
+/// keep; steps are exact in a float8 below 2^53). No per-bucket subquery and no join back to
+/// the table: with the generic plan of a prepared statement, or before the table's first
+/// ANALYZE, PostgreSQL planned those as a scan each (5–20 s instead of 0.15 s for 100k
+/// points). Binds as there.
 const DOWNSAMPLE_POSTGRES: &str = "WITH ext AS (
-        SELECT min(ARRAY[value, step::float8]) AS lo, max(ARRAY[value, -step::float8]) AS hi
-        FROM metric_points
-        WHERE experiment_id = $1 AND key = $2 AND step >= $3 AND step <= $5
-        GROUP BY (step - $3) / $4)
+        SELECT min(ARRAY[u.value, u.step::float8]) AS lo, max(ARRAY[u.value, -u.step::float8]) AS hi
+        FROM metric_chunks c, unnest(c.steps, c.vals) AS u(step, value)
+        WHERE c.experiment_id = $1 AND c.key = $2 AND c.last_step >= $3 AND c.first_step <= $5
+          AND u.step >= $3 AND u.step <= $5
+        GROUP BY (u.step - $3) / $4)
     SELECT lo[2]::bigint AS step, lo[1] AS value FROM ext
     UNION SELECT (-hi[2])::bigint, hi[1] FROM ext
     ORDER BY 1";
+
+/// A key's points from a step: how many (counting at most a limit), the first step and the
+/// last, on SQLite then PostgreSQL — index seeks for the steps (on PostgreSQL the first chunk
+/// that reaches the step and the last chunk). Binds: experiment, key, from, limit.
+const SPAN_SQL: [&str; 2] = [
+    "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_points
+               WHERE experiment_id = $1 AND key = $2 AND step >= $3 LIMIT $4) AS p),
+            (SELECT step FROM metric_points
+               WHERE experiment_id = $1 AND key = $2 AND step >= $3 ORDER BY step LIMIT 1),
+            (SELECT step FROM metric_points
+               WHERE experiment_id = $1 AND key = $2 AND step >= $3 ORDER BY step DESC LIMIT 1)",
+    "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_chunks c, unnest(c.steps) AS u(step)
+               WHERE c.experiment_id = $1 AND c.key = $2 AND c.last_step >= $3
+                 AND u.step >= $3 LIMIT $4) AS p),
+            (SELECT min(u.step) FROM (SELECT steps FROM metric_chunks
+                 WHERE experiment_id = $1 AND key = $2 AND last_step >= $3
+                 ORDER BY last_step LIMIT 1) AS c, unnest(c.steps) AS u(step)
+               WHERE u.step >= $3),
+            (SELECT last_step FROM metric_chunks
+               WHERE experiment_id = $1 AND key = $2 AND last_step >= $3
+               ORDER BY last_step DESC LIMIT 1)",
+];
 
 /// The points of the key `k.key` in `[$2, $3]` as one text, `step:value` pairs joined by
 /// commas in the scan's order, step order on the primary key ([`parse_points`] makes sure;
@@ -317,26 +432,31 @@ macro_rules! points_sqlite {
 }
 macro_rules! points_postgres {
     () => {
-        "(SELECT string_agg(step::text || ':' || value::text, ',')
-          FROM metric_points WHERE experiment_id = $1 AND key = k.key AND step >= $2 AND step <= $3)"
+        "(SELECT string_agg(u.step::text || ':' || u.value::text, ',')
+          FROM metric_chunks c, unnest(c.steps, c.vals) AS u(step, value)
+          WHERE c.experiment_id = $1 AND c.key = k.key AND c.last_step >= $2
+            AND c.first_step <= $3 AND u.step >= $2 AND u.step <= $3)"
     };
 }
 
-/// Every key's points in one statement (one snapshot): `(key, points)` rows, one per key.
-const ALL_SERIES_SQLITE: &str = concat!(
-    "WITH ",
-    keys_cte!(),
-    " SELECT k.key, ",
-    points_sqlite!(),
-    " FROM k WHERE k.key IS NOT NULL"
-);
-const ALL_SERIES_POSTGRES: &str = concat!(
-    "WITH ",
-    keys_cte!(),
-    " SELECT k.key, ",
-    points_postgres!(),
-    " FROM k WHERE k.key IS NOT NULL"
-);
+/// Every key's points in one statement (one snapshot): `(key, points)` rows, one per key, on
+/// SQLite then PostgreSQL.
+const ALL_SERIES_SQL: [&str; 2] = [
+    concat!(
+        "WITH ",
+        keys_cte!("metric_points"),
+        " SELECT k.key, ",
+        points_sqlite!(),
+        " FROM k WHERE k.key IS NOT NULL"
+    ),
+    concat!(
+        "WITH ",
+        keys_cte!("metric_chunks"),
+        " SELECT k.key, ",
+        points_postgres!(),
+        " FROM k WHERE k.key IS NOT NULL"
+    ),
+];
 
 /// Named keys per statement (binds 4…): a request naming more reads them in one transaction.
 const KEYS_PER_STATEMENT: usize = 200;
@@ -447,7 +567,7 @@ impl Store {
                 .join(", ");
             let sql = format!(
                 "SELECT e.id, {} FROM experiments e WHERE e.id IN ({marks})",
-                *SUMMARY_COLUMNS
+                summary_columns(self.backend)
             );
             let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
             for id in chunk {
@@ -462,7 +582,7 @@ impl Store {
 
     /// The metric keys an experiment has, sorted.
     pub async fn metric_keys(&self, experiment_id: &str) -> Result<Vec<String>> {
-        Ok(sqlx::query_scalar(KEYS_SQL)
+        Ok(sqlx::query_scalar(KEYS_SQL[self.backend as usize])
             .bind(experiment_id)
             .fetch_all(&self.pool)
             .await?)
@@ -480,16 +600,13 @@ impl Store {
     ) -> Result<Vec<Series>> {
         let (from, to) = (clamp(from_step), to_step.map(clamp).unwrap_or(i64::MAX));
         if keys.is_empty() {
-            let sql = match self.backend {
-                Backend::Sqlite => ALL_SERIES_SQLITE,
-                Backend::Postgres => ALL_SERIES_POSTGRES,
-            };
-            let rows: Vec<(String, Option<String>)> = sqlx::query_as(sql)
-                .bind(experiment_id)
-                .bind(from)
-                .bind(to)
-                .fetch_all(&self.pool)
-                .await?;
+            let rows: Vec<(String, Option<String>)> =
+                sqlx::query_as(ALL_SERIES_SQL[self.backend as usize])
+                    .bind(experiment_id)
+                    .bind(from)
+                    .bind(to)
+                    .fetch_all(&self.pool)
+                    .await?;
             let mut out = rows
                 .into_iter()
                 .map(|(key, points)| {
@@ -586,22 +703,14 @@ impl Store {
         let mut out = Vec::with_capacity(keys.len());
         for key in keys {
             // The first and last steps are index seeks; the count stops at max_points + 1.
-            let (n, lo, hi): (i64, Option<i64>, Option<i64>) = sqlx::query_as(
-                "SELECT (SELECT COUNT(*) FROM (SELECT 1 FROM metric_points
-                           WHERE experiment_id = $1 AND key = $2 AND step >= $3 LIMIT $4) AS p),
-                        (SELECT step FROM metric_points
-                           WHERE experiment_id = $1 AND key = $2 AND step >= $3
-                           ORDER BY step LIMIT 1),
-                        (SELECT step FROM metric_points
-                           WHERE experiment_id = $1 AND key = $2 AND step >= $3
-                           ORDER BY step DESC LIMIT 1)",
-            )
-            .bind(experiment_id)
-            .bind(&key)
-            .bind(clamp(since_step))
-            .bind(max_points as i64 + 1)
-            .fetch_one(&self.pool)
-            .await?;
+            let (n, lo, hi): (i64, Option<i64>, Option<i64>) =
+                sqlx::query_as(SPAN_SQL[self.backend as usize])
+                    .bind(experiment_id)
+                    .bind(&key)
+                    .bind(clamp(since_step))
+                    .bind(max_points as i64 + 1)
+                    .fetch_one(&self.pool)
+                    .await?;
             let points: Vec<(u64, f64)> = match (lo, hi) {
                 (Some(lo), Some(hi)) if n as usize > max_points => {
                     let buckets = (max_points / 2).max(1) as i64;
@@ -659,7 +768,34 @@ fn clamp(step: u64) -> i64 {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_points;
+    use super::{KeyChunks, MetricPoint, parse_points};
+
+    #[test]
+    fn a_batch_groups_by_key_in_step_order_keeping_the_last_of_a_repeat() {
+        let p = |key: &str, step: u64, value: f64| MetricPoint {
+            key: key.into(),
+            step,
+            value,
+        };
+        let batch = [
+            p("b", 7, 1.0),
+            p("a", 3, 2.0),
+            p("b", 2, 3.0),
+            p("b", 7, 4.0),
+            p("a", 1, 5.0),
+        ];
+        assert_eq!(
+            KeyChunks::of(&batch),
+            KeyChunks {
+                keys: vec!["a", "b"],
+                firsts: vec![1, 3],
+                lasts: vec![2, 4],
+                steps: vec![1, 3, 2, 7],
+                values: vec![5.0, 2.0, 3.0, 4.0],
+            }
+        );
+        assert_eq!(KeyChunks::of(&[]), KeyChunks::default());
+    }
 
     #[test]
     fn points_come_back_in_step_order_whatever_the_text_order() {

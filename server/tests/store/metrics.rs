@@ -2,7 +2,7 @@
 
 use coalition_server::error::Error;
 use coalition_server::store::artifacts::Upload;
-use coalition_server::store::{MetricPoint, sha256_hex};
+use coalition_server::store::{Backend, MetricPoint, sha256_hex};
 
 use super::*;
 
@@ -54,6 +54,45 @@ async fn a_resumed_run_overwrites_points_instead_of_duplicating_them(t) {
     );
 }}
 
+// Issue 14: PostgreSQL keeps each call's points of a key as one chunk, and a call reaching
+// into stored chunks merges them. Many calls, then a replay across four of them and points
+// inside and past stored ones, read back as one point per step with the latest values.
+store_test! {
+async fn a_replay_across_many_calls_keeps_one_point_per_step(t) {
+    let a = tenant(&t, "a", 1, 10).await;
+    let id = submit(&t, &a, "1", 0).await;
+    let l = t.queue.claim("w").await.unwrap().unwrap();
+    let store = t.store();
+    for call in 0..10u64 {
+        let steps = call * 10..call * 10 + 10;
+        let mut batch = pts("a", steps.clone(), |s| s as f64);
+        batch.extend(pts("b", steps, |s| 1000.0 + s as f64));
+        store.report_metrics(&id, &l.token, &batch).await.unwrap();
+    }
+    store.report_metrics(&id, &l.token, &pts("a", 35..65, |s| -(s as f64))).await.unwrap();
+    store.report_metrics(&id, &l.token, &pts("b", [55, 2000], |_| 7.0)).await.unwrap();
+    let want_a: Vec<(u64, f64)> = (0..100)
+        .map(|s| (s, if (35..65).contains(&s) { -(s as f64) } else { s as f64 }))
+        .collect();
+    let mut want_b: Vec<(u64, f64)> =
+        (0..100).map(|s| (s, if s == 55 { 7.0 } else { 1000.0 + s as f64 })).collect();
+    want_b.push((2000, 7.0));
+    let all = store.series(&id, &[], 0, None).await.unwrap();
+    assert_eq!((all[0].key.as_str(), all[1].key.as_str()), ("a", "b"));
+    assert_eq!(all[0].points, want_a);
+    assert_eq!(all[1].points, want_b);
+    let ranged = store.series(&id, &["a".into()], 33, Some(66)).await.unwrap();
+    assert_eq!(ranged[0].points, want_a[33..=66]);
+    assert_eq!(store.metric_keys(&id).await.unwrap(), vec!["a", "b"]);
+    // Down-sampled from step 20: every point kept is stored, and the extremes survive.
+    let d = store.series_downsampled(&id, &["a".into()], 20, 10).await.unwrap();
+    assert!(d[0].points.len() <= 10 && d[0].points.len() >= 2, "{:?}", d[0].points);
+    assert!(d[0].points.iter().all(|p| want_a[20..].contains(p)), "{:?}", d[0].points);
+    assert!(d[0].points.contains(&(64, -64.0)) && d[0].points.contains(&(99, 99.0)));
+    let whole = store.series_downsampled(&id, &["b".into()], 50, 1000).await.unwrap();
+    assert_eq!(whole[0].points, want_b[50..]);
+}}
+
 // Issue 14: both backends store every f64 exactly (PostgreSQL's points travel as binary
 // arrays), keep ±inf, and keep the last of a point repeated in one batch.
 store_test! {
@@ -72,7 +111,7 @@ async fn values_are_stored_exactly_with_infinities_and_the_last_repeat(t) {
     assert_eq!(got, want);
 }}
 
-// PostgreSQL's metric_points has no foreign key (migrations/postgres/20261218000001_…): the
+// PostgreSQL's metric_chunks has no foreign key (migrations/postgres/20261218000001_…): the
 // ingest statement's own lease check keeps points of a stale lease out, and the delete trigger
 // removes an experiment's points with it.
 store_test! {
@@ -84,7 +123,11 @@ async fn a_stale_lease_stores_no_points_and_a_delete_removes_them(t) {
     t.queue.fail(&id, &l.token, "boom", false).await.unwrap();
     assert_lease_lost(t.store().report_metrics(&id, &l.token, &pts("r", 4..=5, |s| s as f64)).await);
     let count = || {
-        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM metric_points").fetch_one(t.store().pool())
+        sqlx::query_scalar::<_, i64>(match t.store().backend() {
+            Backend::Sqlite => "SELECT COUNT(*) FROM metric_points",
+            Backend::Postgres => "SELECT COALESCE(SUM(cardinality(steps)), 0) FROM metric_chunks",
+        })
+        .fetch_one(t.store().pool())
     };
     assert_eq!(count().await.unwrap(), 3);
     t.store().delete_experiment(&a, &id).await.unwrap();
