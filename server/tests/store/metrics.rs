@@ -408,3 +408,53 @@ async fn random_bit_patterns_come_back_bit_for_bit(t) {
         assert_eq!(got.to_bits(), want.to_bits(), "step {step}: {got:e} for {want:e}");
     }
 }}
+
+// Issue 14: a PostgreSQL database written before metric chunks (a row per point) keeps every
+// point, with its value, through the migration that moves them into chunks of 1,000 steps.
+#[tokio::test]
+async fn points_stored_as_rows_move_into_chunks_with_their_values() {
+    use coalition_server::store::{ManualClock, StoreLocation};
+    use sqlx::Connection;
+    let Some(admin) = postgres_admin_url() else {
+        return;
+    };
+    let url = fresh_postgres_database(&admin).await;
+    {
+        let mut conn = sqlx::PgConnection::connect(&url).await.unwrap();
+        let before_chunks = 20261218000001;
+        sqlx::migrate!("../migrations/postgres")
+            .run_to(before_chunks, &mut conn)
+            .await
+            .unwrap();
+        for sql in [
+            "INSERT INTO metric_points SELECT 'e1', 'a', g, g * 0.5 FROM generate_series(1, 2500) g",
+            "INSERT INTO metric_points VALUES ('e1', 'b', 7, 'Infinity'), ('e1', 'b', 3, 1),
+                                              ('e2', 'a', 5, -1)",
+        ] {
+            sqlx::query(sql).execute(&mut conn).await.unwrap();
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let at = StoreLocation {
+        data_dir: dir.path().to_path_buf(),
+        database: Some(url),
+        artifacts: None,
+    };
+    let store = Store::open_at(&at, Arc::new(ManualClock::new(0)))
+        .await
+        .unwrap();
+    let e1 = store.series("e1", &[], 0, None).await.unwrap();
+    let a: Vec<(u64, f64)> = (1..=2500).map(|s| (s, s as f64 * 0.5)).collect();
+    assert_eq!(e1[0].points, a);
+    assert_eq!(e1[1].points, vec![(3, 1.0), (7, f64::INFINITY)]);
+    let e2 = store.series("e2", &[], 0, None).await.unwrap();
+    assert_eq!(e2[0].points, vec![(5, -1.0)]);
+    let sizes: Vec<i32> = sqlx::query_scalar(
+        "SELECT cardinality(steps) FROM metric_chunks
+         WHERE experiment_id = 'e1' AND key = 'a' ORDER BY last_step",
+    )
+    .fetch_all(store.pool())
+    .await
+    .unwrap();
+    assert_eq!(sizes, vec![1000, 1000, 500]);
+}
