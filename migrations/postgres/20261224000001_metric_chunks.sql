@@ -3,7 +3,7 @@
 -- 2–2.5 µs on a keyed row (heap, B-tree and WAL for both; measured in psql, BENCHMARKS.md), so
 -- a 1,000-point call of one key cost ≥ 2 ms as rows; as one chunk it is one row.
 --
--- Invariant (kept by the one statement that writes chunks, store/metrics.rs): the chunks of a
+-- Invariant (kept by the two statements that write chunks, store/metrics.rs): the chunks of a
 -- series cover disjoint step ranges, so ordering them by last_step orders them by first_step
 -- too and the primary key serves both; a step is stored at most once. A call whose steps reach
 -- into stored chunks (a resumed run replaying the steps after its checkpoint) replaces those
