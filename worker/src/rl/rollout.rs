@@ -2,6 +2,8 @@
 //! Gaussian policy (eq. 10) into one buffer, the critic's values of it, and DAgger's probe
 //! with the deterministic policy. The algorithms' updates read the buffer; none writes it.
 
+use std::sync::{Mutex, mpsc};
+
 use candle_core::{Device, Tensor};
 
 use super::dagger::Relabelled;
@@ -109,14 +111,39 @@ struct GroupRollout {
     label_se: f64,
 }
 
+/// Where a rollout's only group sends its normalised rows, [`VALUE_CHUNK_ROWS`] at a time as
+/// its steps fill them (the last chunk shorter), for the critic on the threads the group
+/// leaves idle.
+struct ChunkFeed {
+    to: mpsc::Sender<(usize, Vec<f32>)>,
+    /// Rows sent so far.
+    sent: usize,
+}
+
+impl ChunkFeed {
+    /// Sends the whole chunks of the first `filled` rows of `obs` (`d` wide) not sent yet, and
+    /// with `last` the rest too. A critic that stopped listening (it failed) is not this
+    /// side's error: its own result reports it.
+    fn send(&mut self, obs: &[f32], d: usize, filled: usize, last: bool) {
+        while self.sent < filled && (last || self.sent + VALUE_CHUNK_ROWS <= filled) {
+            let end = (self.sent + VALUE_CHUNK_ROWS).min(filled);
+            let rows = obs[self.sent * d..end * d].to_vec();
+            let _ = self.to.send((self.sent / VALUE_CHUNK_ROWS, rows));
+            self.sent = end;
+        }
+    }
+}
+
 /// `steps` steps of one group from its observations `obs` (advanced in place), its noise from
-/// `rng`. Runs on one thread: no hand-off per step.
+/// `rng`, its finished rows into `feed` when there is one. Runs on one thread: no hand-off per
+/// step.
 fn collect_group(
     env: &mut dyn EnvGroup,
     obs: &mut [f32],
     rng: &mut Rng,
     steps: usize,
     ctx: &Acting<'_>,
+    mut feed: Option<ChunkFeed>,
 ) -> Result<GroupRollout, TrainError> {
     let n = env.num_agents();
     let (d, a) = ctx.dims;
@@ -146,6 +173,9 @@ fn collect_group(
         o.copy_from_slice(obs);
         ctx.norm.apply(o);
         let x = Tensor::from_slice(o, (n, d), &Device::Cpu)?;
+        if let Some(feed) = feed.as_mut() {
+            feed.send(&ro.obs, d, r1, t + 1 == steps);
+        }
         let mean = vecs_of(&ctx.policy.net.forward(&x)?)?;
         if ctx.label {
             g.label_se += mean
@@ -217,15 +247,18 @@ impl Sampler<'_> {
             dims: (d, a),
         };
         let base = self.rng.next_u64();
-        let Merged {
-            mut ro,
-            raw,
-            labels,
-            finals,
-        } = run_groups(
+        let (
+            Merged {
+                mut ro,
+                raw,
+                labels,
+                finals,
+            },
+            values,
+        ) = run_groups(
             self.env,
             self.obs,
-            &ctx,
+            (&ctx, Some(self.critic)),
             steps,
             (self.groups, base),
             self.threads,
@@ -240,9 +273,13 @@ impl Sampler<'_> {
                 dagger.push(o, l);
             }
         }
-        // The critic does not change during the rollout, so its values are taken afterwards
-        // in a few large batches instead of one small forward per step.
-        ro.values = values_of(self.critic, &ro.obs, d, self.threads)?;
+        // The critic does not change during the rollout, so its values are taken in a few
+        // large batches instead of one small forward per step: afterwards, or while the
+        // rollout runs when it leaves threads idle.
+        ro.values = match values {
+            Some(v) => v,
+            None => values_of(self.critic, &ro.obs, d, self.threads)?,
+        };
         let mut last = self.obs.to_vec();
         ctx.norm.apply(&mut last);
         ro.last_values = values_of(self.critic, &last, d, self.threads)?;
@@ -269,15 +306,18 @@ struct Merged {
 }
 
 /// `steps` steps of `env` from `obs` (advanced in place), split into `groups` groups of
-/// worlds, group `g`'s noise from stream `g` of `base`, each group on its own thread.
+/// worlds, group `g`'s noise from stream `g` of `base`, each group on its own thread. When
+/// that is one group on several threads and a `critic` is given, the other threads take its
+/// values of the rows as the steps fill them ([`values_of`]'s chunks, so the same values),
+/// returned beside the rollout; otherwise `None`, for the caller to take afterwards.
 fn run_groups(
     env: &mut dyn VecEnv,
     obs: &mut [f32],
-    ctx: &Acting<'_>,
+    (ctx, critic): (&Acting<'_>, Option<&Mlp>),
     steps: usize,
     (groups, base): (usize, u64),
     threads: &Threads,
-) -> Result<Merged, TrainError> {
+) -> Result<(Merged, Option<Vec<f32>>), TrainError> {
     let n = env.num_agents();
     let d = ctx.dims.0;
     let mut obs_left = obs;
@@ -291,11 +331,76 @@ fn run_groups(
             (env, o, Rng::derive(base, g as u64))
         })
         .collect();
+    if let (Some(critic), 1, 2..) = (critic, jobs.len(), threads.count()) {
+        let (one, values) = group_with_values(jobs, critic, steps, ctx, threads)?;
+        return Ok((merge(vec![one], steps, n, ctx.dims), Some(values)));
+    }
     let parts = threads.map(jobs, |(mut env, o, mut rng)| {
-        collect_group(env.as_mut(), o, &mut rng, steps, ctx)
+        collect_group(env.as_mut(), o, &mut rng, steps, ctx, None)
     });
     let parts = parts.into_iter().collect::<Result<Vec<_>, _>>()?;
-    Ok(merge(parts, steps, n, ctx.dims))
+    Ok((merge(parts, steps, n, ctx.dims), None))
+}
+
+/// The one group of `jobs` on one thread of `threads`, and `critic`'s values of its rows on
+/// the others, chunk by chunk as the steps fill them. A paper-setting rollout (one world)
+/// is one group: on one thread the values took 30 % of its time after the steps
+/// (BENCHMARKS.md, stop 40).
+fn group_with_values(
+    jobs: Vec<(Box<dyn EnvGroup + '_>, &mut [f32], Rng)>,
+    critic: &Mlp,
+    steps: usize,
+    ctx: &Acting<'_>,
+    threads: &Threads,
+) -> Result<(GroupRollout, Vec<f32>), TrainError> {
+    let d = ctx.dims.0;
+    let (to, from) = mpsc::channel();
+    let lead = Mutex::new(jobs.into_iter().next().map(|job| (job, to)));
+    let from = Mutex::new(from);
+    let ends = threads.team(|_| {
+        // Taken in a statement of its own, so that the lock is not held while the group runs.
+        let job = lead.lock().expect("the group").take();
+        if let Some(((mut env, o, mut rng), to)) = job {
+            let feed = ChunkFeed { to, sent: 0 };
+            return Part::Group(Box::new(collect_group(
+                env.as_mut(),
+                o,
+                &mut rng,
+                steps,
+                ctx,
+                Some(feed),
+            )));
+        }
+        let mut done = Vec::new();
+        // Ends once the group has sent its last chunk and dropped the sender, on an error or a
+        // panic too.
+        while let Ok((chunk, rows)) = { from.lock().expect("the rows").recv() } {
+            let len = rows.len() / d;
+            let x = Tensor::from_vec(rows, (len, d), &Device::Cpu);
+            done.push((chunk, x.and_then(|x| vecs_of(&critic.forward(&x)?))));
+        }
+        Part::Values(done)
+    });
+    let (mut group, mut chunks) = (None, Vec::new());
+    for end in ends {
+        match end {
+            Part::Group(g) => group = Some((*g)?),
+            Part::Values(v) => chunks.extend(v),
+        }
+    }
+    chunks.sort_by_key(|(c, _)| *c);
+    let mut values = Vec::new();
+    for (_, v) in chunks {
+        values.extend(v?);
+    }
+    Ok((group.expect("one thread ran the group"), values))
+}
+
+/// What a thread of [`group_with_values`] did.
+enum Part {
+    Group(Box<Result<GroupRollout, TrainError>>),
+    /// (chunk, the critic's values of its rows).
+    Values(Vec<(usize, candle_core::Result<Vec<f32>>)>),
 }
 
 /// The groups' rollouts as one buffer, rows `[t][agent]`, with its raw observations, DAgger
@@ -352,6 +457,9 @@ fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize
     }
 }
 
+/// The rows of one forward of the critic's values ([`values_of`], [`ChunkFeed`]).
+const VALUE_CHUNK_ROWS: usize = 256;
+
 /// The critic's value of every row of `obs` (normalised, `d` wide), in chunks of a fixed size
 /// side by side: the same values on any number of threads.
 fn values_of(
@@ -360,8 +468,7 @@ fn values_of(
     d: usize,
     threads: &Threads,
 ) -> Result<Vec<f32>, TrainError> {
-    const CHUNK_ROWS: usize = 256;
-    let chunks: Vec<&[f32]> = obs.chunks(CHUNK_ROWS * d).collect();
+    let chunks: Vec<&[f32]> = obs.chunks(VALUE_CHUNK_ROWS * d).collect();
     let values = threads.map(chunks, |c| -> candle_core::Result<Vec<f32>> {
         let x = Tensor::from_slice(c, (c.len() / d, d), &Device::Cpu)?;
         vecs_of(&critic.forward(&x)?)
@@ -397,7 +504,7 @@ pub(crate) fn dagger_probe(
         label: true,
         dims: (d, a),
     };
-    let m = run_groups(env, obs, &ctx, steps, (groups, 0), threads)?;
+    let (m, _) = run_groups(env, obs, (&ctx, None), steps, (groups, 0), threads)?;
     for (o, l) in m.raw.chunks_exact(n * d).zip(m.labels.chunks_exact(n * a)) {
         dagger.push(o, l);
     }
