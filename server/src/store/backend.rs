@@ -15,7 +15,7 @@ use sqlx::{AnyPool, ConnectOptions, Executor};
 use crate::error::{Error, Result};
 
 /// The store's database. `backend as usize` indexes the statements kept per backend, in
-/// this order.
+/// [`Backend::ALL`]'s order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     /// One file, `coalition.db`, in the server's data directory; one server process.
@@ -34,6 +34,9 @@ pub(crate) struct Pools {
 }
 
 impl Backend {
+    /// Every backend, in the order of their discriminants.
+    pub const ALL: [Backend; 2] = [Backend::Sqlite, Backend::Postgres];
+
     /// The backend a `--database` URL names: `postgres://…` / `postgresql://…`, or
     /// `sqlite://…`.
     pub fn of_url(url: &str) -> Result<Self> {

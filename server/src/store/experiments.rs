@@ -173,7 +173,7 @@ pub(crate) const COLUMNS: &str = "id, tenant_id, request_id, name, spec_toml, da
 /// [`Store::experiment_with_summary`]'s statement, for SQLite then PostgreSQL. Binds: the
 /// experiment id, the tenant.
 static EXPERIMENT_WITH_SUMMARY_SQL: LazyLock<[String; 2]> = LazyLock::new(|| {
-    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+    Backend::ALL.map(|backend| {
         format!(
             "SELECT {COLUMNS}, {} FROM experiments e WHERE id = $1 AND tenant_id = $2",
             summary_columns(backend)
@@ -199,17 +199,16 @@ fn authenticated_experiment_sql(summary: Option<Backend>) -> String {
         experiment.join(", ")
     )
 }
-/// Without the summary, then with SQLite's, then with PostgreSQL's.
-static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[String; 3]> = LazyLock::new(|| {
-    [None, Some(Backend::Sqlite), Some(Backend::Postgres)].map(authenticated_experiment_sql)
-});
+/// Per backend: without the summary, then with it.
+static AUTHENTICATED_EXPERIMENT_SQL: LazyLock<[[String; 2]; 2]> =
+    LazyLock::new(|| Backend::ALL.map(|b| [None, Some(b)].map(authenticated_experiment_sql)));
 
 /// [`Store::list_experiments_named`]'s statement, for SQLite then PostgreSQL (their one
 /// difference: the substring function). Keyset paging on (created_at, rowid): stable under
 /// inserts, ties in insertion order. Binds: tenant, state or NULL, the position after which
 /// the page starts (created_at, rowid), the page size + 1, the name filter or NULL.
 static LIST_SQL: LazyLock<[String; 2]> = LazyLock::new(|| {
-    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+    Backend::ALL.map(|backend| {
         format!(
             "SELECT {COLUMNS}, {summary} FROM experiments e
              WHERE tenant_id = $1 AND ($2 IS NULL OR state = $2)
@@ -454,11 +453,7 @@ impl Store {
         id: &str,
         with_summary: bool,
     ) -> Result<(Tenant, Experiment, Summary)> {
-        let sql = &AUTHENTICATED_EXPERIMENT_SQL[if with_summary {
-            1 + self.backend as usize
-        } else {
-            0
-        }];
+        let sql = &AUTHENTICATED_EXPERIMENT_SQL[self.backend as usize][usize::from(with_summary)];
         let row = sqlx::query(sqlx::AssertSqlSafe(sql.as_str()))
             .bind(sha256_hex(key.as_bytes()))
             .bind(id)

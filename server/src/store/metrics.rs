@@ -81,7 +81,7 @@ const EVAL_KEYS: [&str; 3] = [
 /// row and kept `MAX(step)` as an aggregate over every point of the series (100,000 heap
 /// fetches, 25 ms each for MIN and MAX) instead of one index seek.
 static SUMMARY_COLUMNS: LazyLock<[String; 2]> = LazyLock::new(|| {
-    [Backend::Sqlite, Backend::Postgres].map(|backend| {
+    Backend::ALL.map(|backend| {
         let (table, step, value) = match backend {
             Backend::Sqlite => ("metric_points", "step", "value"),
             Backend::Postgres => ("metric_chunks", "last_step", "vals[cardinality(vals)]"),
@@ -349,19 +349,19 @@ macro_rules! keys_cte {
     };
 }
 
-/// The experiment's distinct keys, sorted, on SQLite then PostgreSQL; bind 1: the experiment.
-const KEYS_SQL: [&str; 2] = [
-    concat!(
-        "WITH ",
-        keys_cte!("metric_points"),
-        " SELECT key FROM k WHERE key IS NOT NULL"
-    ),
-    concat!(
-        "WITH ",
-        keys_cte!("metric_chunks"),
-        " SELECT key FROM k WHERE key IS NOT NULL"
-    ),
-];
+/// The experiment's distinct keys in `$table`, sorted; bind 1: the experiment.
+macro_rules! keys_sql {
+    ($table:literal) => {
+        concat!(
+            "WITH ",
+            keys_cte!($table),
+            " SELECT key FROM k WHERE key IS NOT NULL"
+        )
+    };
+}
+
+/// [`keys_sql!`] on SQLite then PostgreSQL.
+const KEYS_SQL: [&str; 2] = [keys_sql!("metric_points"), keys_sql!("metric_chunks")];
 
 /// Each bucket `[lo + i·w, lo + (i+1)·w)` keeps the step of its minimum and of its maximum
 /// (SQLite's bare column of a lone `MIN`/`MAX` aggregate is taken from that row); the points
@@ -439,23 +439,24 @@ macro_rules! points_postgres {
     };
 }
 
-/// Every key's points in one statement (one snapshot): `(key, points)` rows, one per key, on
-/// SQLite then PostgreSQL.
+/// Every key's points in one statement (one snapshot): `(key, points)` rows, one per key, the
+/// keys from `$table` and the points from `$points`.
+macro_rules! all_series_sql {
+    ($table:literal, $points:expr) => {
+        concat!(
+            "WITH ",
+            keys_cte!($table),
+            " SELECT k.key, ",
+            $points,
+            " FROM k WHERE k.key IS NOT NULL"
+        )
+    };
+}
+
+/// [`all_series_sql!`] on SQLite then PostgreSQL.
 const ALL_SERIES_SQL: [&str; 2] = [
-    concat!(
-        "WITH ",
-        keys_cte!("metric_points"),
-        " SELECT k.key, ",
-        points_sqlite!(),
-        " FROM k WHERE k.key IS NOT NULL"
-    ),
-    concat!(
-        "WITH ",
-        keys_cte!("metric_chunks"),
-        " SELECT k.key, ",
-        points_postgres!(),
-        " FROM k WHERE k.key IS NOT NULL"
-    ),
+    all_series_sql!("metric_points", points_sqlite!()),
+    all_series_sql!("metric_chunks", points_postgres!()),
 ];
 
 /// Named keys per statement (binds 4…): a request naming more reads them in one transaction.
