@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::simd;
+
 /// Per-component running mean and variance, merged batch by batch (Chan et al.'s parallel
 /// algorithm, as `RunningMeanStd` in CleanRL / Stable-Baselines3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -34,19 +36,10 @@ impl RunningMeanStd {
         }
         let n = (data.len() / dim) as f64;
         let mut bmean = vec![0f64; dim];
-        for row in data.chunks_exact(dim) {
-            for (m, &x) in bmean.iter_mut().zip(row) {
-                *m += x as f64;
-            }
-        }
+        simd::dispatch(k_column_sums, (&mut bmean[..], data));
         bmean.iter_mut().for_each(|m| *m /= n);
         let mut bvar = vec![0f64; dim];
-        for row in data.chunks_exact(dim) {
-            for ((v, &x), m) in bvar.iter_mut().zip(row).zip(&bmean) {
-                let d = x as f64 - m;
-                *v += d * d;
-            }
-        }
+        simd::dispatch(k_column_squares, (&mut bvar[..], data, &bmean[..]));
         bvar.iter_mut().for_each(|v| *v /= n);
         let tot = self.count + n;
         for i in 0..dim {
@@ -149,11 +142,45 @@ pub struct FrozenNorm {
 impl FrozenNorm {
     /// Normalises rows in place.
     pub fn apply(&self, data: &mut [f32]) {
-        let dim = self.mean.len();
-        for row in data.chunks_exact_mut(dim) {
-            for ((x, m), s) in row.iter_mut().zip(&self.mean).zip(&self.scale) {
-                *x = ((*x as f64 - m) * s).clamp(-self.clip, self.clip) as f32;
-            }
+        assert!(self.clip >= 0.0, "a clip bound of {}", self.clip);
+        simd::dispatch(k_apply, (data, &self.mean[..], &self.scale[..], self.clip));
+    }
+}
+
+// The kernels below run with the machine's widest vectors (`simd::dispatch`; the build's
+// baseline is SSE2, two f64 lanes): normalising a BC minibatch was a tenth of a warm-start
+// step. Each component's arithmetic and summation order is the scalar loop's, so the values
+// are the same bit for bit.
+
+/// `sums[j] += row[j]` for every row of `data`, in row order.
+#[inline(always)]
+fn k_column_sums((sums, data): (&mut [f64], &[f32])) {
+    for row in data.chunks_exact(sums.len()) {
+        for (m, &x) in sums.iter_mut().zip(row) {
+            *m += x as f64;
+        }
+    }
+}
+
+/// `sq[j] += (row[j] − mean[j])²` for every row of `data`, in row order.
+#[inline(always)]
+fn k_column_squares((sq, data, mean): (&mut [f64], &[f32], &[f64])) {
+    for row in data.chunks_exact(sq.len()) {
+        for ((v, &x), m) in sq.iter_mut().zip(row).zip(mean) {
+            let d = x as f64 - m;
+            *v += d * d;
+        }
+    }
+}
+
+/// `x ↦ clamp((x − mean)·scale, −clip, clip)` per component, as `f64::clamp` (NaN stays NaN).
+#[inline(always)]
+fn k_apply((data, mean, scale, clip): (&mut [f32], &[f64], &[f64], f64)) {
+    for row in data.chunks_exact_mut(mean.len()) {
+        for ((x, &m), &s) in row.iter_mut().zip(mean).zip(scale) {
+            let v = (*x as f64 - m) * s;
+            let v = if v < -clip { -clip } else { v };
+            *x = (if v > clip { clip } else { v }) as f32;
         }
     }
 }
@@ -205,6 +232,62 @@ impl RewardScaler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The vectorised kernels give the plain loops' values bit for bit: statistics of rows
+    /// with a large offset (where summation order shows), normalised values inside and beyond
+    /// the clip bound, and a NaN left NaN.
+    #[test]
+    fn the_vectorised_kernels_are_the_scalar_loops() {
+        let (dim, rows) = (13, 37);
+        let mut rng = crate::rl::rng::Rng::new(7);
+        let mut data: Vec<f32> = (0..dim * rows).map(|_| 1e4 + 50.0 * rng.normal()).collect();
+        let mut stats = RunningMeanStd::new(dim);
+        stats.update(&data);
+        let n = rows as f64;
+        let mut mean = vec![0f64; dim];
+        let mut var = vec![0f64; dim];
+        for row in data.chunks_exact(dim) {
+            row.iter().zip(&mut mean).for_each(|(&x, m)| *m += x as f64);
+        }
+        mean.iter_mut().for_each(|m| *m /= n);
+        for row in data.chunks_exact(dim) {
+            for ((&x, v), m) in row.iter().zip(&mut var).zip(&mean) {
+                *v += (x as f64 - m) * (x as f64 - m);
+            }
+        }
+        var.iter_mut().for_each(|v| *v /= n);
+        let tot = 1e-4 + n;
+        for j in 0..dim {
+            let delta = mean[j];
+            let m2 = 1e-4 + var[j] * n + delta * delta * 1e-4 * n / tot;
+            assert_eq!(
+                stats.mean[j].to_bits(),
+                (delta * n / tot).to_bits(),
+                "mean {j}"
+            );
+            assert_eq!(stats.var[j].to_bits(), (m2 / tot).to_bits(), "var {j}");
+        }
+        let mut norm = ObsNormalizer::new(dim, 1.5);
+        norm.stats = stats;
+        data[5] = f32::NAN;
+        let frozen = norm.frozen();
+        let expected: Vec<f32> = (data.chunks_exact(dim))
+            .flat_map(|row| {
+                let f = &frozen;
+                row.iter().enumerate().map(move |(j, &x)| {
+                    ((x as f64 - f.mean[j]) * f.scale[j]).clamp(-f.clip, f.clip) as f32
+                })
+            })
+            .collect();
+        frozen.apply(&mut data);
+        assert!(data[5].is_nan());
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&data), bits(&expected));
+        assert!(
+            data.iter().any(|&x| x.abs() == 1.5),
+            "some values reach the clip bound"
+        );
+    }
 
     #[test]
     fn merged_statistics_equal_the_whole_batch() {

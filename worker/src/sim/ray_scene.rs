@@ -8,6 +8,9 @@
 //! gives an infinite `1 / d`; with `f32::max`/`min` ignoring the NaN of `0 · ∞`, that is
 //! exactly parry's separate "origin inside the slab" test.
 
+use std::sync::{Arc, Mutex};
+
+use super::config::Layout;
 use super::obs::HitClass;
 use super::warehouse::{CEILING, HALF_SIZE, Warehouse};
 use rapier3d::prelude::Vector;
@@ -86,6 +89,23 @@ impl StaticScene {
             order,
             all: (0..n as u16).collect(),
         }
+    }
+
+    /// The scene of `wh`'s layout for rays of length `range`, built once per process: every
+    /// world of a layout shares it. Built per world, the scenes of `specs/quick.toml`'s 16
+    /// worlds were most of the 64 ms `perf` saw in `World::new`, on one thread, before the
+    /// first step (BENCHMARKS.md, stop 41).
+    pub fn shared(wh: &Warehouse, range: f32) -> Arc<StaticScene> {
+        type Scenes = Vec<((Layout, u32), Arc<StaticScene>)>;
+        static SCENES: Mutex<Scenes> = Mutex::new(Vec::new());
+        let key = (wh.layout(), range.to_bits());
+        let mut scenes = SCENES.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, s)) = scenes.iter().find(|(k, _)| *k == key) {
+            return s.clone();
+        }
+        let s = Arc::new(StaticScene::new(wh, range));
+        scenes.push((key, s.clone()));
+        s
     }
 
     /// The boxes to visit from `origin`, nearest first.

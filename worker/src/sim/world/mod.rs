@@ -128,7 +128,7 @@ pub struct World {
     ugv_rays: RaySet,
     uav_rays: RaySet,
     rays: RayCaster,
-    scene: StaticScene,
+    scene: Arc<StaticScene>,
     rng: Rng,
     /// The floor grid of the route-hint sensor (`sensors.route_hint`).
     nav: Option<Arc<NavGrid>>,
@@ -145,7 +145,7 @@ impl World {
             .chain(sensors::ring(s.uav_rays_per_ring, -el))
             .collect();
         let mut w = Self {
-            scene: StaticScene::new(&warehouse, cfg.sensors.range),
+            scene: StaticScene::shared(&warehouse, cfg.sensors.range),
             ugv_rays: RaySet::new(&ugv_dirs),
             uav_rays: RaySet::new(&uav_dirs),
             layout: ObsLayout::from_config(&cfg),
