@@ -65,33 +65,6 @@ fn keep_heap() {
     }
 }
 
-/// The CPUs the calling thread may run on (the process's affinity mask, unless the thread
-/// was pinned), in order; empty if the mask cannot be read.
-#[allow(unsafe_code)]
-fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: `set` is a plain bit mask of the size passed; the call only writes into it.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
-}
-
-/// Pins the calling thread to `cpu` (best effort: a refusal leaves it to the scheduler).
-#[allow(unsafe_code)]
-fn pin_to(cpu: usize) {
-    // SAFETY: as in `allowed_cpus`; the call reads the mask and changes only this thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-    }
-}
-
 impl Threads {
     /// One thread: no pool.
     pub fn single() -> Self {
@@ -105,23 +78,9 @@ impl Threads {
             return Ok(Self::single());
         }
         tune_for_training();
-        // A pool with exactly the CPUs this process may use keeps thread i on the i-th of
-        // them: the team's threads meet every ≈ 0.1 ms and each works on its own replica and
-        // rows, so a thread the scheduler moves to the other core finds its caches cold there
-        // (`specs/quick.toml` to completion on two threads took 1.05 s pinned against 1.14 s;
-        // BENCHMARKS.md, stop 41). Any other pool size is left to the scheduler: a pool on
-        // fewer CPUs than the process has (a worker of `serve` sharing the machine with
-        // others) must not crowd them onto the first ones.
-        let cpus = allowed_cpus();
-        let pin = (cpus.len() == n).then_some(cpus);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .thread_name(|i| format!("coalition-compute-{i}"))
-            .start_handler(move |i| {
-                if let Some(cpus) = &pin {
-                    pin_to(cpus[i]);
-                }
-            })
             .build()
             .map_err(|e| format!("cannot start {n} compute threads: {e}"))?;
         Ok(Self {
@@ -378,23 +337,6 @@ pub fn split_ranges(len: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A pool of as many threads as the process has CPUs puts each thread on a CPU of its
-    /// own; a pool of any other size leaves every thread free to run anywhere.
-    #[test]
-    fn a_pool_with_every_cpu_pins_one_thread_to_each() {
-        let cpus = allowed_cpus();
-        if cpus.len() < 2 {
-            return; // one CPU: no pool to pin
-        }
-        let mut pinned = Threads::new(cpus.len()).unwrap().team(|_| allowed_cpus());
-        pinned.sort();
-        assert_eq!(pinned, cpus.iter().map(|&c| vec![c]).collect::<Vec<_>>());
-        let free = Threads::new(cpus.len() + 1)
-            .unwrap()
-            .team(|_| allowed_cpus());
-        assert!(free.iter().all(|c| *c == cpus), "{free:?}");
-    }
 
     /// Whichever pool thread runs a piece of work sees the caller's interrupt probe: a
     /// team's lead need not be the thread the caller's iteration runs on (the BC warm start
