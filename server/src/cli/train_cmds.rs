@@ -261,6 +261,9 @@ pub enum BenchFigure {
     TimeToCompletion,
     /// Env steps/s of PPO and IADRL at the paper's and the quick sizes.
     TrainThroughput,
+    /// The time to completion and IADRL's env steps/s, one thread against `--threads`, the
+    /// two alternating round by round (minutes).
+    ThreadScaling,
 }
 
 pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
@@ -273,6 +276,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
             ppo_update: has(BenchFigure::PpoUpdate),
             time_to_completion: has(BenchFigure::TimeToCompletion),
             train_throughput: has(BenchFigure::TrainThroughput),
+            thread_scaling: has(BenchFigure::ThreadScaling),
         }
     };
     lab::bench::bench(&threads, figures, &mut |v| emit(&args, v))

@@ -71,6 +71,12 @@ fn throughput(
 /// Timed iterations per throughput figure.
 const THROUGHPUT_ITERATIONS: usize = 5;
 
+/// Rounds of a `thread_scaling` figure, each a one-thread run and a `--threads` run one after
+/// the other: this VM's host moves every figure by up to 2 × within minutes (BENCHMARKS.md,
+/// stops 36–41), so a ratio is fair only between runs this close, and the median of the
+/// rounds' ratios is the figure.
+const SCALING_ROUNDS: usize = 5;
+
 /// Training completion the time-to-completion figure waits for, and the iterations it averages.
 const COMPLETION_TARGET: f64 = 0.95;
 const COMPLETION_WINDOW: usize = 5;
@@ -154,6 +160,9 @@ pub struct Figures {
     pub time_to_completion: bool,
     /// `train_throughput`: env steps/s of PPO and IADRL at the paper's and the quick sizes.
     pub train_throughput: bool,
+    /// `thread_scaling`: the time to completion and IADRL's env steps/s on one thread and on
+    /// `--threads`, alternating round by round in one process.
+    pub thread_scaling: bool,
 }
 
 impl Figures {
@@ -162,6 +171,7 @@ impl Figures {
         ppo_update: true,
         time_to_completion: true,
         train_throughput: true,
+        thread_scaling: true,
     };
 }
 
@@ -191,6 +201,9 @@ pub fn bench(
     }
     if figures.train_throughput {
         throughput_figures(&quick_spec, threads, emit)?;
+    }
+    if figures.thread_scaling {
+        scaling_figures(&quick_spec, threads, emit)?;
     }
     Ok(())
 }
@@ -284,6 +297,61 @@ fn completion_figure(
     Ok(())
 }
 
+/// `thread_scaling`: issue 9's ratio lines taken in one process — `specs/quick.toml`'s time to
+/// completion and IADRL's env steps/s at the paper's sizes and at the quick ones (5
+/// coalitions, as `train_throughput`), one thread against `threads`. Nothing on one thread.
+fn scaling_figures(
+    quick_spec: &ExperimentConfig,
+    threads: &Threads,
+    emit: &mut dyn FnMut(&serde_json::Value),
+) -> anyhow::Result<()> {
+    if threads.count() < 2 {
+        return Ok(());
+    }
+    let seconds = |t: &Threads| Ok(time_to_completion(quick_spec, t)?.map(|c| c.seconds));
+    let spec = "specs/quick.toml";
+    emit(&scaling(("time_to_completion_s", spec), threads, seconds)?);
+    let mut paper = throughput_config(&ExperimentConfig::default());
+    paper.ppo.rollout_steps = 512;
+    let quick = throughput_config(quick_spec);
+    for (cfg, spec) in [(paper, "paper sizes (3x512, D 2x128)"), (quick, spec)] {
+        let rate = |t: &Threads| Ok(Some(throughput(&cfg, THROUGHPUT_ITERATIONS, t)?.0));
+        emit(&scaling(("iadrl_env_steps_per_s", spec), threads, rate)?);
+    }
+    Ok(())
+}
+
+/// [`SCALING_ROUNDS`] rounds of `run` on one thread then on `threads`: every round's figures
+/// and ratio (`threads`' over one thread's), and the median ratio; `reached: false` if a run
+/// gave no figure (a time to completion past its budget).
+fn scaling(
+    (measure, spec): (&str, &str),
+    threads: &Threads,
+    run: impl Fn(&Threads) -> anyhow::Result<Option<f64>>,
+) -> anyhow::Result<serde_json::Value> {
+    let mut fig = serde_json::json!({
+        "figure": "thread_scaling", "measure": measure, "spec": spec, "threads": threads.count(),
+    });
+    let one = Threads::single();
+    let (mut ones, mut many) = (Vec::new(), Vec::new());
+    for _ in 0..SCALING_ROUNDS {
+        let (Some(a), Some(b)) = (run(&one)?, run(threads)?) else {
+            fig["reached"] = serde_json::json!(false);
+            return Ok(fig);
+        };
+        ones.push(a);
+        many.push(b);
+    }
+    let ratios: Vec<f64> = many.iter().zip(&ones).map(|(m, o)| m / o).collect();
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    fig["one_thread"] = serde_json::json!(ones);
+    fig["n_threads"] = serde_json::json!(many);
+    fig["ratios"] = serde_json::json!(ratios);
+    fig["median_ratio"] = serde_json::json!(sorted[sorted.len() / 2]);
+    Ok(fig)
+}
+
 fn throughput_figures(
     quick_spec: &ExperimentConfig,
     threads: &Threads,
@@ -324,4 +392,41 @@ fn throughput_figures(
         }));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A scaling figure pairs each round's runs in order, its ratio is the many-thread run's
+    /// over the one-thread run's, and its median is the middle ratio; a run without a figure
+    /// ends it with `reached: false`.
+    #[test]
+    fn a_scaling_figure_pairs_the_rounds_and_takes_the_median_ratio() {
+        let threads = Threads::new(2).unwrap();
+        let calls = std::cell::Cell::new(0usize);
+        // One-thread runs take 10, 20, 30, 40, 50 s; two-thread runs 6, 16, 15, 36, 20.
+        let many = [6.0, 16.0, 15.0, 36.0, 20.0];
+        let fig = scaling(("t", "s"), &threads, |t| {
+            let k = calls.get();
+            calls.set(k + 1);
+            let round = k / 2;
+            Ok(Some(match t.count() {
+                1 => 10.0 * (round + 1) as f64,
+                _ => many[round],
+            }))
+        })
+        .unwrap();
+        assert_eq!(calls.get(), 2 * SCALING_ROUNDS);
+        assert_eq!(fig["ratios"], serde_json::json!([0.6, 0.8, 0.5, 0.9, 0.4]));
+        assert_eq!(fig["median_ratio"], serde_json::json!(0.6));
+        let fig = scaling(
+            ("t", "s"),
+            &threads,
+            |t| Ok((t.count() == 1).then_some(1.0)),
+        )
+        .unwrap();
+        assert_eq!(fig["reached"], serde_json::json!(false));
+        assert!(fig.get("median_ratio").is_none());
+    }
 }
