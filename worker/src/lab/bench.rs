@@ -297,9 +297,9 @@ fn completion_figure(
     Ok(())
 }
 
-/// `thread_scaling`: issue 9's ratio lines taken in one process — `specs/quick.toml`'s time to
-/// completion and IADRL's env steps/s at the paper's sizes and at the quick ones (5
-/// coalitions, as `train_throughput`), one thread against `threads`. Nothing on one thread.
+/// `thread_scaling`: what `threads` gain over one thread, taken in one process —
+/// `specs/quick.toml`'s time to completion and IADRL's env steps/s at the paper's sizes and at
+/// the quick ones (5 coalitions, as `train_throughput`). Nothing on one thread.
 fn scaling_figures(
     quick_spec: &ExperimentConfig,
     threads: &Threads,
