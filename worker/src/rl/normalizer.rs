@@ -233,42 +233,34 @@ impl RewardScaler {
 mod tests {
     use super::*;
 
-    /// The vectorised kernels give the plain loops' values bit for bit: statistics of rows
-    /// with a large offset (where summation order shows), normalised values inside and beyond
-    /// the clip bound, and a NaN left NaN.
+    /// The vectorised kernels give the plain loops' values bit for bit: column sums and
+    /// squared deviations of rows with a large offset (where summation order shows), and
+    /// normalised values inside and beyond the clip bound, a NaN left NaN.
     #[test]
     fn the_vectorised_kernels_are_the_scalar_loops() {
         let (dim, rows) = (13, 37);
         let mut rng = crate::rl::rng::Rng::new(7);
         let mut data: Vec<f32> = (0..dim * rows).map(|_| 1e4 + 50.0 * rng.normal()).collect();
-        let mut stats = RunningMeanStd::new(dim);
-        stats.update(&data);
-        let n = rows as f64;
-        let mut mean = vec![0f64; dim];
-        let mut var = vec![0f64; dim];
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (mut sums, mut expected) = (vec![0f64; dim], vec![0f64; dim]);
+        simd::dispatch(k_column_sums, (&mut sums[..], &data[..]));
         for row in data.chunks_exact(dim) {
-            row.iter().zip(&mut mean).for_each(|(&x, m)| *m += x as f64);
+            row.iter()
+                .zip(&mut expected)
+                .for_each(|(&x, m)| *m += x as f64);
         }
-        mean.iter_mut().for_each(|m| *m /= n);
+        assert_eq!(bits(&sums), bits(&expected), "column sums");
+        let mean: Vec<f64> = sums.iter().map(|s| s / rows as f64).collect();
+        let (mut sq, mut expected) = (vec![0f64; dim], vec![0f64; dim]);
+        simd::dispatch(k_column_squares, (&mut sq[..], &data[..], &mean[..]));
         for row in data.chunks_exact(dim) {
-            for ((&x, v), m) in row.iter().zip(&mut var).zip(&mean) {
+            for ((&x, v), m) in row.iter().zip(&mut expected).zip(&mean) {
                 *v += (x as f64 - m) * (x as f64 - m);
             }
         }
-        var.iter_mut().for_each(|v| *v /= n);
-        let tot = 1e-4 + n;
-        for j in 0..dim {
-            let delta = mean[j];
-            let m2 = 1e-4 + var[j] * n + delta * delta * 1e-4 * n / tot;
-            assert_eq!(
-                stats.mean[j].to_bits(),
-                (delta * n / tot).to_bits(),
-                "mean {j}"
-            );
-            assert_eq!(stats.var[j].to_bits(), (m2 / tot).to_bits(), "var {j}");
-        }
+        assert_eq!(bits(&sq), bits(&expected), "squared deviations");
         let mut norm = ObsNormalizer::new(dim, 1.5);
-        norm.stats = stats;
+        norm.stats.update(&data);
         data[5] = f32::NAN;
         let frozen = norm.frozen();
         let expected: Vec<f32> = (data.chunks_exact(dim))

@@ -192,14 +192,9 @@ impl NavGrid {
     /// The grid of `wh`'s layout, built once per process: every world and every
     /// demonstrator (one per agent when labelling for DAgger) shares it.
     pub fn shared(wh: &Warehouse) -> Arc<NavGrid> {
-        static GRIDS: Mutex<Vec<(super::config::Layout, Arc<NavGrid>)>> = Mutex::new(Vec::new());
-        let mut grids = GRIDS.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, g)) = grids.iter().find(|(l, _)| *l == wh.layout()) {
-            return g.clone();
-        }
-        let g = Arc::new(NavGrid::new(wh));
-        grids.push((wh.layout(), g.clone()));
-        g
+        static GRIDS: super::warehouse::BuiltOnce<super::config::Layout, NavGrid> =
+            Mutex::new(Vec::new());
+        super::warehouse::built_once(&GRIDS, wh.layout(), || NavGrid::new(wh))
     }
 
     /// The cost-to-go field to `goal`: the cached one of the goal's cell, else a new one.

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use super::config::Layout;
 use super::obs::HitClass;
-use super::warehouse::{CEILING, HALF_SIZE, Warehouse};
+use super::warehouse::{BuiltOnce, CEILING, HALF_SIZE, Warehouse, built_once};
 use rapier3d::prelude::Vector;
 
 /// Axis-aligned boxes as centres and half-extents, one array per coordinate.
@@ -96,16 +96,10 @@ impl StaticScene {
     /// worlds were most of the 64 ms `perf` saw in `World::new`, on one thread, before the
     /// first step (BENCHMARKS.md, stop 41).
     pub fn shared(wh: &Warehouse, range: f32) -> Arc<StaticScene> {
-        type Scenes = Vec<((Layout, u32), Arc<StaticScene>)>;
-        static SCENES: Mutex<Scenes> = Mutex::new(Vec::new());
-        let key = (wh.layout(), range.to_bits());
-        let mut scenes = SCENES.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, s)) = scenes.iter().find(|(k, _)| *k == key) {
-            return s.clone();
-        }
-        let s = Arc::new(StaticScene::new(wh, range));
-        scenes.push((key, s.clone()));
-        s
+        static SCENES: BuiltOnce<(Layout, u32), StaticScene> = Mutex::new(Vec::new());
+        built_once(&SCENES, (wh.layout(), range.to_bits()), || {
+            StaticScene::new(wh, range)
+        })
     }
 
     /// The boxes to visit from `origin`, nearest first.

@@ -12,6 +12,8 @@
 //! - three rack rows, 1 m deep, 6 m tall, run along u ∈ [4.5, 20] at v ∈ [5, 6], [12, 13],
 //!   [19, 20], leaving a cross aisle (u < 4.5) next to the cross wall and four long aisles.
 
+use std::sync::{Arc, Mutex};
+
 use super::config::Layout;
 
 /// Half the floor side, m.
@@ -169,6 +171,25 @@ const COMPLEX_OBSTACLES: [(f32, f32, f32, f32, f32, ObstacleKind); 9] = [
     (12.0, 23.9, 0.6, 0.6, 1.2, ObstacleKind::Pallet),
     (23.6, 9.0, 0.6, 0.6, 1.2, ObstacleKind::Pallet),
 ];
+
+/// A process-wide cache of things built from a layout: `(key, value)` entries.
+pub(crate) type BuiltOnce<K, T> = Mutex<Vec<(K, Arc<T>)>>;
+
+/// The entry for `key` in a process-wide `cache` of things built from a layout (the floor
+/// grid, the ray scene), built by `build` the first time — under the lock, so only once.
+pub(crate) fn built_once<K: PartialEq, T>(
+    cache: &BuiltOnce<K, T>,
+    key: K,
+    build: impl FnOnce() -> T,
+) -> Arc<T> {
+    let mut entries = cache.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, v)) = entries.iter().find(|(k, _)| *k == key) {
+        return v.clone();
+    }
+    let v = Arc::new(build());
+    entries.push((key, v.clone()));
+    v
+}
 
 impl Warehouse {
     /// Builds the geometry of `layout`.
