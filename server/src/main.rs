@@ -21,9 +21,11 @@ fn main() -> std::process::ExitCode {
 /// Parallelism is `--threads` (data-parallel, `worker::threads`), never inside a matmul. gemm's
 /// threading threshold keeps each product on one thread, but candle still asks for the thread
 /// count on every matmul, and with RAYON_NUM_THREADS unset that query reads the CPU topology
-/// each time: a paper-setting run took 36 s instead of 24 s. So the binary pins it to 1 (our
-/// own pools are sized explicitly and ignore it; `.cargo/config.toml` does the same for test
-/// processes).
+/// each time: a paper-setting run took 36 s instead of 24 s. The networks' layers call gemm
+/// themselves (`rl::nn::ops`), so a library user of the worker needs nothing; the products
+/// candle still takes (the gradient penalty's input gradient) are why the binary pins it to 1
+/// (our own pools are sized explicitly and ignore it; `.cargo/config.toml` does the same for
+/// test processes).
 #[allow(unsafe_code)]
 fn process_setup() {
     coalition_worker::threads::tune_for_training();

@@ -1,9 +1,8 @@
 //! The networks' fused candle ops and their vectorised kernels: tanh, affine + bias +
-//! activation in one pass, the tanh backward, the bias gradient.
+//! activation in one pass, the tanh backward, the bias gradient; the layers' products call
+//! gemm directly.
 
-use candle_core::{
-    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor, backend::BackendStorage,
-};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
 
 use crate::simd;
 
@@ -160,9 +159,8 @@ impl CustomOp3 for LinearOp {
             );
         }
         let bias = f32_slice(b, bl, self.name())?;
-        let CpuStorage::F32(mut z) = x.matmul(w, (1, m, n, k), xl, wl)? else {
-            candle_core::bail!("{}: f32 only", self.name());
-        };
+        let (x, w) = (View::of(x, xl)?, View::of(w, wl)?);
+        let mut z = product(x, w)?;
         simd::dispatch(k_bias_act, (&mut z[..], bias, self.tanh));
         Ok((CpuStorage::F32(z), Shape::from((m, n))))
     }
@@ -181,15 +179,132 @@ impl CustomOp3 for LinearOp {
         } else {
             grad.contiguous()?
         };
-        let dw = x.t()?.matmul(&dz)?;
+        // dW = xᵀ·dz, dx = dz·Wᵀ: the products candle's `x.t()?.matmul(&dz)` and
+        // `dz.matmul(&w.t()?)` take, on the same strides.
+        let dw = Tensor::from_vec(
+            tensor_product((x, true), (&dz, false))?,
+            w.shape(),
+            w.device(),
+        )?;
         let db = dz.apply_op1_no_bwd(&ColumnSum)?;
         let dx = if x.track_op() {
-            Some(dz.matmul(&w.t()?)?)
+            let dx = tensor_product((&dz, false), (w, true))?;
+            Some(Tensor::from_vec(dx, x.shape(), x.device())?)
         } else {
             None
         };
         Ok((dx, Some(dw), Some(db)))
     }
+}
+
+/// A matrix in a CPU storage: its elements from the first, and the strides of its rows and
+/// columns (a transposed tensor's are swapped).
+#[derive(Debug, Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> View<'a> {
+    /// The rank-2 f32 matrix of `s` under `l`.
+    fn of(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<Self> {
+        let CpuStorage::F32(d) = s else {
+            candle_core::bail!("matmul: f32 only");
+        };
+        let (rows, cols) = l.shape().dims2()?;
+        let &[row_stride, col_stride] = l.stride() else {
+            candle_core::bail!("matmul: a rank-2 layout");
+        };
+        Ok(Self {
+            data: &d[l.start_offset()..],
+            rows,
+            cols,
+            row_stride,
+            col_stride,
+        })
+    }
+
+    fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Whether every element lies inside `data`.
+    fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// `a · b` of two CPU tensors, each transposed first where its flag says so.
+fn tensor_product(
+    (a, ta): (&Tensor, bool),
+    (b, tb): (&Tensor, bool),
+) -> candle_core::Result<Vec<f32>> {
+    let ((sa, la), (sb, lb)) = (a.storage_and_layout(), b.storage_and_layout());
+    let (a, b) = (View::of(cpu(&sa)?, la)?, View::of(cpu(&sb)?, lb)?);
+    product(if ta { a.t() } else { a }, if tb { b.t() } else { b })
+}
+
+fn cpu(s: &Storage) -> candle_core::Result<&CpuStorage> {
+    match s {
+        Storage::Cpu(c) => Ok(c),
+        _ => candle_core::bail!("matmul: CPU tensors only"),
+    }
+}
+
+/// `lhs · rhs`, row-major: gemm called as candle's CPU matmul calls it (the same kernel, so
+/// the same bits) but on one thread without asking candle for a thread count. Candle asks on
+/// every matmul, reading `RAYON_NUM_THREADS` and, where it is unset, the CPU topology from
+/// sysfs: a warm-start step took 550 µs instead of 212 in a process without the variable
+/// (the Python package's, say).
+#[allow(unsafe_code)]
+fn product(lhs: View<'_>, rhs: View<'_>) -> candle_core::Result<Vec<f32>> {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() {
+        candle_core::bail!("matmul: [{m}, {k}] · [{}, {n}] out of shape", rhs.rows);
+    }
+    let mut dst = vec![0f32; m * n];
+    if m == 0 || n == 0 || k == 0 {
+        return Ok(dst);
+    }
+    // SAFETY: `dst` holds m × n elements at row stride n; every element of `lhs` (m × k) and
+    // `rhs` (k × n) at its strides lies inside its slice (`in_bounds`), and gemm reads only
+    // those and writes only `dst`'s.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+    Ok(dst)
 }
 
 /// `(g, y) ↦ g·(1 − y²)`, the tanh backward in one pass (the same rounding as candle's
