@@ -240,6 +240,23 @@ impl Threads {
         outcome.map(|()| kept)
     }
 
+    /// `a` and `b` side by side (on the pool when there is one; one after the other without).
+    pub fn join<A: Send, B: Send>(
+        &self,
+        a: impl FnOnce() -> A + Send,
+        b: impl FnOnce() -> B + Send,
+    ) -> (A, B) {
+        match &self.pool {
+            Some(pool) => {
+                let (pa, pb) = (interrupt::current(), interrupt::current());
+                pool.install(|| {
+                    rayon::join(|| interrupt::scoped(pa, a), || interrupt::scoped(pb, b))
+                })
+            }
+            None => (a(), b()),
+        }
+    }
+
     /// `f` of every item, the results in the items' order; on the pool when there is one.
     pub fn map<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
         match &self.pool {

@@ -321,9 +321,10 @@ fn scaling_figures(
     Ok(())
 }
 
-/// [`SCALING_ROUNDS`] rounds of `run` on one thread then on `threads`: every round's figures
-/// and ratio (`threads`' over one thread's), and the median ratio; `reached: false` if a run
-/// gave no figure (a time to completion past its budget).
+/// [`SCALING_ROUNDS`] rounds of `run` on one thread then on `threads`: every round's figures,
+/// ratio (`threads`' over one thread's) and core round trip ([`core_round_trip_ns`], after
+/// the round), and the median ratio; `reached: false` if a run gave no figure (a time to
+/// completion past its budget).
 fn scaling(
     (measure, spec): (&str, &str),
     threads: &Threads,
@@ -333,7 +334,7 @@ fn scaling(
         "figure": "thread_scaling", "measure": measure, "spec": spec, "threads": threads.count(),
     });
     let one = Threads::single();
-    let (mut ones, mut many) = (Vec::new(), Vec::new());
+    let (mut ones, mut many, mut trips) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..SCALING_ROUNDS {
         let (Some(a), Some(b)) = (run(&one)?, run(threads)?) else {
             fig["reached"] = serde_json::json!(false);
@@ -341,6 +342,8 @@ fn scaling(
         };
         ones.push(a);
         many.push(b);
+        // Where the vCPUs sat for this round: the two-thread figures follow it.
+        trips.push(core_round_trip_ns(threads));
     }
     let ratios: Vec<f64> = many.iter().zip(&ones).map(|(m, o)| m / o).collect();
     let mut sorted = ratios.clone();
@@ -348,6 +351,7 @@ fn scaling(
     fig["one_thread"] = serde_json::json!(ones);
     fig["n_threads"] = serde_json::json!(many);
     fig["ratios"] = serde_json::json!(ratios);
+    fig["core_round_trip_ns_by_round"] = serde_json::json!(trips);
     fig["median_ratio"] = serde_json::json!(sorted[sorted.len() / 2]);
     Ok(fig)
 }
@@ -420,6 +424,11 @@ mod tests {
         assert_eq!(calls.get(), 2 * SCALING_ROUNDS);
         assert_eq!(fig["ratios"], serde_json::json!([0.6, 0.8, 0.5, 0.9, 0.4]));
         assert_eq!(fig["median_ratio"], serde_json::json!(0.6));
+        let trips = fig["core_round_trip_ns_by_round"]
+            .as_array()
+            .expect("a round trip per round");
+        assert_eq!(trips.len(), SCALING_ROUNDS);
+        assert!(trips.iter().all(|t| t.as_f64().is_some_and(|ns| ns > 0.0)));
         let fig = scaling(
             ("t", "s"),
             &threads,

@@ -1,7 +1,7 @@
 //! AdamW with moments we own, so that they checkpoint exactly, its global gradient-norm
 //! clipping, and the parameters updated side by side on the compute threads.
 
-use std::cell::{Cell, RefCell};
+use std::cell::RefCell;
 use std::ops::Range;
 
 use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Var, backprop::GradStore};
@@ -120,14 +120,21 @@ impl AdamW {
         max_grad_norm: Option<f64>,
         threads: &Threads,
     ) -> candle_core::Result<f64> {
-        // Pass 1: the global norm, read straight from the gradients' storage (no copies).
-        let sq = Cell::new(0f64);
-        for v in vars {
+        // Pass 1: the global norm, read straight from the gradients' storage (no copies): each
+        // parameter's blocks' partial sums side by side (at the paper's sizes a quarter of a
+        // millisecond a step on one thread), added up in parameter and block order.
+        let partials = threads.map(vars.to_vec(), |v| -> candle_core::Result<Vec<f64>> {
+            let blocks = RefCell::new(Vec::new());
             if let Some(g) = grads.get(v.as_tensor()) {
-                g.inplace_op1(&SumSquares(&sq))?;
+                g.inplace_op1(&SumSquares(&blocks))?;
             }
+            Ok(blocks.into_inner())
+        });
+        let mut sq = 0f64;
+        for blocks in partials {
+            sq = blocks?.into_iter().fold(sq, |sq, x| sq + x);
         }
-        let norm = sq.get().sqrt();
+        let norm = sq.sqrt();
         let k = self.begin_step(norm, max_grad_norm);
         // Pass 2: one fused loop per parameter, writing the parameter in place.
         let jobs: Vec<_> = vars
@@ -202,9 +209,9 @@ pub(crate) fn update(
     simd::dispatch(k_adam, (p, m, s, g, k));
 }
 
-/// Adds `Σ g²` (in f64) of a tensor to the cell, [`NORM_BLOCK`] by [`NORM_BLOCK`]; reads only
-/// (an in-place op just to reach the storage without copying it out).
-struct SumSquares<'a>(&'a Cell<f64>);
+/// `Σ g²` (in f64) of a tensor's blocks of [`NORM_BLOCK`], in order; reads only (an in-place
+/// op just to reach the storage without copying it out).
+struct SumSquares<'a>(&'a RefCell<Vec<f64>>);
 
 impl InplaceOp1 for SumSquares<'_> {
     fn name(&self) -> &'static str {
@@ -213,7 +220,7 @@ impl InplaceOp1 for SumSquares<'_> {
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
         let g = f32_slice(s, l, "sum-squares")?;
-        block_sum_squares(g, |x| self.0.set(self.0.get() + x));
+        block_sum_squares(g, |x| self.0.borrow_mut().push(x));
         Ok(())
     }
 }

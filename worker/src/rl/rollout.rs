@@ -263,16 +263,25 @@ impl Sampler<'_> {
             (self.groups, base),
             self.threads,
         )?;
-        if !self.freeze_norm {
-            for step in raw.chunks_exact(n * d) {
-                self.obs_norm.stats.update(step);
-            }
-        }
-        if let Some(dagger) = self.dagger.as_deref_mut() {
-            for (o, l) in raw.chunks_exact(n * d).zip(labels.chunks_exact(n * a)) {
-                dagger.push(o, l);
-            }
-        }
+        // Two serial loops over the raw observations, independent of each other: side by side.
+        let stats = (!self.freeze_norm).then_some(&mut self.obs_norm.stats);
+        let dagger = self.dagger.as_deref_mut();
+        self.threads.join(
+            || {
+                if let Some(stats) = stats {
+                    for step in raw.chunks_exact(n * d) {
+                        stats.update(step);
+                    }
+                }
+            },
+            || {
+                if let Some(dagger) = dagger {
+                    for (o, l) in raw.chunks_exact(n * d).zip(labels.chunks_exact(n * a)) {
+                        dagger.push(o, l);
+                    }
+                }
+            },
+        );
         // The critic does not change during the rollout, so its values are taken in a few
         // large batches instead of one small forward per step: afterwards, or while the
         // rollout runs when it leaves threads idle.
@@ -333,13 +342,13 @@ fn run_groups(
         .collect();
     if let (Some(critic), 1, 2..) = (critic, jobs.len(), threads.count()) {
         let (one, values) = group_with_values(jobs, critic, steps, ctx, threads)?;
-        return Ok((merge(vec![one], steps, n, ctx.dims), Some(values)));
+        return Ok((merge(vec![one], steps, n, ctx.dims, threads), Some(values)));
     }
     let parts = threads.map(jobs, |(mut env, o, mut rng)| {
         collect_group(env.as_mut(), o, &mut rng, steps, ctx, None)
     });
     let parts = parts.into_iter().collect::<Result<Vec<_>, _>>()?;
-    Ok((merge(parts, steps, n, ctx.dims), None))
+    Ok((merge(parts, steps, n, ctx.dims, threads), None))
 }
 
 /// The one group of `jobs` on one thread of `threads`, and `critic`'s values of its rows on
@@ -405,13 +414,36 @@ enum Part {
 
 /// The groups' rollouts as one buffer, rows `[t][agent]`, with its raw observations, DAgger
 /// labels and truncated rows' last observations (in row order), as one thread would have
-/// written them.
-fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize)) -> Merged {
+/// written them. The two observation buffers, nearly all of the bytes, are put together side
+/// by side on `threads`: this copy is a serial part of every rollout on several threads.
+fn merge(
+    parts: Vec<GroupRollout>,
+    steps: usize,
+    n: usize,
+    (d, a): (usize, usize),
+    threads: &Threads,
+) -> Merged {
     let rows = steps * n;
     let label = parts.iter().any(|p| !p.labels.is_empty());
-    let mut ro = Rollout::zeroed(rows, (d, a));
-    let mut raw = vec![0.0; rows * d];
-    let mut labels = vec![0.0; if label { rows * a } else { 0 }];
+    let (obs, raw) = threads.join(
+        || interleave(&parts, steps, d, |p| &p.rows.obs),
+        || interleave(&parts, steps, d, |p| &p.raw),
+    );
+    let mut ro = Rollout {
+        obs,
+        act_raw: interleave(&parts, steps, a, |p| &p.rows.act_raw),
+        act_env: interleave(&parts, steps, a, |p| &p.rows.act_env),
+        logp: interleave(&parts, steps, 1, |p| &p.rows.logp),
+        rewards: interleave(&parts, steps, 1, |p| &p.rows.rewards),
+        terminated: interleave(&parts, steps, 1, |p| &p.rows.terminated),
+        truncated: interleave(&parts, steps, 1, |p| &p.rows.truncated),
+        final_values: vec![0.0; rows],
+        ..Rollout::default()
+    };
+    let labels = match label {
+        true => interleave(&parts, steps, a, |p| &p.labels),
+        false => Vec::new(),
+    };
     let mut finals = Vec::new();
     let mut episodes = Vec::new();
     let mut label_se = 0.0;
@@ -420,28 +452,12 @@ fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize
         let m = p.rows.logp.len() / steps.max(1);
         // Group row `t·m + i` is row `t·n + first + i` of the whole rollout.
         let at = |r: usize| (r / m) * n + first + r % m;
-        for t in 0..steps {
-            let (src, dst) = (t * m..(t + 1) * m, at(t * m)..at(t * m) + m);
-            let span = |w: usize| (src.start * w..src.end * w, dst.start * w..dst.end * w);
-            let (s, o) = span(d);
-            ro.obs[o.clone()].copy_from_slice(&p.rows.obs[s.clone()]);
-            raw[o].copy_from_slice(&p.raw[s]);
-            let (s, o) = span(a);
-            ro.act_raw[o.clone()].copy_from_slice(&p.rows.act_raw[s.clone()]);
-            ro.act_env[o.clone()].copy_from_slice(&p.rows.act_env[s.clone()]);
-            if label {
-                labels[o].copy_from_slice(&p.labels[s]);
-            }
-            ro.logp[dst.clone()].copy_from_slice(&p.rows.logp[src.clone()]);
-            ro.rewards[dst.clone()].copy_from_slice(&p.rows.rewards[src.clone()]);
-            ro.terminated[dst.clone()].copy_from_slice(&p.rows.terminated[src.clone()]);
-            ro.truncated[dst].copy_from_slice(&p.rows.truncated[src]);
-        }
         finals.extend(p.finals.into_iter().map(|(r, f)| (at(r), f)));
         episodes.extend(p.episodes);
         label_se += p.label_se;
         first += m;
     }
+    debug_assert_eq!(first, n, "the groups hold every agent");
     finals.sort_by_key(|(r, _)| *r);
     // Stable: within a step, the groups' episodes stay in world order.
     episodes.sort_by_key(|(t, _)| *t);
@@ -455,6 +471,24 @@ fn merge(parts: Vec<GroupRollout>, steps: usize, n: usize, (d, a): (usize, usize
         labels,
         finals,
     }
+}
+
+/// One field of the groups' rollouts (`w` values a row) as the whole rollout's: step by step,
+/// each group's rows of the step in group order.
+fn interleave<T: Copy>(
+    parts: &[GroupRollout],
+    steps: usize,
+    w: usize,
+    field: impl Fn(&GroupRollout) -> &[T],
+) -> Vec<T> {
+    let mut out = Vec::with_capacity(parts.iter().map(|p| field(p).len()).sum());
+    for t in 0..steps {
+        for p in parts {
+            let span = p.rows.logp.len() / steps.max(1) * w;
+            out.extend_from_slice(&field(p)[t * span..(t + 1) * span]);
+        }
+    }
+    out
 }
 
 /// The rows of one forward of the critic's values ([`values_of`], [`ChunkFeed`]).
