@@ -13,6 +13,7 @@ use super::error::{TrainError, check_finite};
 use super::expert::BcRows;
 use super::gaussian;
 use super::metrics::keys;
+use super::nn::LayerGrads;
 use super::optim::AdamW;
 use super::policy::Policy;
 use super::ppo::{mean_over, shard_ranges};
@@ -92,11 +93,12 @@ pub(crate) fn update(
     let (mut loss_acc, mut mse_acc) = (0.0, 0.0);
     for _ in 0..cfg.updates_per_iteration {
         let (xo, xa_t, xa) = batch(&rows, rng, b)?;
-        let mean = policy.net.forward(&xo)?;
+        let layer_grads = LayerGrads::default();
+        let mean = policy.net.forward_into(&xo, &layer_grads)?;
         let loss = bc_loss(&mean, policy.log_std.as_tensor(), &xa_t)?;
         let lv = check_finite(keys::BC_LOSS, loss.to_scalar::<f32>()? as f64, iteration)?;
         mse_acc += action_mse(&mean.flatten_all()?.to_vec1::<f32>()?, &xa);
-        let grads = loss.backward()?;
+        let grads = layer_grads.backward(&loss)?;
         let gn = opt.step(&policy.vars(), &grads, Some(max_grad_norm))?;
         check_finite(keys::GRAD_NORM, gn, iteration)?;
         loss_acc += lv;
@@ -150,8 +152,12 @@ pub(crate) fn pretrain(
             let (xo, xa) = rows.rows(&idx[r.clone()]);
             let xo = Tensor::from_vec(xo, (r.len(), d), &Device::Cpu)?;
             let xa = Tensor::from_vec(xa, (r.len(), a), &Device::Cpu)?;
-            let loss = mean_over(&(net.forward(&xo)? - xa)?.sqr()?, b * a)?;
-            Ok(Some((loss.backward()?, loss.to_scalar::<f32>()? as f64)))
+            let grads = LayerGrads::default();
+            let loss = mean_over(&(net.forward_into(&xo, &grads)? - xa)?.sqr()?, b * a)?;
+            Ok(Some((
+                grads.backward(&loss)?,
+                loss.to_scalar::<f32>()? as f64,
+            )))
         },
         |_, losses, _| {
             let loss = losses.into_iter().sum();

@@ -13,7 +13,7 @@ use super::error::{TrainError, check_finite};
 use super::expert::BcRows;
 use super::gaussian;
 use super::metrics::keys;
-use super::nn::Mlp;
+use super::nn::{LayerGrads, Mlp};
 use super::optim::AdamW;
 use super::policy::Policy;
 use super::replicas::{self, ActorCritic, Replica};
@@ -301,15 +301,16 @@ fn shard_step(
     p: &PpoConfig,
     part: Part,
 ) -> candle_core::Result<ShardStep> {
+    let layer_grads = LayerGrads::default();
     let value = || -> candle_core::Result<Tensor> {
-        let new_v = critic.forward(&mb.obs)?.squeeze(1)?;
+        let new_v = critic.forward_into(&mb.obs, &layer_grads)?.squeeze(1)?;
         let vclip = (p.vf_clip_coef > 0.0).then_some(p.vf_clip_coef);
         value_loss_over(&new_v, &mb.old_values, &mb.returns, vclip, totals.rows)
     };
     if part == Part::Critic {
         let vl = value()?;
         return Ok(ShardStep {
-            grads: vl.affine(p.vf_coef, 0.0)?.backward()?,
+            grads: layer_grads.backward(&vl.affine(p.vf_coef, 0.0)?)?,
             figures: ShardFigures {
                 policy_loss: 0.0,
                 value_loss: vl.to_scalar::<f32>()? as f64,
@@ -318,7 +319,7 @@ fn shard_step(
             },
         });
     }
-    let mean = policy.net.forward(&mb.obs)?;
+    let mean = policy.net.forward_into(&mb.obs, &layer_grads)?;
     let new_logp = gaussian::log_prob(&mean, policy.log_std.as_tensor(), &mb.actions)?;
     let pl = clipped_policy_loss_over(&new_logp, &mb.old_logp, &mb.adv, p.clip_coef, totals.rows)?;
     let mut loss = match entropy {
@@ -334,11 +335,14 @@ fn shard_step(
         _ => None,
     };
     if let Some((eo, ea, coef)) = &mb.expert {
-        let bc = mean_over(&(policy.net.forward(eo)? - ea)?.sqr()?, totals.expert_elems)?;
+        let bc = mean_over(
+            &(policy.net.forward_into(eo, &layer_grads)? - ea)?.sqr()?,
+            totals.expert_elems,
+        )?;
         loss = (loss + bc.affine(*coef, 0.0)?)?;
     }
     Ok(ShardStep {
-        grads: loss.backward()?,
+        grads: layer_grads.backward(&loss)?,
         figures: ShardFigures {
             policy_loss: pl.loss.to_scalar::<f32>()? as f64,
             value_loss: match vl {

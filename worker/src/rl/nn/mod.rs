@@ -13,7 +13,7 @@ mod init;
 mod ops;
 pub use init::orthogonal;
 pub(crate) use ops::f32_slice;
-pub use ops::{FastTanh, LinearOp, fast_tanh};
+pub use ops::{FastTanh, LayerGrads, LinearOp, fast_tanh};
 
 /// One affine layer.
 #[derive(Debug)]
@@ -91,13 +91,30 @@ impl Mlp {
         Ok(self.forward_with_hidden(x)?.0)
     }
 
+    /// [`forward`](Self::forward) whose backward leaves the layers' parameter gradients in
+    /// `grads` (take the loss's gradients with [`LayerGrads::backward`]).
+    pub fn forward_into(&self, x: &Tensor, grads: &LayerGrads) -> candle_core::Result<Tensor> {
+        Ok(self.layers_forward(x, Some(grads))?.0)
+    }
+
     /// Forward pass that also returns each hidden activation (for [`Mlp::input_grad`]).
     pub fn forward_with_hidden(&self, x: &Tensor) -> candle_core::Result<(Tensor, Vec<Tensor>)> {
+        self.layers_forward(x, None)
+    }
+
+    fn layers_forward(
+        &self,
+        x: &Tensor,
+        grads: Option<&LayerGrads>,
+    ) -> candle_core::Result<(Tensor, Vec<Tensor>)> {
         let mut h = x.clone();
         let mut hs = Vec::with_capacity(self.hidden.len());
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            let op = LinearOp { tanh: i != last };
+            let op = LinearOp {
+                tanh: i != last,
+                grads: grads.cloned(),
+            };
             h = h.apply_op3(l.w.as_tensor(), l.b.as_tensor(), op)?;
             if i == last {
                 return Ok((h, hs));
@@ -186,6 +203,50 @@ impl Mlp {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A network forwarded twice into one loss: the gradients collected by its layers are
+    /// candle's own (summed over both uses in the same order), and a loss that reaches a
+    /// weight through plain tensor ops as well is refused.
+    #[test]
+    fn layer_gradients_are_candles_and_refuse_other_paths() -> candle_core::Result<()> {
+        let mut rng = Rng::new(4);
+        let net = Mlp::new(6, &[5, 4], 3, 1.0, &mut rng)?;
+        let dev = &Device::Cpu;
+        let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal()).collect() };
+        let (x1, x2) = (r(7 * 6), r(9 * 6));
+        let (x1, x2) = (
+            Tensor::from_vec(x1, (7, 6), dev)?,
+            Tensor::from_vec(x2, (9, 6), dev)?,
+        );
+        let (u1, u2) = (
+            Tensor::from_vec(r(21), (7, 3), dev)?,
+            Tensor::from_vec(r(27), (9, 3), dev)?,
+        );
+        let loss = |f1: &Tensor, f2: &Tensor| -> candle_core::Result<Tensor> {
+            (f1 * &u1)?.sum_all()? + (f2.sqr()? * &u2)?.sum_all()?
+        };
+        let plain = loss(&net.forward(&x1)?, &net.forward(&x2)?)?.backward()?;
+        let layer_grads = LayerGrads::default();
+        let collected = loss(
+            &net.forward_into(&x1, &layer_grads)?,
+            &net.forward_into(&x2, &layer_grads)?,
+        )?;
+        let collected = layer_grads.backward(&collected)?;
+        let v = |t: Option<&Tensor>| t.expect("a gradient").flatten_all()?.to_vec1::<f32>();
+        for var in net.vars() {
+            assert_eq!(
+                v(collected.get(var.as_tensor()))?,
+                v(plain.get(var.as_tensor()))?
+            );
+        }
+        let w = net.layers()[0].w.as_tensor();
+        let both = (net.forward_into(&x1, &layer_grads)?.sum_all()? + w.sum_all()?)?;
+        assert!(
+            layer_grads.backward(&both).is_err(),
+            "a weight reached outside its layer"
+        );
+        Ok(())
+    }
 
     #[test]
     fn input_grad_matches_finite_differences() -> candle_core::Result<()> {

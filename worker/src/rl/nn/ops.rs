@@ -2,6 +2,9 @@
 //! activation in one pass, the tanh backward, the bias gradient; the layers' products call
 //! gemm directly.
 
+use std::sync::{Arc, Mutex};
+
+use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
 
 use crate::simd;
@@ -127,10 +130,46 @@ pub(crate) fn f32_slice<'a>(
 /// only when `x` needs a gradient — candle's own matmul backward always computes `dx`, which
 /// for a first layer on observations is wasted work. Bit-for-bit the same values as
 /// `x.matmul(W)?.broadcast_add(b)?` (then `FastTanh`) and their autograd.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Default)]
 pub struct LinearOp {
     /// Apply tanh after the affine map.
     pub tanh: bool,
+    /// Where the backward leaves `dW` and `db` instead of handing them to candle (`None`:
+    /// candle's gradient store gets them).
+    pub grads: Option<LayerGrads>,
+}
+
+/// The weight and bias gradients of layers whose [`LinearOp`]s hand them here rather than to
+/// candle: candle adds every gradient it is handed into a zero tensor of its size first, two
+/// extra passes over every weight of every step (4 % of a PPO update at the paper's sizes,
+/// memset and add in `perf`). Only for a loss whose every path to a layer's parameters runs
+/// through its layers ([`LayerGrads::backward`] refuses others): the discriminator's gradient
+/// penalty reaches its weights through plain tensor ops as well.
+#[derive(Debug, Clone, Default)]
+pub struct LayerGrads(Arc<Mutex<Vec<(Tensor, Tensor)>>>);
+
+impl LayerGrads {
+    /// `loss.backward()`, with the collected gradients put into its store: a parameter's
+    /// several uses summed in the order the backward reached them, the order in which candle
+    /// sums them (a sum of one is the gradient itself, where candle's is `0 + g`: the same
+    /// number but for a zero's sign, which no optimiser step sees).
+    pub fn backward(&self, loss: &Tensor) -> candle_core::Result<GradStore> {
+        let mut store = loss.backward()?;
+        let collected = std::mem::take(&mut *self.0.lock().expect("layer gradients"));
+        let mut ours = std::collections::HashSet::new();
+        for (param, g) in collected {
+            let sum = match store.remove(&param) {
+                Some(before) if ours.contains(&param.id()) => (before + g)?,
+                Some(_) => candle_core::bail!(
+                    "layer gradients: a parameter also reached by plain tensor ops"
+                ),
+                None => g,
+            };
+            ours.insert(param.id());
+            store.insert(&param, sum);
+        }
+        Ok(store)
+    }
 }
 
 impl CustomOp3 for LinearOp {
@@ -169,7 +208,7 @@ impl CustomOp3 for LinearOp {
         &self,
         x: &Tensor,
         w: &Tensor,
-        _b: &Tensor,
+        b: &Tensor,
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
@@ -187,13 +226,22 @@ impl CustomOp3 for LinearOp {
             w.device(),
         )?;
         let db = dz.apply_op1_no_bwd(&ColumnSum)?;
+        let (dw, db) = match &self.grads {
+            Some(to) => {
+                let mut to = to.0.lock().expect("layer gradients");
+                to.push((w.clone(), dw));
+                to.push((b.clone(), db));
+                (None, None)
+            }
+            None => (Some(dw), Some(db)),
+        };
         let dx = if x.track_op() {
             let dx = tensor_product((&dz, false), (w, true))?;
             Some(Tensor::from_vec(dx, x.shape(), x.device())?)
         } else {
             None
         };
-        Ok((dx, Some(dw), Some(db)))
+        Ok((dx, dw, db))
     }
 }
 
@@ -380,9 +428,11 @@ mod tests {
         let b = Var::from_tensor(&Tensor::from_vec(r(6), 6, dev)?)?;
         let up = Tensor::from_vec(r(7 * 6), (7, 6), dev)?;
         for tanh in [true, false] {
-            let fused = x
-                .as_tensor()
-                .apply_op3(w.as_tensor(), b.as_tensor(), LinearOp { tanh })?;
+            let fused = x.as_tensor().apply_op3(
+                w.as_tensor(),
+                b.as_tensor(),
+                LinearOp { tanh, grads: None },
+            )?;
             let z = x
                 .as_tensor()
                 .matmul(w.as_tensor())?
