@@ -1,7 +1,8 @@
 //! The compute threads of one training process (`--threads`): a rayon pool for data-parallel
 //! work — groups of worlds through whole rollouts, worlds stepped side by side in evaluation,
-//! gradient shards of a minibatch, a team of all threads for the BC warm start's steps — while
-//! every matmul runs on the thread that calls it.
+//! gradient shards of a minibatch, a team of all threads for the BC warm start's steps, two
+//! independent serial loops side by side — while every matmul runs on the thread that calls
+//! it.
 //!
 //! Why not rayon inside each matmul (candle's default, sized by `RAYON_NUM_THREADS`): at
 //! these layer sizes splitting one matmul costs more than it gains (BENCHMARKS.md: a PPO

@@ -141,10 +141,11 @@ pub struct LinearOp {
 
 /// The weight and bias gradients of layers whose [`LinearOp`]s hand them here rather than to
 /// candle: candle adds every gradient it is handed into a zero tensor of its size first, two
-/// extra passes over every weight of every step (4 % of a PPO update at the paper's sizes,
-/// memset and add in `perf`). Only for a loss whose every path to a layer's parameters runs
-/// through its layers ([`LayerGrads::backward`] refuses others): the discriminator's gradient
-/// penalty reaches its weights through plain tensor ops as well.
+/// extra passes over every weight of every step (a PPO update at the paper's sizes took
+/// 13.6–14.8 ms on one thread that way, 12.9–13.5 without; BENCHMARKS.md, stop 42). Only for
+/// a loss whose every path to a layer's parameters runs through its layers
+/// ([`LayerGrads::backward`] refuses others): the discriminator's gradient penalty reaches its
+/// weights through plain tensor ops as well.
 #[derive(Debug, Clone, Default)]
 pub struct LayerGrads(Arc<Mutex<Vec<(Tensor, Tensor)>>>);
 
