@@ -249,7 +249,8 @@ impl Threads {
     ) -> (A, B) {
         match &self.pool {
             Some(pool) => {
-                let (pa, pb) = (interrupt::current(), interrupt::current());
+                let pa = interrupt::current();
+                let pb = pa.clone();
                 pool.install(|| {
                     rayon::join(|| interrupt::scoped(pa, a), || interrupt::scoped(pb, b))
                 })

@@ -151,6 +151,17 @@ pub fn throughput_config(base: &ExperimentConfig) -> ExperimentConfig {
     c
 }
 
+/// What the paper-size throughput figures are labelled.
+const PAPER_SIZES: &str = "paper sizes (3x512, D 2x128)";
+
+/// The paper-size throughput configuration (`train_throughput`, `thread_scaling`): the
+/// defaults (the paper's networks, one world) with 512-step rollouts.
+fn paper_throughput_config() -> ExperimentConfig {
+    let mut c = throughput_config(&ExperimentConfig::default());
+    c.ppo.rollout_steps = 512;
+    c
+}
+
 /// Which figures a `bench train` run measures (the throughput runs take minutes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Figures {
@@ -311,10 +322,8 @@ fn scaling_figures(
     let seconds = |t: &Threads| Ok(time_to_completion(quick_spec, t)?.map(|c| c.seconds));
     let spec = "specs/quick.toml";
     emit(&scaling(("time_to_completion_s", spec), threads, seconds)?);
-    let mut paper = throughput_config(&ExperimentConfig::default());
-    paper.ppo.rollout_steps = 512;
     let quick = throughput_config(quick_spec);
-    for (cfg, spec) in [(paper, "paper sizes (3x512, D 2x128)"), (quick, spec)] {
+    for (cfg, spec) in [(paper_throughput_config(), PAPER_SIZES), (quick, spec)] {
         let rate = |t: &Threads| Ok(Some(throughput(&cfg, THROUGHPUT_ITERATIONS, t)?.0));
         emit(&scaling(("iadrl_env_steps_per_s", spec), threads, rate)?);
     }
@@ -366,23 +375,23 @@ fn throughput_figures(
         algos.push(rl::Algorithm::Iadrl);
     }
     for alg in algos {
-        let mut paper = throughput_config(&ExperimentConfig::default());
+        let mut paper = paper_throughput_config();
         paper.algorithm = alg;
-        paper.ppo.rollout_steps = 512;
         let (sps, phases) = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
-            "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128)",
-            "algorithm": alg.name(), "coalitions": 5, "rollout_steps": 512, "env_steps_per_s": sps,
-            "threads": threads.count(), "phases_s": phases,
+            "figure": "train_throughput", "spec": PAPER_SIZES,
+            "algorithm": alg.name(), "coalitions": 5, "rollout_steps": paper.ppo.rollout_steps,
+            "env_steps_per_s": sps, "threads": threads.count(), "phases_s": phases,
         }));
         // The same with two worlds (as `specs/paper-dagger.toml`): one world's rollout is
         // one thread's work, two worlds' are split into a group per thread.
         paper.num_worlds = 2;
         let (sps, phases) = throughput(&paper, THROUGHPUT_ITERATIONS, threads)?;
         emit(&serde_json::json!({
-            "figure": "train_throughput", "spec": "paper sizes (3x512, D 2x128), 2 worlds",
-            "algorithm": alg.name(), "coalitions": 5, "worlds": 2, "rollout_steps": 512,
-            "env_steps_per_s": sps, "threads": threads.count(), "phases_s": phases,
+            "figure": "train_throughput", "spec": format!("{PAPER_SIZES}, 2 worlds"),
+            "algorithm": alg.name(), "coalitions": 5, "worlds": 2,
+            "rollout_steps": paper.ppo.rollout_steps, "env_steps_per_s": sps,
+            "threads": threads.count(), "phases_s": phases,
         }));
         // PPO without the BC warm start, term and DAgger rows (validation refuses them), as
         // in `reproduce`.
