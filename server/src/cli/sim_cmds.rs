@@ -137,8 +137,7 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     let casters = [Some(RayCaster::Scene), Some(RayCaster::Rapier), None];
     for coalitions in [1, 5] {
         for layout in [Layout::Simple, Layout::Complex] {
-            for rays in casters {
-                let r = sim_bench::run(layout, coalitions, rays, a.worlds, a.world_steps)?;
+            for r in sim_bench::run(layout, coalitions, &casters, a.worlds, a.world_steps)? {
                 if a.json {
                     println!("{}", serde_json::to_string(&r)?);
                 }
