@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::simd;
+use crate::simd::{self, Kernel};
 
 /// Per-component running mean and variance, merged batch by batch (Chan et al.'s parallel
 /// algorithm, as `RunningMeanStd` in CleanRL / Stable-Baselines3).
@@ -36,10 +36,10 @@ impl RunningMeanStd {
         }
         let n = (data.len() / dim) as f64;
         let mut bmean = vec![0f64; dim];
-        simd::dispatch(k_column_sums, (&mut bmean[..], data));
+        simd::dispatch(KColumnSums, (&mut bmean[..], data));
         bmean.iter_mut().for_each(|m| *m /= n);
         let mut bvar = vec![0f64; dim];
-        simd::dispatch(k_column_squares, (&mut bvar[..], data, &bmean[..]));
+        simd::dispatch(KColumnSquares, (&mut bvar[..], data, &bmean[..]));
         bvar.iter_mut().for_each(|v| *v /= n);
         let tot = self.count + n;
         for i in 0..dim {
@@ -143,7 +143,7 @@ impl FrozenNorm {
     /// Normalises rows in place.
     pub fn apply(&self, data: &mut [f32]) {
         assert!(self.clip >= 0.0, "a clip bound of {}", self.clip);
-        simd::dispatch(k_apply, (data, &self.mean[..], &self.scale[..], self.clip));
+        simd::dispatch(KApply, (data, &self.mean[..], &self.scale[..], self.clip));
     }
 }
 
@@ -153,34 +153,52 @@ impl FrozenNorm {
 // are the same bit for bit.
 
 /// `sums[j] += row[j]` for every row of `data`, in row order.
-#[inline(always)]
-fn k_column_sums((sums, data): (&mut [f64], &[f32])) {
-    for row in data.chunks_exact(sums.len()) {
-        for (m, &x) in sums.iter_mut().zip(row) {
-            *m += x as f64;
+struct KColumnSums;
+
+impl<'a> Kernel<(&'a mut [f64], &'a [f32])> for KColumnSums {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((sums, data): (&'a mut [f64], &'a [f32])) {
+        for row in data.chunks_exact(sums.len()) {
+            for (m, &x) in sums.iter_mut().zip(row) {
+                *m += x as f64;
+            }
         }
     }
 }
 
 /// `sq[j] += (row[j] − mean[j])²` for every row of `data`, in row order.
-#[inline(always)]
-fn k_column_squares((sq, data, mean): (&mut [f64], &[f32], &[f64])) {
-    for row in data.chunks_exact(sq.len()) {
-        for ((v, &x), m) in sq.iter_mut().zip(row).zip(mean) {
-            let d = x as f64 - m;
-            *v += d * d;
+struct KColumnSquares;
+
+impl<'a> Kernel<(&'a mut [f64], &'a [f32], &'a [f64])> for KColumnSquares {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((sq, data, mean): (&'a mut [f64], &'a [f32], &'a [f64])) {
+        for row in data.chunks_exact(sq.len()) {
+            for ((v, &x), m) in sq.iter_mut().zip(row).zip(mean) {
+                let d = x as f64 - m;
+                *v += d * d;
+            }
         }
     }
 }
 
 /// `x ↦ clamp((x − mean)·scale, −clip, clip)` per component, as `f64::clamp` (NaN stays NaN).
-#[inline(always)]
-fn k_apply((data, mean, scale, clip): (&mut [f32], &[f64], &[f64], f64)) {
-    for row in data.chunks_exact_mut(mean.len()) {
-        for ((x, &m), &s) in row.iter_mut().zip(mean).zip(scale) {
-            let v = (*x as f64 - m) * s;
-            let v = if v < -clip { -clip } else { v };
-            *x = (if v > clip { clip } else { v }) as f32;
+struct KApply;
+
+impl<'a> Kernel<(&'a mut [f32], &'a [f64], &'a [f64], f64)> for KApply {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((data, mean, scale, clip): (&'a mut [f32], &'a [f64], &'a [f64], f64)) {
+        for row in data.chunks_exact_mut(mean.len()) {
+            for ((x, &m), &s) in row.iter_mut().zip(mean).zip(scale) {
+                let v = (*x as f64 - m) * s;
+                let v = if v < -clip { -clip } else { v };
+                *x = (if v > clip { clip } else { v }) as f32;
+            }
         }
     }
 }
@@ -243,7 +261,7 @@ mod tests {
         let mut data: Vec<f32> = (0..dim * rows).map(|_| 1e4 + 50.0 * rng.normal()).collect();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         let (mut sums, mut expected) = (vec![0f64; dim], vec![0f64; dim]);
-        simd::dispatch(k_column_sums, (&mut sums[..], &data[..]));
+        simd::dispatch(KColumnSums, (&mut sums[..], &data[..]));
         for row in data.chunks_exact(dim) {
             row.iter()
                 .zip(&mut expected)
@@ -252,7 +270,7 @@ mod tests {
         assert_eq!(bits(&sums), bits(&expected), "column sums");
         let mean: Vec<f64> = sums.iter().map(|s| s / rows as f64).collect();
         let (mut sq, mut expected) = (vec![0f64; dim], vec![0f64; dim]);
-        simd::dispatch(k_column_squares, (&mut sq[..], &data[..], &mean[..]));
+        simd::dispatch(KColumnSquares, (&mut sq[..], &data[..], &mean[..]));
         for row in data.chunks_exact(dim) {
             for ((&x, v), m) in row.iter().zip(&mut expected).zip(&mean) {
                 *v += (x as f64 - m) * (x as f64 - m);

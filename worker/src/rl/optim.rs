@@ -7,23 +7,29 @@ use std::ops::Range;
 use candle_core::{CpuStorage, InplaceOp1, InplaceOp2, Layout, Var, backprop::GradStore};
 
 use super::nn::f32_slice;
-use crate::simd;
+use crate::simd::{self, Kernel};
 use crate::threads::Threads;
 
-#[inline(always)]
-fn k_sum_squares(g: &[f32]) -> f64 {
-    // Eight partial sums (vectorisable); f64 accumulation keeps it as exact as one.
-    let mut acc = [0f64; 8];
-    let mut chunks = g.chunks_exact(8);
-    for c in &mut chunks {
-        for (a, &x) in acc.iter_mut().zip(c) {
+struct KSumSquares;
+
+impl<'a> Kernel<&'a [f32]> for KSumSquares {
+    type Output = f64;
+
+    #[inline(always)]
+    fn run(g: &'a [f32]) -> f64 {
+        // Eight partial sums (vectorisable); f64 accumulation keeps it as exact as one.
+        let mut acc = [0f64; 8];
+        let mut chunks = g.chunks_exact(8);
+        for c in &mut chunks {
+            for (a, &x) in acc.iter_mut().zip(c) {
+                *a += (x as f64) * (x as f64);
+            }
+        }
+        for (a, &x) in acc.iter_mut().zip(chunks.remainder()) {
             *a += (x as f64) * (x as f64);
         }
+        acc.iter().sum()
     }
-    for (a, &x) in acc.iter_mut().zip(chunks.remainder()) {
-        *a += (x as f64) * (x as f64);
-    }
-    acc.iter().sum()
 }
 
 /// The AdamW kernel's operands: parameter, first and second moments, gradient (`None`: zero).
@@ -35,22 +41,28 @@ type AdamArgs<'a> = (
     AdamConsts,
 );
 
-#[inline(always)]
-fn k_adam((p, m, s, g, k): AdamArgs<'_>) {
-    match g {
-        Some(g) => {
-            for (((p, m), s), &g) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()).zip(g) {
-                let gj = g * k.scale;
-                *m = k.b1 * *m + (1.0 - k.b1) * gj;
-                *s = k.b2 * *s + (1.0 - k.b2) * gj * gj;
-                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+struct KAdam;
+
+impl<'a> Kernel<AdamArgs<'a>> for KAdam {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((p, m, s, g, k): AdamArgs<'a>) {
+        match g {
+            Some(g) => {
+                for (((p, m), s), &g) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()).zip(g) {
+                    let gj = g * k.scale;
+                    *m = k.b1 * *m + (1.0 - k.b1) * gj;
+                    *s = k.b2 * *s + (1.0 - k.b2) * gj * gj;
+                    *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+                }
             }
-        }
-        None => {
-            for ((p, m), s) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()) {
-                *m *= k.b1;
-                *s *= k.b2;
-                *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+            None => {
+                for ((p, m), s) in p.iter_mut().zip(m.iter_mut()).zip(s.iter_mut()) {
+                    *m *= k.b1;
+                    *s *= k.b2;
+                    *p = *p * k.decay - k.step_size * *m / (s.sqrt() / k.bc2_sqrt + k.eps);
+                }
             }
         }
     }
@@ -194,7 +206,7 @@ pub(crate) const NORM_BLOCK: usize = 1024;
 /// order.
 pub(crate) fn block_sum_squares(g: &[f32], mut add: impl FnMut(f64)) {
     for block in g.chunks(NORM_BLOCK) {
-        add(simd::dispatch(k_sum_squares, block));
+        add(simd::dispatch(KSumSquares, block));
     }
 }
 
@@ -206,7 +218,7 @@ pub(crate) fn update(
     (m, s): (&mut [f32], &mut [f32]),
     g: Option<&[f32]>,
 ) {
-    simd::dispatch(k_adam, (p, m, s, g, k));
+    simd::dispatch(KAdam, (p, m, s, g, k));
 }
 
 /// `Σ g²` (in f64) of a tensor's blocks of [`NORM_BLOCK`], in order; reads only (an in-place

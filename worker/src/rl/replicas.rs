@@ -24,7 +24,7 @@ use candle_core::{CpuStorage, InplaceOp1, Layout, Storage, Tensor, Var};
 use super::nn::{Mlp, f32_slice};
 use super::optim::{self, AdamConsts, AdamW, NORM_BLOCK, block_sum_squares, f32_slice_mut};
 use super::policy::Policy;
-use crate::simd;
+use crate::simd::{self, Kernel};
 use crate::threads::Threads;
 
 /// The most parameters for which replicas beat one copy whose step the threads split (the
@@ -237,7 +237,7 @@ impl<N: Nets> Replica<N> {
                     for (n, g) in pieces.iter().filter_map(|p| p[*i].as_ref()).enumerate() {
                         with_f32(g, |g| match n {
                             0 => out.copy_from_slice(&g[span.clone()]),
-                            _ => simd::dispatch(k_add, (&mut *out, &g[span.clone()])),
+                            _ => simd::dispatch(KAdd, (&mut *out, &g[span.clone()])),
                         })?;
                     }
                     block_sum_squares(out, &mut store);
@@ -310,10 +310,16 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R
     Ok(f(f32_slice(cpu, layout, "replicas")?))
 }
 
-#[inline(always)]
-fn k_add((out, g): (&mut [f32], &[f32])) {
-    for (o, &x) in out.iter_mut().zip(g) {
-        *o += x;
+struct KAdd;
+
+impl<'a> Kernel<(&'a mut [f32], &'a [f32])> for KAdd {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((out, g): (&'a mut [f32], &'a [f32])) {
+        for (o, &x) in out.iter_mut().zip(g) {
+            *o += x;
+        }
     }
 }
 

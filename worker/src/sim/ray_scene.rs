@@ -1,7 +1,8 @@
 //! The sensors' ray casts without rapier's query pipeline: every collider a ray can see is an
 //! axis-aligned box (walls, racks, pillars, pallets, floor, ceiling, and the agents, whose
-//! rotations are locked) or a ball (targets), so a scan of the few dozen boxes within range,
-//! all of an agent's rays at once in SIMD lanes, beats a BVH walk per ray.
+//! rotations are locked) or a ball (targets), so a scan of the few dozen boxes within range
+//! beats a BVH walk per ray: the static boxes [`LANES`] at a time against one ray, nearest
+//! first, until they are farther than its hit; the movables against [`LANES`] rays at a time.
 //!
 //! Each test is parry's own arithmetic (the box's local frame, `1 / d` per axis, the same
 //! min/max order), so the distances equal rapier's bit for bit. A zero direction component
@@ -13,40 +14,68 @@ use std::sync::{Arc, Mutex};
 use super::config::Layout;
 use super::obs::HitClass;
 use super::warehouse::{BuiltOnce, CEILING, HALF_SIZE, Warehouse, built_once};
+use crate::simd::{self, Kernel};
 use rapier3d::prelude::Vector;
 
-/// Axis-aligned boxes as centres and half-extents, one array per coordinate.
-#[derive(Clone, Debug, Default)]
-struct Boxes {
-    c: [Vec<f32>; 3],
-    h: [Vec<f32>; 3],
+/// Rays processed together, and static boxes tested together against one ray: one 256-bit
+/// vector of `f32`.
+const LANES: usize = 8;
+/// One value per lane.
+type Lanes = [f32; LANES];
+
+/// [`LANES`] static boxes as centres and half-extents, one vector per coordinate, with how
+/// near to the origin the nearest of them can be.
+#[derive(Clone, Copy, Debug)]
+struct BoxGroup {
+    c: [Lanes; 3],
+    h: [Lanes; 3],
+    /// No box of this group (or of any later group in its list) is nearer than this to an
+    /// origin in the list's cell: a ray that already hit something nearer stops its scan.
+    near: f32,
 }
 
-impl Boxes {
-    fn push(&mut self, c: [f32; 3], h: [f32; 3]) {
-        for i in 0..3 {
-            self.c[i].push(c[i]);
-            self.h[i].push(h[i]);
-        }
-    }
+/// A padding lane's box, far outside the warehouse: every ray misses it.
+const NOWHERE: ([f32; 3], [f32; 3]) = ([1e9; 3], [0.0; 3]);
+
+/// `(centre, half-extents, nearness)` of boxes sorted by nearness, in groups of [`LANES`].
+fn groups(boxes: impl Iterator<Item = ([f32; 3], [f32; 3], f32)>) -> Vec<BoxGroup> {
+    let boxes: Vec<_> = boxes.collect();
+    boxes
+        .chunks(LANES)
+        .map(|chunk| {
+            let mut g = BoxGroup {
+                c: [[NOWHERE.0[0]; LANES]; 3],
+                h: [[NOWHERE.1[0]; LANES]; 3],
+                near: chunk[0].2,
+            };
+            for (lane, &(c, h, _)) in chunk.iter().enumerate() {
+                for k in 0..3 {
+                    g.c[k][lane] = c[k];
+                    g.h[k][lane] = h[k];
+                }
+            }
+            g
+        })
+        .collect()
 }
 
 /// The static part of a warehouse's ray scene: its boxes, the floor and the ceiling, with
 /// the same centres and half-extents as their rapier colliders (`World::reset`).
 ///
-/// Boxes are visited nearest first, so that each chunk of rays soon knows how far it can
-/// still see and skips the rest: per 1 m floor cell, the indices of the boxes within range of
-/// some point of the cell, floor and ceiling first (they end most inclined rays), the others
-/// by their distance from the cell's centre.
+/// Each ray visits the boxes nearest first, [`LANES`] at a time, and stops at the first group
+/// farther away than what it already hit: per 1 m floor cell, the boxes within range of some
+/// point of the cell, floor and ceiling first (they end most inclined rays), the others by
+/// their distance from the cell's centre. (Scanning all of an agent's rays against one box at
+/// a time instead, as the scan did before stop 43, cannot stop early: a ring of rays spans
+/// every direction, and one of them nearly always sees far.)
 #[derive(Clone, Debug)]
 pub struct StaticScene {
-    boxes: Boxes,
     range: f32,
-    /// `order[offsets[c]..offsets[c + 1]]`: cell `c`'s boxes.
+    /// `cells[offsets[c]..offsets[c + 1]]`: cell `c`'s boxes.
     offsets: Vec<usize>,
-    order: Vec<u16>,
-    /// Every box, for an origin off the floor grid.
-    all: Vec<u16>,
+    cells: Vec<BoxGroup>,
+    /// Every box, unsorted, for an origin off the floor grid or a longer range.
+    all: Vec<BoxGroup>,
 }
 
 /// Floor cells per side (1 m cells).
@@ -55,39 +84,38 @@ const CELLS: usize = 2 * HALF_SIZE as usize;
 impl StaticScene {
     /// The scene of `wh` for rays of length `range`.
     pub fn new(wh: &Warehouse, range: f32) -> Self {
-        let mut boxes = Boxes::default();
         let h = HALF_SIZE;
-        boxes.push([0.0, 0.0, -0.5], [h, h, 0.5]);
-        boxes.push([0.0, 0.0, CEILING + 0.5], [h, h, 0.5]);
-        for b in wh.boxes() {
-            boxes.push(b.center(), b.half_extents());
-        }
-        let n = boxes.c[0].len();
-        // Horizontal distance from the point (x, y) to box b's footprint.
-        let gap = |b: usize, x: f32, y: f32| {
-            let e = |k: usize, p: f32| ((p - boxes.c[k][b]).abs() - boxes.h[k][b]).max(0.0);
+        let mut boxes = vec![([0.0, 0.0, -0.5], [h, h, 0.5])];
+        boxes.push(([0.0, 0.0, CEILING + 0.5], [h, h, 0.5]));
+        boxes.extend(wh.boxes().iter().map(|b| (b.center(), b.half_extents())));
+        // Horizontal distance from the point (x, y) to a box's footprint.
+        let gap = |(c, h): ([f32; 3], [f32; 3]), x: f32, y: f32| {
+            let e = |k: usize, p: f32| ((p - c[k]).abs() - h[k]).max(0.0);
             e(0, x).hypot(e(1, y))
         };
-        let (mut offsets, mut order) = (vec![0], Vec::new());
-        let half_diagonal = std::f32::consts::FRAC_1_SQRT_2;
+        // An origin in a cell is within half its diagonal of the centre; the millimetre keeps
+        // rounding from stopping a scan before a box it would hit.
+        let slack = std::f32::consts::FRAC_1_SQRT_2 + 1e-3;
+        let (mut offsets, mut cells) = (vec![0], Vec::new());
         for cy in 0..CELLS {
             for cx in 0..CELLS {
                 let (x, y) = (cx as f32 + 0.5 - h, cy as f32 + 0.5 - h);
-                let mut near: Vec<(f32, usize)> = (0..n)
-                    .map(|b| (if b < 2 { -1.0 } else { gap(b, x, y) }, b))
-                    .filter(|&(d, _)| d <= range + half_diagonal + 1e-3)
+                let mut near: Vec<_> = boxes
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &b)| (b.0, b.1, if i < 2 { -1.0 } else { gap(b, x, y) }))
+                    .filter(|&(_, _, d)| d <= range + slack)
                     .collect();
-                near.sort_by(|a, b| a.0.total_cmp(&b.0));
-                order.extend(near.iter().map(|&(_, b)| b as u16));
-                offsets.push(order.len());
+                near.sort_by(|a, b| a.2.total_cmp(&b.2));
+                cells.extend(groups(near.into_iter().map(|(c, h, d)| (c, h, d - slack))));
+                offsets.push(cells.len());
             }
         }
         Self {
-            boxes,
             range,
             offsets,
-            order,
-            all: (0..n as u16).collect(),
+            cells,
+            all: groups(boxes.into_iter().map(|(c, h)| (c, h, f32::NEG_INFINITY))),
         }
     }
 
@@ -102,15 +130,17 @@ impl StaticScene {
         })
     }
 
-    /// The boxes to visit from `origin`, nearest first.
-    fn boxes_from(&self, origin: [f32; 3]) -> &[u16] {
+    /// The boxes to visit from `origin` with rays of length `range`, nearest first where the
+    /// cell lists apply.
+    fn boxes_from(&self, origin: [f32; 3], range: f32) -> &[BoxGroup] {
         let h = HALF_SIZE;
         let (x, y) = (origin[0] + h, origin[1] + h);
-        if !(0.0..CELLS as f32).contains(&x) || !(0.0..CELLS as f32).contains(&y) {
+        let on_grid = (0.0..CELLS as f32).contains(&x) && (0.0..CELLS as f32).contains(&y);
+        if !on_grid || range > self.range {
             return &self.all;
         }
         let c = (y as usize) * CELLS + x as usize;
-        &self.order[self.offsets[c]..self.offsets[c + 1]]
+        &self.cells[self.offsets[c]..self.offsets[c + 1]]
     }
 }
 
@@ -123,19 +153,15 @@ pub enum Movable {
     Ball([f32; 3], f32),
 }
 
-/// Rays processed together: one 256-bit vector of `f32`.
-const LANES: usize = 8;
-/// One value per lane.
-type Lanes = [f32; LANES];
-
 /// One agent's ray directions in structure-of-arrays form, in chunks of [`LANES`] rays
 /// (the last one padded with copies of the first ray, whose results are dropped), with
-/// `1 / d` per axis.
+/// `1 / d` per axis and each chunk's lowest and highest vertical component.
 #[derive(Clone, Debug)]
 pub struct RaySet {
     n: usize,
     d: Vec<[Lanes; 3]>,
     denom: Vec<[Lanes; 3]>,
+    dz: Vec<(f32, f32)>,
 }
 
 impl RaySet {
@@ -153,10 +179,20 @@ impl RaySet {
                 denom[j / LANES][k][j % LANES] = 1.0 / v[k];
             }
         }
+        let dz = d
+            .iter()
+            .map(|c| {
+                c[2].iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &z| {
+                        (lo.min(z), hi.max(z))
+                    })
+            })
+            .collect();
         Self {
             n: dirs.len(),
             d,
             denom,
+            dz,
         }
     }
 }
@@ -218,6 +254,31 @@ fn box_hits(den: &[Lanes; 3], lo: [f32; 3], h: [f32; 3], range: f32) -> Lanes {
     out
 }
 
+/// [`box_hits`] the other way round: one ray (`den` = `1 / d` per axis) from `origin` against
+/// a group of boxes, the same arithmetic per box; the nearest hit, ∞ where the ray misses all.
+#[inline(always)]
+fn nearest_in_group(g: &BoxGroup, origin: [f32; 3], den: [f32; 3], range: f32) -> f32 {
+    let (mut tmin, mut tmax) = ([0.0f32; LANES], [range; LANES]);
+    for k in 0..3 {
+        for i in 0..LANES {
+            let lo = origin[k] - g.c[k][i];
+            let near = (-g.h[k][i] - lo) * den[k];
+            let far = (g.h[k][i] - lo) * den[k];
+            let (near, far) = if near > far { (far, near) } else { (near, far) };
+            tmin[i] = if near > tmin[i] { near } else { tmin[i] };
+            tmax[i] = if far < tmax[i] { far } else { tmax[i] };
+        }
+    }
+    (0..LANES).fold(f32::INFINITY, |m, i| {
+        let t = if tmin[i] <= tmax[i] {
+            tmin[i]
+        } else {
+            f32::INFINITY
+        };
+        if t < m { t } else { m }
+    })
+}
+
 /// Parry's solid ray–ball test (`ray_toi_with_ball`) of one chunk of rays against one ball
 /// (`dc` = origin − centre); ∞ where a ray misses or hits beyond `range`.
 #[inline(always)]
@@ -249,56 +310,70 @@ fn ball_hits(d: &[Lanes; 3], dc: [f32; 3], radius: f32, range: f32) -> Lanes {
 /// No hit yet.
 const NONE: u8 = u8::MAX;
 
-#[inline(always)]
-fn k_cast(
-    (scene, movables, skip, origin, rays, range, best): (
-        &StaticScene,
-        &[Movable],
-        usize,
-        [f32; 3],
-        &RaySet,
-        f32,
-        &mut [Best],
-    ),
-) {
-    let s = &scene.boxes;
-    let obstacle = HitClass::Obstacle as u8;
-    let visit = if range <= scene.range {
-        scene.boxes_from(origin)
-    } else {
-        &scene.all
-    };
-    for &b in visit {
-        let b = usize::from(b);
-        let lo = [0, 1, 2].map(|k| origin[k] - s.c[k][b]);
-        let h = [0, 1, 2].map(|k| s.h[k][b]);
-        let dist = distance_to(lo, h);
+/// The scan's operands: the static scene, the movables, the casting body's index among them,
+/// the origin, the rays, their range and their first hits so far.
+type CastArgs<'a> = (
+    &'a StaticScene,
+    &'a [Movable],
+    usize,
+    [f32; 3],
+    &'a RaySet,
+    f32,
+    &'a mut [Best],
+);
+
+/// Every ray's first hit: the static scene ray by ray, then the movables chunk by chunk.
+struct KCast;
+
+impl<'a> Kernel<CastArgs<'a>> for KCast {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((scene, movables, skip, origin, rays, range, best): CastArgs<'a>) {
+        let obstacle = HitClass::Obstacle as u8;
+        let visit = scene.boxes_from(origin, range);
         for (den, best) in rays.denom.iter().zip(best.iter_mut()) {
-            if dist <= best.reach {
-                best.update(&box_hits(den, lo, h, range), obstacle);
-            }
-        }
-    }
-    for (k, m) in movables.iter().enumerate() {
-        if k == skip {
-            continue;
-        }
-        match *m {
-            Movable::Box(c, h, class) => {
-                let lo = [0, 1, 2].map(|k| origin[k] - c[k]);
-                let dist = distance_to(lo, h);
-                for (den, best) in rays.denom.iter().zip(best.iter_mut()) {
-                    if dist <= best.reach {
-                        best.update(&box_hits(den, lo, h, range), class as u8);
+            let mut t = [f32::INFINITY; LANES];
+            for (i, t) in t.iter_mut().enumerate() {
+                let den = [den[0][i], den[1][i], den[2][i]];
+                for g in visit {
+                    if g.near > *t {
+                        break;
                     }
+                    let hit = nearest_in_group(g, origin, den, range);
+                    *t = if hit < *t { hit } else { *t };
                 }
             }
-            Movable::Ball(c, radius) => {
-                let dc = [0, 1, 2].map(|k| origin[k] - c[k]);
-                let dist = distance_to(dc, [radius; 3]);
-                for (d, best) in rays.d.iter().zip(best.iter_mut()) {
-                    if dist <= best.reach {
-                        best.update(&ball_hits(d, dc, radius, range), HitClass::Target as u8);
+            best.update(&t, obstacle);
+        }
+        for (k, m) in movables.iter().enumerate() {
+            if k == skip {
+                continue;
+            }
+            match *m {
+                Movable::Box(c, h, class) => {
+                    let lo = [0, 1, 2].map(|k| origin[k] - c[k]);
+                    let dist = distance_to(lo, h);
+                    // A box wholly above the origin is missed by every ray that does not climb, one
+                    // wholly below by every ray that does not descend: the slab test's z interval
+                    // is empty (both ends of one sign, or infinite), so skipping changes nothing.
+                    // Agents fly and drive at different heights, so this skips most of them.
+                    let (above, below) = (lo[2] < -h[2], lo[2] > h[2]);
+                    let chunks = rays.denom.iter().zip(&rays.dz).zip(best.iter_mut());
+                    for ((den, &(dz_lo, dz_hi)), best) in chunks {
+                        let missed = (above && dz_hi <= 0.0) || (below && dz_lo >= 0.0);
+                        if !missed && dist <= best.reach {
+                            best.update(&box_hits(den, lo, h, range), class as u8);
+                        }
+                    }
+                }
+                Movable::Ball(c, radius) => {
+                    let dc = [0, 1, 2].map(|k| origin[k] - c[k]);
+                    let dist = distance_to(dc, [radius; 3]);
+                    for (d, best) in rays.d.iter().zip(best.iter_mut()) {
+                        if dist <= best.reach {
+                            best.update(&ball_hits(d, dc, radius, range), HitClass::Target as u8);
+                        }
                     }
                 }
             }
@@ -323,12 +398,16 @@ pub fn cast(
         class: [NONE; LANES],
         reach: f32::INFINITY,
     };
-    let mut best = vec![none; rays.d.len()];
+    // An agent's rays fit in a few chunks (8 and 24 rays by default): no allocation then.
+    let (mut few, mut many) = ([none; 4], Vec::new());
+    let best = if rays.d.len() <= few.len() {
+        &mut few[..rays.d.len()]
+    } else {
+        many.resize(rays.d.len(), none);
+        &mut many[..]
+    };
     let o = [origin.x, origin.y, origin.z];
-    crate::simd::dispatch(
-        k_cast,
-        (scene, movables, skip, o, rays, range, &mut best[..]),
-    );
+    simd::dispatch(KCast, (scene, movables, skip, o, rays, range, &mut *best));
     let hits = best.iter().flat_map(|b| b.t.iter().zip(&b.class));
     for (&t, &c) in hits.take(rays.n) {
         out(HitClass::from_index(c).map(|class| (t, class)));

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
 
-use crate::simd;
+use crate::simd::{self, Kernel};
 
 /// tanh as one vectorisable pass (Eigen's `generic_fast_tanh_float` rational approximation,
 /// within a few ulp of `f32::tanh`); candle's own CPU `tanh` is a scalar libm call per
@@ -60,7 +60,7 @@ impl CustomOp1 for FastTanh {
         let Some((start, end)) = layout.contiguous_offsets() else {
             candle_core::bail!("fast-tanh: contiguous input only");
         };
-        let out = simd::dispatch(k_tanh, &data[start..end]);
+        let out = simd::dispatch(KTanh, &data[start..end]);
         Ok((CpuStorage::F32(out), layout.shape().clone()))
     }
 
@@ -74,38 +74,62 @@ impl CustomOp1 for FastTanh {
     }
 }
 
-#[inline(always)]
-fn k_tanh(x: &[f32]) -> Vec<f32> {
-    x.iter().map(|&x| fast_tanh(x)).collect()
+struct KTanh;
+
+impl<'a> Kernel<&'a [f32]> for KTanh {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(x: &'a [f32]) -> Vec<f32> {
+        x.iter().map(|&x| fast_tanh(x)).collect()
+    }
 }
 
-#[inline(always)]
-fn k_bias_act((z, bias, tanh): (&mut [f32], &[f32], bool)) {
-    for row in z.chunks_exact_mut(bias.len()) {
-        for (v, &c) in row.iter_mut().zip(bias) {
-            let a = *v + c;
-            *v = if tanh { fast_tanh(a) } else { a };
+struct KBiasAct;
+
+impl<'a> Kernel<(&'a mut [f32], &'a [f32], bool)> for KBiasAct {
+    type Output = ();
+
+    #[inline(always)]
+    fn run((z, bias, tanh): (&'a mut [f32], &'a [f32], bool)) {
+        for row in z.chunks_exact_mut(bias.len()) {
+            for (v, &c) in row.iter_mut().zip(bias) {
+                let a = *v + c;
+                *v = if tanh { fast_tanh(a) } else { a };
+            }
         }
     }
 }
 
-#[inline(always)]
-fn k_tanh_grad((g, y): (&[f32], &[f32])) -> Vec<f32> {
-    g.iter()
-        .zip(y)
-        .map(|(&g, &y)| g * (-(y * y) + 1.0))
-        .collect()
+struct KTanhGrad;
+
+impl<'a> Kernel<(&'a [f32], &'a [f32])> for KTanhGrad {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run((g, y): (&'a [f32], &'a [f32])) -> Vec<f32> {
+        g.iter()
+            .zip(y)
+            .map(|(&g, &y)| g * (-(y * y) + 1.0))
+            .collect()
+    }
 }
 
-#[inline(always)]
-fn k_column_sum((d, n): (&[f32], usize)) -> Vec<f32> {
-    let mut acc = vec![0f32; n];
-    for row in d.chunks_exact(n) {
-        for (a, &v) in acc.iter_mut().zip(row) {
-            *a += v;
+struct KColumnSum;
+
+impl<'a> Kernel<(&'a [f32], usize)> for KColumnSum {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run((d, n): (&'a [f32], usize)) -> Vec<f32> {
+        let mut acc = vec![0f32; n];
+        for row in d.chunks_exact(n) {
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += v;
+            }
         }
+        acc
     }
-    acc
 }
 
 /// The contiguous f32 slice of a CPU storage.
@@ -201,7 +225,7 @@ impl CustomOp3 for LinearOp {
         let bias = f32_slice(b, bl, self.name())?;
         let (x, w) = (View::of(x, xl)?, View::of(w, wl)?);
         let mut z = product(x, w)?;
-        simd::dispatch(k_bias_act, (&mut z[..], bias, self.tanh));
+        simd::dispatch(KBiasAct, (&mut z[..], bias, self.tanh));
         Ok((CpuStorage::F32(z), Shape::from((m, n))))
     }
 
@@ -380,7 +404,7 @@ impl CustomOp2 for TanhGrad {
         if g.len() != y.len() {
             candle_core::bail!("tanh-grad: {} vs {} elements", g.len(), y.len());
         }
-        let out = simd::dispatch(k_tanh_grad, (g, y));
+        let out = simd::dispatch(KTanhGrad, (g, y));
         Ok((CpuStorage::F32(out), gl.shape().clone()))
     }
 }
@@ -398,7 +422,7 @@ impl CustomOp1 for ColumnSum {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let (_, n) = l.shape().dims2()?;
         let d = f32_slice(s, l, "column-sum")?;
-        let acc = simd::dispatch(k_column_sum, (d, n));
+        let acc = simd::dispatch(KColumnSum, (d, n));
         Ok((CpuStorage::F32(acc), Shape::from(n)))
     }
 }

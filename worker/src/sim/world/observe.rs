@@ -15,12 +15,17 @@ impl World {
     /// Writes all coalitions' observations (`num_coalitions · obs_dim` floats).
     pub fn observe(&self, obs: &mut [f32]) {
         let d = self.layout.dim();
+        // The agents' boxes are the same for every coalition: looked up once a step.
+        let mut movables = self.agent_boxes();
+        let agents = movables.len();
         for (c, o) in obs
             .chunks_exact_mut(d)
             .enumerate()
             .take(self.coalitions.len())
         {
-            self.observe_coalition(c, o);
+            movables.truncate(agents);
+            self.push_targets(c, &mut movables);
+            self.observe_coalition(c, o, &movables);
         }
     }
 
@@ -29,10 +34,23 @@ impl World {
         self.rays = rays;
     }
 
-    /// What coalition `c`'s rays see besides the static scene: every agent's box (coalition
-    /// k's UGV at index 2k, its UAV at 2k + 1), then `c`'s unreached targets.
-    fn movables(&self, c: usize) -> Vec<Movable> {
+    /// What coalition `c`'s rays see besides the static scene: [`agent_boxes`] and `c`'s
+    /// unreached targets.
+    ///
+    /// [`agent_boxes`]: Self::agent_boxes
+    pub(super) fn movables(&self, c: usize) -> Vec<Movable> {
+        let mut m = self.agent_boxes();
+        self.push_targets(c, &mut m);
+        m
+    }
+
+    /// Every agent's box (coalition k's UGV at index 2k, its UAV at 2k + 1) when the scene
+    /// caster casts the rays; nothing otherwise.
+    fn agent_boxes(&self) -> Vec<Movable> {
         let cfg = &*self.cfg;
+        if !(cfg.sensors.enabled && self.rays == RayCaster::Scene) {
+            return Vec::new();
+        }
         let mut m = Vec::with_capacity(2 * self.coalitions.len() + cfg.max_targets);
         for co in &self.coalitions {
             let (g, _) = agents::state(&self.physics, co.bodies.ugv);
@@ -40,9 +58,16 @@ impl World {
             m.push(Movable::Box(g.into(), cfg.ugv.half_extents, HitClass::Ugv));
             m.push(Movable::Box(a.into(), cfg.uav.half_extents, HitClass::Uav));
         }
-        let targets = self.coalitions[c].targets.iter().filter(|t| !t.reached);
-        m.extend(targets.map(|t| Movable::Ball(t.pos, TARGET_RADIUS)));
         m
+    }
+
+    /// Appends coalition `c`'s unreached targets to `agent_boxes` (when it is not empty).
+    fn push_targets(&self, c: usize, agent_boxes: &mut Vec<Movable>) {
+        if agent_boxes.is_empty() {
+            return;
+        }
+        let targets = self.coalitions[c].targets.iter().filter(|t| !t.reached);
+        agent_boxes.extend(targets.map(|t| Movable::Ball(t.pos, TARGET_RADIUS)));
     }
 
     /// Casts the rays of coalition `c`'s agent `(body, its index among movables)` from
@@ -68,23 +93,20 @@ impl World {
         }
     }
 
-    /// Writes coalition `c`'s observation (layout in `obs.rs`).
-    pub(super) fn observe_coalition(&self, c: usize, o: &mut [f32]) {
+    /// Writes coalition `c`'s observation (layout in `obs.rs`); `movables` is
+    /// [`movables(c)`](Self::movables).
+    pub(super) fn observe_coalition(&self, c: usize, o: &mut [f32], movables: &[Movable]) {
         let cfg = &*self.cfg;
         let l = &self.layout;
         let co = &self.coalitions[c];
         let (gp, gv) = agents::state(&self.physics, co.bodies.ugv);
         let (ap, av) = agents::state(&self.physics, co.bodies.uav);
-        let movables = match (cfg.sensors.enabled, self.rays) {
-            (true, RayCaster::Scene) => self.movables(c),
-            _ => Vec::new(),
-        };
         let ugv_rays = &mut o[..l.ugv_proprio_offset()];
         let ugv = (co.bodies.ugv, 2 * c);
         self.cast(
             c,
             ugv,
-            &movables,
+            movables,
             gp,
             (&self.ugv_dirs, &self.ugv_rays),
             ugv_rays,
@@ -98,7 +120,7 @@ impl World {
         self.cast(
             c,
             uav,
-            &movables,
+            movables,
             ap,
             (&self.uav_dirs, &self.uav_rays),
             uav_rays,

@@ -202,7 +202,8 @@ impl World {
                 continue;
             }
             self.update_route(c);
-            self.observe_coalition(c, &mut out.final_obs[c * d..(c + 1) * d]);
+            let movables = self.movables(c);
+            self.observe_coalition(c, &mut out.final_obs[c * d..(c + 1) * d], &movables);
             let co = &mut self.coalitions[c];
             let trajectory = cfg.record_trajectory.then(|| Trajectory {
                 layout: cfg.layout,
