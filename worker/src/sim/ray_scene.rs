@@ -155,13 +155,12 @@ pub enum Movable {
 
 /// One agent's ray directions in structure-of-arrays form, in chunks of [`LANES`] rays
 /// (the last one padded with copies of the first ray, whose results are dropped), with
-/// `1 / d` per axis and each chunk's lowest and highest vertical component.
+/// `1 / d` per axis.
 #[derive(Clone, Debug)]
 pub struct RaySet {
     n: usize,
     d: Vec<[Lanes; 3]>,
     denom: Vec<[Lanes; 3]>,
-    dz: Vec<(f32, f32)>,
 }
 
 impl RaySet {
@@ -179,20 +178,10 @@ impl RaySet {
                 denom[j / LANES][k][j % LANES] = 1.0 / v[k];
             }
         }
-        let dz = d
-            .iter()
-            .map(|c| {
-                c[2].iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &z| {
-                        (lo.min(z), hi.max(z))
-                    })
-            })
-            .collect();
         Self {
             n: dirs.len(),
             d,
             denom,
-            dz,
         }
     }
 }
@@ -354,15 +343,8 @@ impl<'a> Kernel<CastArgs<'a>> for KCast {
                 Movable::Box(c, h, class) => {
                     let lo = [0, 1, 2].map(|k| origin[k] - c[k]);
                     let dist = distance_to(lo, h);
-                    // A box wholly above the origin is missed by every ray that does not climb, one
-                    // wholly below by every ray that does not descend: the slab test's z interval
-                    // is empty (both ends of one sign, or infinite), so skipping changes nothing.
-                    // Agents fly and drive at different heights, so this skips most of them.
-                    let (above, below) = (lo[2] < -h[2], lo[2] > h[2]);
-                    let chunks = rays.denom.iter().zip(&rays.dz).zip(best.iter_mut());
-                    for ((den, &(dz_lo, dz_hi)), best) in chunks {
-                        let missed = (above && dz_hi <= 0.0) || (below && dz_lo >= 0.0);
-                        if !missed && dist <= best.reach {
+                    for (den, best) in rays.denom.iter().zip(best.iter_mut()) {
+                        if dist <= best.reach {
                             best.update(&box_hits(den, lo, h, range), class as u8);
                         }
                     }
