@@ -10,6 +10,7 @@ use super::nn::f32_slice;
 use crate::simd::{self, Kernel};
 use crate::threads::Threads;
 
+/// `Σ x²` of a block, in f64.
 struct KSumSquares;
 
 impl<'a> Kernel<&'a [f32]> for KSumSquares {
@@ -41,6 +42,7 @@ type AdamArgs<'a> = (
     AdamConsts,
 );
 
+/// One AdamW update of a parameter and its moments, in place.
 struct KAdam;
 
 impl<'a> Kernel<AdamArgs<'a>> for KAdam {

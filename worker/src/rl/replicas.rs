@@ -310,6 +310,7 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R
     Ok(f(f32_slice(cpu, layout, "replicas")?))
 }
 
+/// `out += g` per element.
 struct KAdd;
 
 impl<'a> Kernel<(&'a mut [f32], &'a [f32])> for KAdd {

@@ -74,6 +74,7 @@ impl CustomOp1 for FastTanh {
     }
 }
 
+/// `x ↦ tanh x` ([`fast_tanh`]) per element.
 struct KTanh;
 
 impl<'a> Kernel<&'a [f32]> for KTanh {
@@ -85,6 +86,7 @@ impl<'a> Kernel<&'a [f32]> for KTanh {
     }
 }
 
+/// `z ↦ z + b`, then tanh when asked, row by row, in place.
 struct KBiasAct;
 
 impl<'a> Kernel<(&'a mut [f32], &'a [f32], bool)> for KBiasAct {
@@ -101,6 +103,7 @@ impl<'a> Kernel<(&'a mut [f32], &'a [f32], bool)> for KBiasAct {
     }
 }
 
+/// `(g, y) ↦ g·(1 − y²)` per element.
 struct KTanhGrad;
 
 impl<'a> Kernel<(&'a [f32], &'a [f32])> for KTanhGrad {
@@ -115,6 +118,7 @@ impl<'a> Kernel<(&'a [f32], &'a [f32])> for KTanhGrad {
     }
 }
 
+/// The sum over rows of an `[m, n]` slice, row by row.
 struct KColumnSum;
 
 impl<'a> Kernel<(&'a [f32], usize)> for KColumnSum {
