@@ -48,7 +48,7 @@ impl World {
     /// caster casts the rays; nothing otherwise.
     fn agent_boxes(&self) -> Vec<Movable> {
         let cfg = &*self.cfg;
-        if !(cfg.sensors.enabled && self.rays == RayCaster::Scene) {
+        if !self.casts_scene_rays() {
             return Vec::new();
         }
         let mut m = Vec::with_capacity(2 * self.coalitions.len() + cfg.max_targets);
@@ -61,9 +61,15 @@ impl World {
         m
     }
 
-    /// Appends coalition `c`'s unreached targets to `agent_boxes` (when it is not empty).
+    /// Whether the scene caster casts the rays (the only caster that reads movables).
+    fn casts_scene_rays(&self) -> bool {
+        self.cfg.sensors.enabled && self.rays == RayCaster::Scene
+    }
+
+    /// Appends coalition `c`'s unreached targets to `agent_boxes` when the scene caster casts
+    /// the rays.
     fn push_targets(&self, c: usize, agent_boxes: &mut Vec<Movable>) {
-        if agent_boxes.is_empty() {
+        if !self.casts_scene_rays() {
             return;
         }
         let targets = self.coalitions[c].targets.iter().filter(|t| !t.reached);
