@@ -220,25 +220,36 @@ impl Best {
     }
 }
 
-/// Parry's solid ray–AABB test (`Aabb::cast_local_ray`) of one chunk of rays against one
-/// box, in the box's frame (`lo` = origin − centre); ∞ where a ray misses. The comparisons
-/// are written out instead of `f32::max`/`min` (fewer instructions per lane); they pick the
-/// same values, a NaN `near` or `far` included.
+/// One axis of parry's solid ray–AABB test (`Aabb::cast_local_ray`): the ray's interval
+/// `(tmin, tmax)` inside the box narrowed by this axis' slab, entered and left at `near` and
+/// `far` (either order). The comparisons are written out instead of `f32::max`/`min` (fewer
+/// instructions per lane); they pick the same values, a NaN `near` or `far` included.
+#[inline(always)]
+fn narrow((tmin, tmax): (f32, f32), near: f32, far: f32) -> (f32, f32) {
+    let (near, far) = if near > far { (far, near) } else { (near, far) };
+    let tmin = if near > tmin { near } else { tmin };
+    (tmin, if far < tmax { far } else { tmax })
+}
+
+/// The hit distance of a narrowed interval: its entry, ∞ where it is empty.
+#[inline(always)]
+fn entry((tmin, tmax): (f32, f32)) -> f32 {
+    if tmin <= tmax { tmin } else { f32::INFINITY }
+}
+
+/// Parry's ray–AABB test of one chunk of rays against one box, in the box's frame (`lo` =
+/// origin − centre); ∞ where a ray misses.
 #[inline(always)]
 fn box_hits(den: &[Lanes; 3], lo: [f32; 3], h: [f32; 3], range: f32) -> Lanes {
     let below = [0, 1, 2].map(|k| -h[k] - lo[k]);
     let above = [0, 1, 2].map(|k| h[k] - lo[k]);
     let mut out = [0.0; LANES];
     for i in 0..LANES {
-        let (mut tmin, mut tmax) = (0.0f32, range);
+        let mut t = (0.0f32, range);
         for k in 0..3 {
-            let near = below[k] * den[k][i];
-            let far = above[k] * den[k][i];
-            let (near, far) = if near > far { (far, near) } else { (near, far) };
-            tmin = if near > tmin { near } else { tmin };
-            tmax = if far < tmax { far } else { tmax };
+            t = narrow(t, below[k] * den[k][i], above[k] * den[k][i]);
         }
-        out[i] = if tmin <= tmax { tmin } else { f32::INFINITY };
+        out[i] = entry(t);
     }
     out
 }
@@ -247,23 +258,15 @@ fn box_hits(den: &[Lanes; 3], lo: [f32; 3], h: [f32; 3], range: f32) -> Lanes {
 /// a group of boxes, the same arithmetic per box; the nearest hit, ∞ where the ray misses all.
 #[inline(always)]
 fn nearest_in_group(g: &BoxGroup, origin: [f32; 3], den: [f32; 3], range: f32) -> f32 {
-    let (mut tmin, mut tmax) = ([0.0f32; LANES], [range; LANES]);
+    let mut t = [(0.0f32, range); LANES];
     for k in 0..3 {
-        for i in 0..LANES {
+        for (i, t) in t.iter_mut().enumerate() {
             let lo = origin[k] - g.c[k][i];
-            let near = (-g.h[k][i] - lo) * den[k];
-            let far = (g.h[k][i] - lo) * den[k];
-            let (near, far) = if near > far { (far, near) } else { (near, far) };
-            tmin[i] = if near > tmin[i] { near } else { tmin[i] };
-            tmax[i] = if far < tmax[i] { far } else { tmax[i] };
+            *t = narrow(*t, (-g.h[k][i] - lo) * den[k], (g.h[k][i] - lo) * den[k]);
         }
     }
-    (0..LANES).fold(f32::INFINITY, |m, i| {
-        let t = if tmin[i] <= tmax[i] {
-            tmin[i]
-        } else {
-            f32::INFINITY
-        };
+    t.iter().fold(f32::INFINITY, |m, &t| {
+        let t = entry(t);
         if t < m { t } else { m }
     })
 }
