@@ -6,6 +6,7 @@ use std::fs;
 use crate::rl::{self, ExperimentConfig, Trainer};
 use crate::threads::Threads;
 
+use super::host::{core_round_trip_ns, parallel_ceiling};
 use super::reproduce::for_algorithm;
 
 /// The PyTorch reference of the update benchmark (DESIGN.md §7), embedded so the bench runs
@@ -219,42 +220,6 @@ pub fn bench(
     Ok(())
 }
 
-/// The mean time a cache line takes from the first of `threads` to the second and back (an
-/// atomic ping-pong); `None` on one thread. A small VM's two vCPUs sit now on one of the
-/// host's core complexes, now on two, and the two-thread figures follow: on the 2-vCPU Zen 4
-/// of stop 36 the round trip was 50–60 ns or 325–340 ns, and `specs/quick.toml`'s time to
-/// completion on two threads 1.48–1.61 s or 1.93–2.09 s with it (BENCHMARKS.md).
-fn core_round_trip_ns(threads: &Threads) -> Option<f64> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    const ROUNDS: u64 = 100_000;
-    if threads.count() < 2 {
-        return None;
-    }
-    let ball = AtomicU64::new(0);
-    // Thread 0 serves 2r + 1 and waits for 2r + 2; thread 1 returns each; any others idle.
-    let pass = |i: usize| {
-        let started = std::time::Instant::now();
-        if i < 2 {
-            for r in 0..ROUNDS {
-                let (serve, back) = (2 * r + 1, 2 * r + 2);
-                if i == 0 {
-                    ball.store(serve, Ordering::Release);
-                }
-                let want = if i == 0 { back } else { serve };
-                while ball.load(Ordering::Acquire) != want {
-                    std::hint::spin_loop();
-                }
-                if i == 1 {
-                    ball.store(back, Ordering::Release);
-                }
-            }
-        }
-        started.elapsed().as_secs_f64()
-    };
-    let secs = threads.team(pass)[0];
-    Some(secs * 1e9 / ROUNDS as f64)
-}
-
 fn ppo_update_figure(
     threads: &Threads,
     emit: &mut dyn FnMut(&serde_json::Value),
@@ -331,9 +296,10 @@ fn scaling_figures(
 }
 
 /// [`SCALING_ROUNDS`] rounds of `run` on one thread then on `threads`: every round's figures,
-/// ratio (`threads`' over one thread's) and core round trip ([`core_round_trip_ns`], after
-/// the round), and the median ratio; `reached: false` if a run gave no figure (a time to
-/// completion past its budget).
+/// ratio (`threads`' over one thread's), core round trip ([`core_round_trip_ns`], after the
+/// round) and parallel ceiling ([`parallel_ceiling`], the mean of one taken just before the
+/// round and one just after), and the medians of the ratios and of the ceilings; `reached:
+/// false` if a run gave no figure (a time to completion past its budget).
 fn scaling(
     (measure, spec): (&str, &str),
     threads: &Threads,
@@ -343,26 +309,40 @@ fn scaling(
         "figure": "thread_scaling", "measure": measure, "spec": spec, "threads": threads.count(),
     });
     let one = Threads::single();
-    let (mut ones, mut many, mut trips) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ones, mut many, mut trips, mut ceilings) = (vec![], vec![], vec![], vec![]);
     for _ in 0..SCALING_ROUNDS {
+        let before = parallel_ceiling(threads);
         let (Some(a), Some(b)) = (run(&one)?, run(threads)?) else {
             fig["reached"] = serde_json::json!(false);
             return Ok(fig);
         };
         ones.push(a);
         many.push(b);
-        // Where the vCPUs sat for this round: the two-thread figures follow it.
+        // Where the vCPUs sat for this round, and what they gave a loop with nothing to
+        // share: the two-thread figures follow both.
         trips.push(core_round_trip_ns(threads));
+        ceilings.push(
+            before
+                .zip(parallel_ceiling(threads))
+                .map(|(x, y)| (x + y) / 2.0),
+        );
     }
     let ratios: Vec<f64> = many.iter().zip(&ones).map(|(m, o)| m / o).collect();
-    let mut sorted = ratios.clone();
-    sorted.sort_by(f64::total_cmp);
     fig["one_thread"] = serde_json::json!(ones);
     fig["n_threads"] = serde_json::json!(many);
     fig["ratios"] = serde_json::json!(ratios);
     fig["core_round_trip_ns_by_round"] = serde_json::json!(trips);
-    fig["median_ratio"] = serde_json::json!(sorted[sorted.len() / 2]);
+    fig["parallel_ceiling_by_round"] = serde_json::json!(ceilings);
+    fig["median_ratio"] = serde_json::json!(median(ratios));
+    fig["median_parallel_ceiling"] = serde_json::json!(median(ceilings.into_iter().flatten()));
     Ok(fig)
+}
+
+/// The middle value (the upper one of an even count); `None` when there are none.
+fn median(values: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut sorted: Vec<f64> = values.into_iter().collect();
+    sorted.sort_by(f64::total_cmp);
+    sorted.get(sorted.len() / 2).copied()
 }
 
 fn throughput_figures(
@@ -438,6 +418,12 @@ mod tests {
             .expect("a round trip per round");
         assert_eq!(trips.len(), SCALING_ROUNDS);
         assert!(trips.iter().all(|t| t.as_f64().is_some_and(|ns| ns > 0.0)));
+        let ceilings = fig["parallel_ceiling_by_round"]
+            .as_array()
+            .expect("a ceiling per round");
+        assert_eq!(ceilings.len(), SCALING_ROUNDS);
+        assert!(ceilings.iter().all(|c| c.as_f64().is_some_and(|s| s > 0.0)));
+        assert!(fig["median_parallel_ceiling"].as_f64().is_some());
         let fig = scaling(
             ("t", "s"),
             &threads,

@@ -11,6 +11,7 @@ mod demos;
 mod eval;
 mod export;
 mod figures;
+mod host;
 mod metrics_file;
 pub mod reproduce;
 mod train;
