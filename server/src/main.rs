@@ -25,7 +25,9 @@ fn main() -> std::process::ExitCode {
 /// themselves (`rl::nn::ops`), so a library user of the worker needs nothing; the products
 /// candle still takes (the gradient penalty's input gradient) are why the binary pins it to 1
 /// (our own pools are sized explicitly and ignore it; `.cargo/config.toml` does the same for
-/// test processes).
+/// test processes). It also sizes candle 0.11's pool for element-wise ops of ≥ 64 Ki elements
+/// (`CANDLE_NUM_THREADS`, else this): at 1 it has no workers and every op runs on its caller;
+/// unset, it would start one spinning worker per other core, beside our `--threads`.
 #[allow(unsafe_code)]
 fn process_setup() {
     coalition_worker::threads::tune_for_training();
