@@ -44,14 +44,14 @@ pub fn core_round_trip_ns(threads: &Threads) -> Option<f64> {
 /// Multiply-add rounds of one [`parallel_ceiling`] run: ≈ 50 ms on one Zen 5 vCPU.
 const CEILING_ROUNDS: u64 = 8_000_000;
 
-/// What every thread of `threads` running [`KBusy`] at once gains over one thread running it
-/// alone: `count × t₁ / max tᵢ`, where each thread does the one thread's work and times its own
-/// loop (`None` on one thread). The loop keeps its lanes in registers, touches no memory and
-/// shares nothing, so on cores of their own the threads gain `count` ×; what they fall short of
-/// is the host's doing (two vCPUs on one physical core's SMT pair, or sharing one hardware
-/// thread, a clock that drops with both busy). On the 2-vCPU Zen 5 of stop 44 it gave
-/// 0.96–2.35 × within minutes, with no steal time counted (BENCHMARKS.md), so a trainer's
-/// two-thread ratio is to be read against it.
+/// What every thread of `threads` running [`KBusy`] at once gains over one thread running it alone:
+/// `count × t₁ / max tᵢ`, where each thread does the one thread's work and times its own loop
+/// (`None` on one thread). The loop keeps its lanes in registers (AVX-512) or its own L1 and shares
+/// nothing, so on cores of their own the threads gain `count` ×; what they fall short of is the
+/// host's doing (two vCPUs on one physical core's SMT pair, or sharing one hardware thread, a clock
+/// that drops with both busy). On the 2-vCPU Zen 5 of stop 44 it read 1.36–2.10 × within minutes,
+/// with no steal time counted (BENCHMARKS.md), so a trainer's two-thread ratio is to be read
+/// against it.
 pub fn parallel_ceiling(threads: &Threads) -> Option<f64> {
     let n = threads.count();
     if n < 2 {
@@ -68,7 +68,7 @@ pub fn parallel_ceiling(threads: &Threads) -> Option<f64> {
 }
 
 /// `rounds` rounds of `x ← 0.99999·x + 10⁻⁵` on 192 independent lanes (twelve AVX-512
-/// registers); their sum.
+/// registers; with AVX2's sixteen some live in L1, still the thread's own); their sum.
 struct KBusy;
 
 impl Kernel<u64> for KBusy {
