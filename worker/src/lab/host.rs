@@ -49,7 +49,7 @@ const CEILING_ROUNDS: u64 = 8_000_000;
 /// (`None` on one thread). The loop keeps its lanes in registers (AVX-512) or its own L1 and shares
 /// nothing, so on cores of their own the threads gain `count` ×; what they fall short of is the
 /// host's doing (two vCPUs on one physical core's SMT pair, or sharing one hardware thread, a clock
-/// that drops with both busy). On the 2-vCPU Zen 5 of stop 44 it read 1.36–2.10 × within minutes,
+/// that drops with both busy). On the 2-vCPU Zen 5 of stop 44 it read 1.36–2.14 × within minutes,
 /// with no steal time counted (BENCHMARKS.md), so a trainer's two-thread ratio is to be read
 /// against it.
 pub fn parallel_ceiling(threads: &Threads) -> Option<f64> {
