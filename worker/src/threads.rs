@@ -11,7 +11,7 @@
 
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, panic_any, resume_unwind};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Once, RwLock};
 
 use rayon::prelude::*;
@@ -290,6 +290,21 @@ pub struct SpinBarrier {
 #[derive(Debug)]
 pub struct Poisoned;
 
+/// Nanoseconds every thread of this process has waited at a [`SpinBarrier`] for the others,
+/// summed: what a team's lockstep cost while one member was slower (a vCPU the host runs slower,
+/// a serial part), read by `bench train`'s `thread_scaling` ([`barrier_wait_seconds`]). On a
+/// cache line of its own, so that adding to it moves no other static's line between cores.
+static BARRIER_WAIT_NS: WaitCounter = WaitCounter(AtomicU64::new(0));
+
+#[repr(align(64))]
+struct WaitCounter(AtomicU64);
+
+/// The seconds every thread of this process has waited at [`SpinBarrier`]s so far, summed
+/// (never reset: callers take differences).
+pub fn barrier_wait_seconds() -> f64 {
+    BARRIER_WAIT_NS.0.load(Ordering::Relaxed) as f64 * 1e-9
+}
+
 /// About 50 µs of `spin_loop` on this decade's cores: longer than a warm start's serial part
 /// between two crossings (the optimiser step), shorter than a scheduler tick.
 const SPINS_BEFORE_YIELDING: u32 = 2_000;
@@ -321,6 +336,7 @@ impl SpinBarrier {
             self.generation.fetch_add(1, Ordering::Release);
             return;
         }
+        let arrived = std::time::Instant::now();
         let mut spins = 0u32;
         while self.generation.load(Ordering::Acquire) == generation {
             if self.poisoned.load(Ordering::Acquire) {
@@ -333,6 +349,8 @@ impl SpinBarrier {
                 std::thread::yield_now();
             }
         }
+        let waited = arrived.elapsed().as_nanos() as u64;
+        BARRIER_WAIT_NS.0.fetch_add(waited, Ordering::Relaxed);
     }
 }
 
@@ -412,6 +430,25 @@ mod tests {
             });
             assert_eq!(seen, vec![true; n], "{n} threads");
         }
+    }
+
+    /// A member that arrives late makes the others' wait count: two threads, one sleeping 20 ms
+    /// before each of three crossings, add at least 60 ms (less a margin) to the waits.
+    #[test]
+    fn waiting_at_the_barrier_is_counted() {
+        let t = Threads::new(2).unwrap();
+        let barrier = SpinBarrier::new(2);
+        let before = barrier_wait_seconds();
+        t.team(|i| {
+            for _ in 0..3 {
+                if i == 1 {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                barrier.wait();
+            }
+        });
+        let waited = barrier_wait_seconds() - before;
+        assert!(waited >= 0.05, "waited {waited} s");
     }
 
     #[test]

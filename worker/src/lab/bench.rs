@@ -4,7 +4,7 @@
 use std::fs;
 
 use crate::rl::{self, ExperimentConfig, Trainer};
-use crate::threads::Threads;
+use crate::threads::{Threads, barrier_wait_seconds};
 
 use super::host::{core_round_trip_ns, parallel_ceiling};
 use super::reproduce::for_algorithm;
@@ -297,9 +297,12 @@ fn scaling_figures(
 
 /// [`SCALING_ROUNDS`] rounds of `run` on one thread then on `threads`: every round's figures,
 /// ratio (`threads`' over one thread's), core round trip ([`core_round_trip_ns`], after the
-/// round) and parallel ceiling ([`parallel_ceiling`], the mean of one taken just before the
-/// round and one just after), and the medians of the ratios and of the ceilings; `reached:
-/// false` if a run gave no figure (a time to completion past its budget).
+/// round), parallel ceiling ([`parallel_ceiling`], the mean of one taken just before the
+/// round and one just after) and barrier wait share (of the `threads` run's thread-seconds,
+/// the part its threads spent at team barriers waiting for each other: the lockstep's cost of
+/// a slower member; rayon's own idling in rollouts is not in it), and the medians of the
+/// ratios and of the ceilings; `reached: false` if a run gave no figure (a time to completion
+/// past its budget).
 fn scaling(
     (measure, spec): (&str, &str),
     threads: &Threads,
@@ -310,12 +313,20 @@ fn scaling(
     });
     let one = Threads::single();
     let (mut ones, mut many, mut trips, mut ceilings) = (vec![], vec![], vec![], vec![]);
+    let mut waits = Vec::new();
     for _ in 0..SCALING_ROUNDS {
         let before = parallel_ceiling(threads);
-        let (Some(a), Some(b)) = (run(&one)?, run(threads)?) else {
+        let Some(a) = run(&one)? else {
             fig["reached"] = serde_json::json!(false);
             return Ok(fig);
         };
+        let (start, waited) = (std::time::Instant::now(), barrier_wait_seconds());
+        let Some(b) = run(threads)? else {
+            fig["reached"] = serde_json::json!(false);
+            return Ok(fig);
+        };
+        let thread_seconds = start.elapsed().as_secs_f64() * threads.count() as f64;
+        waits.push((barrier_wait_seconds() - waited) / thread_seconds);
         ones.push(a);
         many.push(b);
         // Where the vCPUs sat for this round, and what they gave a loop with nothing to
@@ -333,6 +344,7 @@ fn scaling(
     fig["ratios"] = serde_json::json!(ratios);
     fig["core_round_trip_ns_by_round"] = serde_json::json!(trips);
     fig["parallel_ceiling_by_round"] = serde_json::json!(ceilings);
+    fig["barrier_wait_share_by_round"] = serde_json::json!(waits);
     fig["median_ratio"] = serde_json::json!(median(ratios));
     fig["median_parallel_ceiling"] = serde_json::json!(median(ceilings.into_iter().flatten()));
     Ok(fig)
@@ -424,6 +436,11 @@ mod tests {
         assert_eq!(ceilings.len(), SCALING_ROUNDS);
         assert!(ceilings.iter().all(|c| c.as_f64().is_some_and(|s| s > 0.0)));
         assert!(fig["median_parallel_ceiling"].as_f64().is_some());
+        let waits = fig["barrier_wait_share_by_round"]
+            .as_array()
+            .expect("a wait share per round");
+        assert_eq!(waits.len(), SCALING_ROUNDS);
+        assert!(waits.iter().all(|w| w.as_f64().is_some_and(|s| s >= 0.0)));
         let fig = scaling(
             ("t", "s"),
             &threads,
