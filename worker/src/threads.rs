@@ -115,12 +115,17 @@ impl Threads {
 
     /// `f(i)` on every thread at once, `i` = 0..[`count`](Self::count), each on its own thread
     /// (the caller's is one of them), so that the calls may wait for each other at a
-    /// [`SpinBarrier`]; returns when all have. Without a pool, `f(0)` on the caller.
+    /// [`SpinBarrier`]; returns when all have, each thread's waits added to
+    /// [`barrier_wait_seconds`]. Without a pool, `f(0)` on the caller (one thread never waits).
     pub fn team<R: Send>(&self, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
         match &self.pool {
             Some(pool) => {
                 let probe = interrupt::current();
-                pool.broadcast(|ctx| interrupt::scoped(probe.clone(), || f(ctx.index())))
+                pool.broadcast(|ctx| {
+                    let r = interrupt::scoped(probe.clone(), || f(ctx.index()));
+                    report_waits();
+                    r
+                })
             }
             None => vec![f(0)],
         }
@@ -290,19 +295,30 @@ pub struct SpinBarrier {
 #[derive(Debug)]
 pub struct Poisoned;
 
-/// Nanoseconds every thread of this process has waited at a [`SpinBarrier`] for the others,
-/// summed: what a team's lockstep cost while one member was slower (a vCPU the host runs slower,
-/// a serial part), read by `bench train`'s `thread_scaling` ([`barrier_wait_seconds`]). On a
-/// cache line of its own, so that adding to it moves no other static's line between cores.
-static BARRIER_WAIT_NS: WaitCounter = WaitCounter(AtomicU64::new(0));
+/// Nanoseconds the threads of this process have waited at a [`SpinBarrier`] for the others in
+/// the [`Threads::team`]s that have ended, summed: what a team's lockstep cost while one member
+/// was slower (a vCPU the host runs slower, a serial part), read by `bench train`'s
+/// `thread_scaling` ([`barrier_wait_seconds`]).
+static BARRIER_WAIT_NS: AtomicU64 = AtomicU64::new(0);
 
-#[repr(align(64))]
-struct WaitCounter(AtomicU64);
+thread_local! {
+    /// This thread's waits since its last team ended: a wait adds here, not to the shared
+    /// count, so that the barrier's hot path moves no cache line between cores.
+    static WAITED_NS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
 
-/// The seconds every thread of this process has waited at [`SpinBarrier`]s so far, summed
-/// (never reset: callers take differences).
+/// Adds this thread's waits to the process's count (at the end of its part of a team).
+fn report_waits() {
+    let ns = WAITED_NS.with(|w| w.replace(0));
+    if ns > 0 {
+        BARRIER_WAIT_NS.fetch_add(ns, Ordering::Relaxed);
+    }
+}
+
+/// The seconds the threads of this process have waited at [`SpinBarrier`]s in the teams that
+/// have ended, summed (never reset: callers take differences).
 pub fn barrier_wait_seconds() -> f64 {
-    BARRIER_WAIT_NS.0.load(Ordering::Relaxed) as f64 * 1e-9
+    BARRIER_WAIT_NS.load(Ordering::Relaxed) as f64 * 1e-9
 }
 
 /// About 50 µs of `spin_loop` on this decade's cores: longer than a warm start's serial part
@@ -350,7 +366,7 @@ impl SpinBarrier {
             }
         }
         let waited = arrived.elapsed().as_nanos() as u64;
-        BARRIER_WAIT_NS.0.fetch_add(waited, Ordering::Relaxed);
+        WAITED_NS.with(|w| w.set(w.get() + waited));
     }
 }
 

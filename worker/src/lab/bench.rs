@@ -65,8 +65,7 @@ fn throughput(
         add_phases(&mut phases, sink);
     }
     phases.values_mut().for_each(|s| *s /= iterations as f64);
-    rates.sort_by(f64::total_cmp);
-    Ok((rates[rates.len() / 2], phases))
+    Ok((median(rates).expect("timed iterations"), phases))
 }
 
 /// Timed iterations per throughput figure.
@@ -316,16 +315,14 @@ fn scaling(
     let mut waits = Vec::new();
     for _ in 0..SCALING_ROUNDS {
         let before = parallel_ceiling(threads);
-        let Some(a) = run(&one)? else {
-            fig["reached"] = serde_json::json!(false);
-            return Ok(fig);
-        };
+        let a = run(&one)?;
         let (start, waited) = (std::time::Instant::now(), barrier_wait_seconds());
-        let Some(b) = run(threads)? else {
+        let b = run(threads)?;
+        let thread_seconds = start.elapsed().as_secs_f64() * threads.count() as f64;
+        let (Some(a), Some(b)) = (a, b) else {
             fig["reached"] = serde_json::json!(false);
             return Ok(fig);
         };
-        let thread_seconds = start.elapsed().as_secs_f64() * threads.count() as f64;
         waits.push((barrier_wait_seconds() - waited) / thread_seconds);
         ones.push(a);
         many.push(b);
